@@ -1,0 +1,171 @@
+//! The scenario: everything a run needs besides its seed, as one typed value.
+//!
+//! Python (`beaconforage.scenario`) loads the TOML file, validates it, fills in every
+//! default and derived value, and hands this struct over fully specified: no field here
+//! has a default, so a missing or misspelt key is an error at the boundary, never a
+//! silent default inside the model.
+
+use serde::{Deserialize, Serialize};
+
+/// One run's full description; with a seed it determines the run completely.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// A short name, used in reports.
+    pub name: String,
+    /// Number of timesteps to simulate.
+    pub steps: u64,
+    /// Measurement interval in steps (800 = 15 minutes of robot time).
+    pub measure_every: u64,
+    pub field: FieldSpec,
+    pub nest: LandmarkSpec,
+    pub food: LandmarkSpec,
+    pub robots: RobotSpec,
+    pub beacons: BeaconSpec,
+    pub controller: ControllerSpec,
+    pub probabilities: ProbabilitySpec,
+    pub world: WorldSpec,
+    /// Scheduled events, applied at their step (SPEC section 5, strip removal).
+    pub events: Vec<EventSpec>,
+}
+
+/// The rectangular field; walls run along its border.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldSpec {
+    pub width: f64,
+    pub height: f64,
+}
+
+/// The nest or the food source: an immobile disk that is also a beacon (D20).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LandmarkSpec {
+    pub x: f64,
+    pub y: f64,
+    pub radius: f64,
+    /// Initial FORAGING pheromone of the landmark's beacon.
+    pub foraging: f64,
+    /// Initial FERRYING pheromone of the landmark's beacon.
+    pub ferrying: f64,
+}
+
+/// How robots enter the field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Release {
+    /// All robots stand around the nest at step 0.
+    Together,
+    /// One at a time, each when the previous is half-way through its first survey.
+    Staggered,
+}
+
+/// The robots: disks with differential drive.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    pub count: u32,
+    pub radius: f64,
+    /// Units per step.
+    pub forward_speed: f64,
+    /// Radians per step.
+    pub rotation_speed: f64,
+    pub max_beacons_held: u32,
+    pub release: Release,
+}
+
+/// Status of a beacon placed by the experimenter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlacedStatus {
+    Deployed,
+    Inactive,
+}
+
+/// A beacon the experimenter put in the field before the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlacedBeacon {
+    pub x: f64,
+    pub y: f64,
+    pub status: PlacedStatus,
+    pub foraging: f64,
+    pub ferrying: f64,
+}
+
+/// The beacon supply and the beacons' own behaviour.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BeaconSpec {
+    /// Regular beacons in all (nest and food not counted); those not placed start in
+    /// the nest's dispenser.
+    pub total: u32,
+    /// Distance within which a robot sees a beacon and beacons count as connected.
+    pub range: f64,
+    /// Distance within which a robot can interact with a beacon (from its edge).
+    pub interaction_distance: f64,
+    /// Per-step pheromone decay factor (D1).
+    pub decay: f64,
+    /// Steps without an update after which a beacon reports itself disused (D22).
+    pub disuse_period: u64,
+    /// Regular beacons are points robots drive over; true makes them obstacles (D20).
+    pub obstacles: bool,
+    pub placed: Vec<PlacedBeacon>,
+}
+
+/// The controller's constants (SPEC sections 3 and 5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSpec {
+    /// REWARD (D17).
+    pub reward: f64,
+    /// gamma of Equation 1 (D6).
+    pub gamma: f64,
+    /// Foraging and ferrying values below this become 0.
+    pub epsilon: f64,
+    /// EXPLORE_COUNTDOWN (D16).
+    pub explore_countdown: u32,
+    /// Deploy distance as a fraction of beacon range (D11).
+    pub deploy_fraction: f64,
+    /// A newly seen beacon this close to the deploy spot (fraction of range) fails it (D12).
+    pub deploy_min_spacing: f64,
+}
+
+/// Every probability of the paper, controller and simulated realities alike.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProbabilitySpec {
+    pub p_follow: f64,
+    pub p_explore: f64,
+    pub p_acquire: f64,
+    pub p_return: f64,
+    pub p_deploy: f64,
+    pub p_optimize: f64,
+    pub p_remove: f64,
+    pub p_give_up: f64,
+    pub p_occlude: f64,
+    pub p_unreliable: f64,
+}
+
+/// How the simulated bodies behave where the paper leaves it to the simulator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldSpec {
+    /// Steps between sight checks of a travel target (D21).
+    pub sight_check_interval: u64,
+    /// Steps a robot waits for a lost target to reappear (D9, D21).
+    pub lost_sight_wait: u64,
+    /// Steps after which a panic spiral gives up (D13).
+    pub panic_max_steps: u64,
+    /// Distance driven sideways to go around a robot after a bump (D25).
+    pub detour_distance: f64,
+}
+
+/// An event scheduled at a step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum EventSpec {
+    /// Remove every beacon in a vertical strip centred on the field (D19), and push the
+    /// robots inside it to its nearer border.
+    StripRemoval { step: u64, width: f64 },
+}
