@@ -108,8 +108,6 @@ pub struct BeaconSpec {
     pub decay: f64,
     /// Steps without an update after which a beacon reports itself disused (D22).
     pub disuse_period: u64,
-    /// Regular beacons are points robots drive over; true makes them obstacles (D20).
-    pub obstacles: bool,
     pub placed: Vec<PlacedBeacon>,
 }
 

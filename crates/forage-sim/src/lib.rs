@@ -1,0 +1,25 @@
+//! forage-sim: the simulated world the paper's controller runs in (SPEC sections 1, 4, 5).
+//!
+//! A continuous field with walls, robots as disks with differential drive, beacons with
+//! their own memory, occlusion and unreliable motes, scheduled events and measurements.
+//! It implements the controller's `Body` and `BeaconLink` ([`port`]); the controller
+//! itself lives in forage-core. No I/O, no viewer, no wall clock: a run is a pure
+//! function of its [`Scenario`] and seed.
+
+pub mod events;
+pub mod grid;
+pub mod measure;
+pub mod motion;
+pub mod port;
+pub mod scenario;
+pub mod sensing;
+pub mod simulation;
+pub mod world;
+
+pub use measure::{Measurement, COLUMNS};
+pub use scenario::Scenario;
+pub use simulation::Simulation;
+pub use world::{SetupError, World};
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,94 @@
+//! Measurements: the series a run reports (SPEC sections 5 and 6).
+
+use forage_core::{BeaconKind, Mode, Status};
+
+use crate::world::{Place, World};
+
+/// The measurement columns, in order; `Measurement::values` follows it.
+pub const COLUMNS: [&str; 13] = [
+    "step",
+    "pellets_delivered",
+    "pellets_window",
+    "beacons_deployed",
+    "beacons_inactive_in_field",
+    "beacons_in_field",
+    "beacons_carried",
+    "beacons_in_dispenser",
+    "beacons_removed",
+    "robots_released",
+    "robots_foraging",
+    "robots_ferrying",
+    "loop_iterations",
+];
+
+/// One row of the measurement series. Beacon counts cover regular beacons only; in the
+/// field + carried + in the dispenser + removed is always the scenario's total.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Measurement {
+    pub step: u64,
+    /// Pellets delivered to the nest since the start.
+    pub pellets_delivered: u64,
+    /// Pellets delivered since the previous row (the paper's "past 15 minutes").
+    pub pellets_window: u64,
+    pub beacons_deployed: u64,
+    pub beacons_inactive_in_field: u64,
+    pub beacons_in_field: u64,
+    pub beacons_carried: u64,
+    pub beacons_in_dispenser: u64,
+    pub beacons_removed: u64,
+    pub robots_released: u64,
+    pub robots_foraging: u64,
+    pub robots_ferrying: u64,
+    /// Top-level loop iterations completed, summed over robots (for the calibration).
+    pub loop_iterations: u64,
+}
+
+impl Measurement {
+    /// The world now; `previous` is the row before (for the window).
+    pub fn of(world: &World, previous: Option<&Measurement>) -> Measurement {
+        let mut row = Measurement {
+            step: world.step,
+            pellets_delivered: world.pellets_delivered,
+            pellets_window: world.pellets_delivered - previous.map_or(0, |p| p.pellets_delivered),
+            ..Measurement::default()
+        };
+        for beacon in world.beacons.list.iter().filter(|b| b.kind == BeaconKind::Regular) {
+            match (beacon.place, beacon.memory.status()) {
+                (Place::Field, Status::Deployed) => row.beacons_deployed += 1,
+                (Place::Field, Status::Inactive) => row.beacons_inactive_in_field += 1,
+                (Place::Carried(_), _) => row.beacons_carried += 1,
+                (Place::Dispenser, _) => row.beacons_in_dispenser += 1,
+                (Place::Removed, _) => row.beacons_removed += 1,
+            }
+        }
+        row.beacons_in_field = row.beacons_deployed + row.beacons_inactive_in_field;
+        for robot in world.robots.iter().filter(|r| r.released) {
+            row.robots_released += 1;
+            match robot.telemetry.mode {
+                Mode::Foraging => row.robots_foraging += 1,
+                Mode::Ferrying => row.robots_ferrying += 1,
+            }
+            row.loop_iterations += robot.telemetry.loop_iterations;
+        }
+        row
+    }
+
+    /// The row's values in [`COLUMNS`] order.
+    pub fn values(&self) -> [u64; 13] {
+        [
+            self.step,
+            self.pellets_delivered,
+            self.pellets_window,
+            self.beacons_deployed,
+            self.beacons_inactive_in_field,
+            self.beacons_in_field,
+            self.beacons_carried,
+            self.beacons_in_dispenser,
+            self.beacons_removed,
+            self.robots_released,
+            self.robots_foraging,
+            self.robots_ferrying,
+            self.loop_iterations,
+        ]
+    }
+}

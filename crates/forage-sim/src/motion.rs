@@ -1,0 +1,340 @@
+//! Motor programs and motion: how robots turn, drive, collide and go around each other.
+//!
+//! Robots move one after another in index order; each move is swept against walls,
+//! landmarks and the robots' current positions, so no two robots ever overlap and none
+//! leaves the field.
+
+use core::f64::consts::{FRAC_PI_2, TAU};
+
+use forage_core::geometry::angle_between;
+use forage_core::{BeaconId, Travel, Vec2, Walk};
+
+use crate::port::Reply;
+use crate::world::{Constants, World, FOOD, NEST};
+
+/// Gap kept between touching bodies, so rounding never turns contact into overlap.
+const SKIN: f64 = 1e-9;
+
+/// What a robot's body is doing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Program {
+    /// Not started: its controller has not been polled yet.
+    Idle,
+    /// Turning a full circle to survey (D3).
+    Look { steps_left: u32 },
+    Travel(TravelState),
+    /// To a point, going around robots; an obstacle at the point, or a wall or landmark
+    /// in the way, stops it.
+    Walk { target: Vec2, route: Route },
+    Spiral(SpiralState),
+    /// A `Look` ended; the sightings are taken when the controller resumes.
+    Looked,
+    /// Ended with this reply, delivered when the controller resumes.
+    Finished(Reply),
+}
+
+/// A GoTo under way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TravelState {
+    pub target: BeaconId,
+    /// Steps to the next sight check (D21).
+    pub until_sight_check: u64,
+    /// Steps left waiting for a lost target to reappear (D9).
+    pub waiting: Option<u64>,
+    pub route: Route,
+}
+
+impl TravelState {
+    /// A trip to `target` that has just begun.
+    pub fn new(target: BeaconId, constants: &Constants) -> Self {
+        TravelState { target, until_sight_check: constants.sight_check_interval, waiting: None, route: Route::default() }
+    }
+}
+
+/// Steering on the way to a goal, going around robots in the way (D25).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Route {
+    /// Going around a robot after a bump.
+    pub detour: Option<Detour>,
+}
+
+/// A sidestep: drive along `heading` for `distance_left`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Detour {
+    pub heading: f64,
+    pub distance_left: f64,
+}
+
+/// A panic spiral under way (D13).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpiralState {
+    /// Stop for a deployed beacon other than this one.
+    pub ignore: Option<BeaconId>,
+    /// Total angle turned; the spiral's radius grows one diameter per full turn.
+    pub turned: f64,
+    pub steps: u64,
+}
+
+impl SpiralState {
+    /// A spiral that has just begun.
+    pub fn new(ignore: Option<BeaconId>) -> Self {
+        SpiralState { ignore, turned: 0.0, steps: 0 }
+    }
+}
+
+/// What a move ran into first.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Contact {
+    /// Unit normal of the obstacle's surface, pointing at the robot.
+    pub normal: Vec2,
+    /// The obstacle was another robot (a bump), not a wall or landmark.
+    pub robot: bool,
+}
+
+/// Stage: every released robot's motor program advances one step.
+pub fn advance_programs(world: &mut World) {
+    for i in 0..world.robots.len() {
+        if !world.robots[i].released {
+            continue;
+        }
+        let program = world.robots[i].program;
+        let next = match program {
+            Program::Look { steps_left } => {
+                // Turn in place; after the last step the heading is where it started.
+                let robot = &mut world.robots[i];
+                robot.heading = (robot.heading + TAU / f64::from(world.constants.look_steps)).rem_euclid(TAU);
+                if steps_left <= 1 { Program::Looked } else { Program::Look { steps_left: steps_left - 1 } }
+            }
+            Program::Travel(mut travel) => match advance_travel(world, i, &mut travel) {
+                Some(outcome) => Program::Finished(Reply::Travel(outcome)),
+                None => Program::Travel(travel),
+            },
+            Program::Walk { target, mut route } => match advance_walk(world, i, target, &mut route) {
+                Some(outcome) => Program::Finished(Reply::Walk(outcome)),
+                None => Program::Walk { target, route },
+            },
+            Program::Spiral(mut spiral) => {
+                advance_spiral(world, i, &mut spiral);
+                Program::Spiral(spiral)
+            }
+            Program::Idle | Program::Looked | Program::Finished(_) => program,
+        };
+        world.robots[i].program = next;
+    }
+}
+
+/// Turn towards `heading` at rotation speed; true once facing it.
+fn turn_towards(world: &mut World, i: usize, heading: f64) -> bool {
+    let speed = world.constants.rotation_speed;
+    let robot = &mut world.robots[i];
+    let turn = angle_between(robot.heading, heading);
+    if turn.abs() <= speed {
+        robot.heading = heading.rem_euclid(TAU);
+        true
+    } else {
+        robot.heading = (robot.heading + speed.copysign(turn)).rem_euclid(TAU);
+        false
+    }
+}
+
+/// One step along `route` towards `goal`: turn, or drive (sliding along what it touches).
+/// Returns `None` while turning, else what the move ran into.
+fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<Option<Contact>> {
+    let position = world.robots[i].position;
+    let heading = route.detour.map_or((goal - position).angle(), |d| d.heading);
+    if !turn_towards(world, i, heading) {
+        return None;
+    }
+    let speed = world.constants.forward_speed;
+    let length = match &mut route.detour {
+        Some(detour) => {
+            let length = speed.min(detour.distance_left);
+            detour.distance_left -= length;
+            length
+        }
+        None => speed.min(position.distance(goal)),
+    };
+    let contact = move_robot(world, i, Vec2::from_angle(heading) * length, true);
+    // A sidestep ends when done, or at once when it runs into something.
+    if route.detour.is_some_and(|d| d.distance_left <= 0.0 || contact.is_some()) {
+        route.detour = None;
+        return Some(None);
+    }
+    Some(contact)
+}
+
+/// After a move towards the goal that ran into a robot (a bump): give up with
+/// P_give_up (true), or sidestep to the left for one detour distance, then head for the
+/// goal again (D25). Pressing on into a robot that does not move is a bump each time.
+fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>) -> bool {
+    if !contact.is_some_and(|c| c.robot) {
+        return false;
+    }
+    if world.rand(world.constants.p_give_up) {
+        return true;
+    }
+    let heading = world.robots[i].heading + FRAC_PI_2;
+    route.detour = Some(Detour { heading, distance_left: world.constants.detour_distance });
+    false
+}
+
+fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Option<Travel> {
+    if travel.waiting.is_some() {
+        return None; // standing still, looking for the target (sensing stage)
+    }
+    let goal = world.beacons.get(travel.target).position;
+    let contact = drive(world, i, &mut travel.route, goal)?;
+    let stopped_by_robot = contact.is_some_and(|c| c.robot);
+    if world.arrived_at(i, travel.target, stopped_by_robot) {
+        return Some(Travel::Arrived);
+    }
+    if gives_up_after_bump(world, i, &mut travel.route, contact) {
+        return Some(Travel::GaveUp);
+    }
+    None
+}
+
+/// The deploy walk and the carry of MoveBeacon. "An obstacle in the way of deploying at a
+/// given location" (the paper): a wall or landmark touched, or a robot touched within one
+/// diameter of the spot, blocks it; robots met on the way are gone around as in GoTo.
+fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route) -> Option<Walk> {
+    if world.robots[i].position.distance(target) <= SKIN {
+        return Some(Walk::Arrived);
+    }
+    let contact = drive(world, i, route, target)?;
+    let remaining = world.robots[i].position.distance(target);
+    let at_the_spot = remaining <= 2.0 * world.constants.robot_radius;
+    match contact {
+        Some(c) if !c.robot || at_the_spot => return Some(Walk::Blocked),
+        _ if gives_up_after_bump(world, i, route, contact) => return Some(Walk::Blocked),
+        _ => {}
+    }
+    (remaining <= SKIN).then_some(Walk::Arrived)
+}
+
+fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
+    let constants = &world.constants;
+    let radius = 2.0 * constants.robot_radius * spiral.turned / TAU;
+    let turn = constants.rotation_speed.min(constants.forward_speed / radius.max(f64::MIN_POSITIVE));
+    let speed = constants.forward_speed;
+    spiral.turned += turn;
+    spiral.steps += 1;
+    let robot = &mut world.robots[i];
+    robot.heading = (robot.heading + turn).rem_euclid(TAU);
+    let heading = robot.heading;
+    move_robot(world, i, Vec2::from_angle(heading) * speed, true);
+}
+
+/// Move robot `i` by `displacement`, stopping at the first contact; with `slide`, the rest
+/// of the move continues along the obstacle's surface. Returns the first contact.
+pub fn move_robot(world: &mut World, i: usize, displacement: Vec2, slide: bool) -> Option<Contact> {
+    let from = world.robots[i].position;
+    let (t, contact) = sweep(world, i, from, displacement);
+    let mut to = from + displacement * t;
+    if let (true, Some(first)) = (slide, contact) {
+        let rest = displacement * (1.0 - t);
+        let into = rest.dot(first.normal);
+        if into < 0.0 {
+            let along = rest - first.normal * into;
+            let (t2, _) = sweep(world, i, to, along);
+            to = to + along * t2;
+        }
+    }
+    world.robot_grid.relocate(i as u32, from, to);
+    world.robots[i].position = to;
+    contact
+}
+
+/// The fraction of `displacement` robot `i` can move from `from` before touching
+/// anything, and what it would touch.
+fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Option<Contact>) {
+    let length = displacement.length();
+    if length == 0.0 {
+        return (0.0, None);
+    }
+    let constants = &world.constants;
+    let r = constants.robot_radius;
+    let mut best = (1.0, None);
+    let mut consider = |t: f64, normal: Vec2, robot: bool| {
+        if t < best.0 {
+            best = (t, Some(Contact { normal, robot }));
+        }
+    };
+    // Walls: the robot's centre stays within [r, size - r] on both axes.
+    let walls = [
+        (displacement.x < 0.0, (from.x - r) / -displacement.x, Vec2::new(1.0, 0.0)),
+        (displacement.x > 0.0, (constants.width - r - from.x) / displacement.x, Vec2::new(-1.0, 0.0)),
+        (displacement.y < 0.0, (from.y - r) / -displacement.y, Vec2::new(0.0, 1.0)),
+        (displacement.y > 0.0, (constants.height - r - from.y) / displacement.y, Vec2::new(0.0, -1.0)),
+    ];
+    for (moving_towards, t, normal) in walls {
+        if moving_towards {
+            consider((t - SKIN / length).max(0.0), normal, false);
+        }
+    }
+    for landmark in [NEST, FOOD] {
+        let b = world.beacons.get(landmark);
+        if let Some((t, normal)) = circle_contact(from, displacement, b.position, b.radius + r) {
+            consider(t, normal, false);
+        }
+    }
+    world.robot_grid.for_each_near(from, 2.0 * r + length, |j| {
+        if j as usize != i {
+            let other = world.robots[j as usize].position;
+            if let Some((t, normal)) = circle_contact(from, displacement, other, 2.0 * r) {
+                consider(t, normal, true);
+            }
+        }
+    });
+    best
+}
+
+/// First contact of a disk centre moving from `from` by `d` with the circle (`center`,
+/// `reach`): the fraction of `d` and the contact normal. Moving away never touches.
+fn circle_contact(from: Vec2, d: Vec2, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
+    let m = from - center;
+    let b = m.dot(d);
+    let length = d.length();
+    // Tangential or outward moves never enter the circle (with slack for rounding).
+    if b >= -1e-12 * length * m.length() {
+        return None;
+    }
+    let c = m.dot(m) - (reach + SKIN) * (reach + SKIN);
+    let normal_at = |point: Vec2| {
+        let n = point - center;
+        let size = n.length();
+        if size > 0.0 { n / size } else { -d / length }
+    };
+    if c <= 0.0 {
+        return Some((0.0, normal_at(from)));
+    }
+    let a = d.dot(d);
+    let discriminant = b * b - a * c;
+    if discriminant < 0.0 {
+        return None;
+    }
+    let t = (-b - discriminant.sqrt()) / a;
+    (t <= 1.0).then(|| (t.max(0.0), normal_at(from + d * t)))
+}
+
+/// Is `point` a free place for a robot: inside the field, clear of the landmarks and of
+/// every robot in the field but `except`?
+pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
+    let constants = &world.constants;
+    let r = constants.robot_radius;
+    let inside = point.x >= r && point.x <= constants.width - r && point.y >= r && point.y <= constants.height - r;
+    if !inside {
+        return false;
+    }
+    let clear_of_landmarks = [NEST, FOOD].into_iter().all(|landmark| {
+        let b = world.beacons.get(landmark);
+        point.distance(b.position) >= b.radius + r + SKIN
+    });
+    let mut clear = clear_of_landmarks;
+    world.robot_grid.for_each_near(point, 2.0 * r, |j| {
+        if Some(j as usize) != except && world.robots[j as usize].position.distance(point) < 2.0 * r + SKIN {
+            clear = false;
+        }
+    });
+    clear
+}

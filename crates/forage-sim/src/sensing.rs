@@ -1,0 +1,144 @@
+//! Sensing: what a robot sees, with occlusion by other robots (P_occlude, D14) and
+//! motes that fail to answer (P_unreliable, D21).
+
+use forage_core::{BeaconId, Sighting, Status, Travel};
+
+use crate::motion::Program;
+use crate::port::Reply;
+use crate::world::{Place, World, FOOD, NEST};
+
+impl World {
+    /// D14: each other robot next to the beacon (within interaction distance + robot
+    /// radius of its edge) hides it from `observer` with probability P_occlude.
+    pub fn occluded(&mut self, observer: usize, beacon: BeaconId) -> bool {
+        let p = self.constants.p_occlude;
+        if p == 0.0 {
+            return false;
+        }
+        let b = self.beacons.get(beacon);
+        let (center, reach) = (b.position, b.radius + self.constants.interaction_distance + self.constants.robot_radius);
+        let World { robot_grid, robots, rng, .. } = self;
+        let mut hidden = false;
+        robot_grid.for_each_near(center, reach, |j| {
+            let j = j as usize;
+            if !hidden && j != observer && robots[j].position.distance(center) <= reach {
+                hidden = forage_core::rand_with(rng, p);
+            }
+        });
+        hidden
+    }
+
+    /// Is the beacon lying in the field within range of the robot (from its edge)?
+    fn in_range(&self, robot: usize, beacon: BeaconId) -> bool {
+        self.beacons.get(beacon).place == Place::Field && self.gap_to(robot, beacon) <= self.constants.beacon_range
+    }
+
+    /// D21: the travel target is in sight: in range, not occluded, and answering.
+    pub fn target_in_sight(&mut self, robot: usize, beacon: BeaconId) -> bool {
+        self.in_range(robot, beacon) && !self.occluded(robot, beacon) && !self.rand(self.constants.p_unreliable)
+    }
+
+    /// Beacons lying in the field within range of the robot, landmarks included, in id
+    /// order; only deployed ones with `deployed_only`. Fills (and hands back) the world's
+    /// scratch buffer, so surveys allocate nothing once warmed up.
+    fn beacons_in_range(&mut self, robot: usize, deployed_only: bool) -> Vec<BeaconId> {
+        let mut found = std::mem::take(&mut self.scratch);
+        found.clear();
+        found.extend([NEST, FOOD].into_iter().filter(|&l| self.in_range(robot, l)));
+        let (position, range) = (self.robots[robot].position, self.constants.beacon_range);
+        let beacons = &self.beacons;
+        beacons.grid.for_each_near(position, range, |id| {
+            let b = &beacons.list[id as usize];
+            let wanted = !deployed_only || b.memory.status() == Status::Deployed;
+            if wanted && b.position.distance(position) <= range {
+                found.push(BeaconId(id));
+            }
+        });
+        found.sort_unstable();
+        found
+    }
+
+    /// The end of a survey (D3): every beacon in range and not occluded, in id order, as
+    /// offsets in the robot's frame.
+    pub fn look_around(&mut self, robot: usize, sightings: &mut Vec<Sighting>) {
+        sightings.clear();
+        let (position, heading) = (self.robots[robot].position, self.robots[robot].heading);
+        let candidates = self.beacons_in_range(robot, false);
+        for &beacon in &candidates {
+            if !self.occluded(robot, beacon) {
+                let b = self.beacons.get(beacon);
+                sightings.push(Sighting { beacon, kind: b.kind, offset: (b.position - position).rotated(-heading) });
+            }
+        }
+        self.scratch = candidates;
+    }
+
+    /// During a panic spiral: a deployed beacon other than `ignore` in sight?
+    fn sees_network(&mut self, robot: usize, ignore: Option<BeaconId>) -> bool {
+        let candidates = self.beacons_in_range(robot, true);
+        let found = candidates.iter().any(|&beacon| Some(beacon) != ignore && self.target_in_sight(robot, beacon));
+        self.scratch = candidates;
+        found
+    }
+}
+
+/// Stage: sight checks of travelling robots (D21) and the search of panicking ones (D13).
+pub fn check_sight(world: &mut World) {
+    let constants = world.constants.clone();
+    for i in 0..world.robots.len() {
+        if !world.robots[i].released {
+            continue;
+        }
+        let next = match world.robots[i].program {
+            Program::Travel(mut travel) => {
+                let outcome = match travel.waiting {
+                    Some(left) if left > 1 => {
+                        travel.waiting = Some(left - 1);
+                        None
+                    }
+                    Some(_) => {
+                        // The wait is over: one more look, then give up.
+                        if world.target_in_sight(i, travel.target) {
+                            travel.waiting = None;
+                            travel.until_sight_check = constants.sight_check_interval;
+                            None
+                        } else {
+                            Some(Travel::LostSight)
+                        }
+                    }
+                    None if travel.until_sight_check > 1 => {
+                        travel.until_sight_check -= 1;
+                        None
+                    }
+                    None => {
+                        travel.until_sight_check = constants.sight_check_interval;
+                        if world.target_in_sight(i, travel.target) {
+                            None
+                        } else if constants.lost_sight_wait == 0 {
+                            Some(Travel::LostSight)
+                        } else {
+                            travel.waiting = Some(constants.lost_sight_wait);
+                            None
+                        }
+                    }
+                };
+                match outcome {
+                    Some(outcome) => Program::Finished(Reply::Travel(outcome)),
+                    None => Program::Travel(travel),
+                }
+            }
+            Program::Spiral(spiral) => {
+                if world.sees_network(i, spiral.ignore) {
+                    Program::Finished(Reply::Flag(true))
+                } else if spiral.steps >= constants.panic_max_steps {
+                    Program::Finished(Reply::Flag(false))
+                } else {
+                    continue;
+                }
+            }
+            _ => continue,
+        };
+        world.robots[i].program = next;
+    }
+}
+

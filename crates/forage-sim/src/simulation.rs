@@ -1,0 +1,209 @@
+//! A run: the world, one controller coroutine per robot, and the step pipeline.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Waker};
+
+use forage_core::{
+    rng_stream, AcquireParams, Controller, ControllerParams, DeployParams, ExploreParams, RobotId, Vec2,
+};
+
+use crate::events::apply_events;
+use crate::measure::Measurement;
+use crate::motion::{advance_programs, is_free, Program};
+use crate::port::{open, Exchange, Port, Reply, SimBody, SimLink};
+use crate::scenario::{EventSpec, Scenario};
+use crate::sensing::check_sight;
+use crate::world::{Answer, SetupError, World};
+
+/// A controller that makes this many calls in one step without starting a motor program
+/// is stuck in a loop: a bug, reported loudly rather than hanging the run.
+const MAX_CALLS_PER_STEP: usize = 100_000;
+
+type Coroutine = Pin<Box<dyn Future<Output = ()> + Send>>;
+
+/// One robot's controller, suspended between calls.
+struct Driver {
+    coroutine: Coroutine,
+    exchange: Arc<Mutex<Exchange>>,
+}
+
+/// One run of a scenario with a seed: a pure function of the two.
+pub struct Simulation {
+    world: World,
+    drivers: Vec<Driver>,
+    steps: u64,
+    measure_every: u64,
+    events: Vec<EventSpec>,
+    measurements: Vec<Measurement>,
+}
+
+impl Simulation {
+    /// Set up `scenario` with `seed` at step 0.
+    pub fn new(scenario: &Scenario, seed: u64) -> Result<Simulation, SetupError> {
+        let world = World::new(scenario, seed)?;
+        let params = controller_params(scenario);
+        let drivers = (0..world.robots.len())
+            .map(|i| {
+                let exchange = Exchange::shared();
+                let body = SimBody(Port::new(exchange.clone()));
+                let link = SimLink(Port::new(exchange.clone()));
+                let rng = rng_stream(seed, i as u64 + 1);
+                let mut controller = Controller::new(RobotId(i as u32), params.clone(), rng, body, link);
+                let coroutine: Coroutine = Box::pin(async move { controller.top_level().await });
+                Driver { coroutine, exchange }
+            })
+            .collect();
+        Ok(Simulation {
+            world,
+            drivers,
+            steps: scenario.steps,
+            measure_every: scenario.measure_every,
+            events: scenario.events.clone(),
+            measurements: Vec::new(),
+        })
+    }
+
+    /// One timestep, in this order of stages:
+    /// 1. `release_robots`: robots due enter the field;
+    /// 2. `run_controllers`: controllers whose motor program ended decide, until each
+    ///    starts its next motor program (radio messages are answered at once);
+    /// 3. `advance_programs`: motion, collisions, turning, in robot order;
+    /// 4. `check_sight`: travel sight checks and panic searches;
+    /// 5. `apply_events`: events scheduled for this step;
+    /// 6. `record_measurements`.
+    ///
+    /// Pheromone decay has no stage: beacons apply it lazily when read (D1).
+    // NOTE: sensing after motion means a robot sees where everyone is after this step's
+    // moves; events after sensing means a strip removal is seen from the next step on.
+    pub fn step(&mut self) {
+        self.world.step += 1;
+        self.release_robots();
+        self.run_controllers();
+        advance_programs(&mut self.world);
+        check_sight(&mut self.world);
+        apply_events(&mut self.world, &self.events);
+        self.record_measurements();
+    }
+
+    /// Run up to `steps` more steps, never past the scenario's length.
+    pub fn advance(&mut self, steps: u64) {
+        for _ in 0..steps.min(self.steps - self.world.step) {
+            self.step();
+        }
+    }
+
+    /// Run to the end.
+    pub fn run_to_end(&mut self) {
+        self.advance(u64::MAX);
+    }
+
+    /// Steps done.
+    pub fn step_count(&self) -> u64 {
+        self.world.step
+    }
+
+    /// The scenario's length in steps.
+    pub fn total_steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Has the run reached its last step?
+    pub fn finished(&self) -> bool {
+        self.world.step >= self.steps
+    }
+
+    /// The measurement series so far.
+    pub fn measurements(&self) -> &[Measurement] {
+        &self.measurements
+    }
+
+    /// The world, read-only (for views and tests).
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    fn release_robots(&mut self) {
+        let now = self.world.step;
+        for i in 0..self.world.robots.len() {
+            let robot = &self.world.robots[i];
+            if robot.released || robot.release_step >= now {
+                continue;
+            }
+            // A start place taken by a robot already out waits until it is free again.
+            let position: Vec2 = robot.position;
+            if is_free(&self.world, position, None) {
+                self.world.robots[i].released = true;
+                self.world.robot_grid.insert(i as u32, position);
+            }
+        }
+    }
+
+    fn run_controllers(&mut self) {
+        let mut context = Context::from_waker(Waker::noop());
+        for i in 0..self.world.robots.len() {
+            let robot = &mut self.world.robots[i];
+            if !robot.released {
+                continue;
+            }
+            let driver = &mut self.drivers[i];
+            match robot.program {
+                Program::Idle => {}
+                Program::Finished(reply) => open(&driver.exchange).reply = Some(reply),
+                Program::Looked => {
+                    let mut exchange = open(&driver.exchange);
+                    self.world.look_around(i, &mut exchange.sightings);
+                    exchange.reply = Some(Reply::Done);
+                }
+                _ => continue, // still busy
+            }
+            let mut started = false;
+            for _ in 0..MAX_CALLS_PER_STEP {
+                assert!(driver.coroutine.as_mut().poll(&mut context).is_pending(), "a controller's top level returned");
+                let (request, telemetry) = {
+                    let mut exchange = open(&driver.exchange);
+                    (exchange.request.take(), exchange.telemetry)
+                };
+                self.world.robots[i].telemetry = telemetry;
+                let request = request.expect("a controller waited on something other than its body or link");
+                match self.world.handle(i, request) {
+                    Answer::Reply(reply) => open(&driver.exchange).reply = Some(reply),
+                    Answer::Started(program) => {
+                        self.world.robots[i].program = program;
+                        started = true;
+                        break;
+                    }
+                }
+            }
+            assert!(started, "robot {i}'s controller made {MAX_CALLS_PER_STEP} calls in one step without moving");
+        }
+    }
+
+    fn record_measurements(&mut self) {
+        let now = self.world.step;
+        if now % self.measure_every == 0 || now == self.steps {
+            let row = Measurement::of(&self.world, self.measurements.last());
+            self.measurements.push(row);
+        }
+    }
+}
+
+/// The controller's parameters from the scenario.
+pub fn controller_params(scenario: &Scenario) -> ControllerParams {
+    let c = &scenario.controller;
+    let p = &scenario.probabilities;
+    ControllerParams {
+        reward: c.reward,
+        gamma: c.gamma,
+        epsilon: c.epsilon,
+        beacon_range: scenario.beacons.range,
+        max_beacons_held: scenario.robots.max_beacons_held,
+        p_follow: p.p_follow,
+        explore: ExploreParams { p_explore: p.p_explore, countdown: c.explore_countdown },
+        acquire: AcquireParams { p_acquire: p.p_acquire, p_return: p.p_return },
+        deploy: DeployParams { p_deploy: p.p_deploy, fraction: c.deploy_fraction, min_spacing: c.deploy_min_spacing },
+        p_optimize: p.p_optimize,
+        p_remove: p.p_remove,
+    }
+}

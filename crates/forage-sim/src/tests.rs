@@ -1,0 +1,286 @@
+//! Whole-world tests: runs of small scenarios checked step by step.
+
+use proptest::prelude::*;
+
+use crate::motion::Program;
+use crate::scenario::*;
+use crate::world::{Place, NEST};
+use crate::{Simulation, World};
+
+/// The paper's simulation defaults (SPEC section 6), as Python resolves them.
+pub fn defaults() -> Scenario {
+    Scenario {
+        name: "defaults".into(),
+        steps: 38_400,
+        measure_every: 800,
+        field: FieldSpec { width: 100.0, height: 100.0 },
+        nest: LandmarkSpec { x: 10.0, y: 10.0, radius: 1.5, foraging: 0.0, ferrying: 0.0 },
+        food: LandmarkSpec { x: 90.0, y: 90.0, radius: 1.5, foraging: 0.0, ferrying: 0.0 },
+        robots: RobotSpec {
+            count: 100,
+            radius: 0.5,
+            forward_speed: 0.2,
+            rotation_speed: 1.0,
+            max_beacons_held: 1,
+            release: Release::Together,
+        },
+        beacons: BeaconSpec {
+            total: 160,
+            range: 20.0,
+            interaction_distance: 2.0,
+            decay: 0.99,
+            disuse_period: 270,
+            placed: vec![],
+        },
+        controller: ControllerSpec {
+            reward: 1.0,
+            gamma: 0.99,
+            epsilon: 1e-9,
+            explore_countdown: 1,
+            deploy_fraction: 0.9,
+            deploy_min_spacing: 0.5,
+        },
+        probabilities: ProbabilitySpec {
+            p_follow: 0.9,
+            p_explore: 0.05,
+            p_acquire: 0.75,
+            p_return: 0.5,
+            p_deploy: 0.25,
+            p_optimize: 0.0,
+            p_remove: 0.0,
+            p_give_up: 0.05,
+            p_occlude: 0.01,
+            p_unreliable: 0.0,
+        },
+        world: WorldSpec { sight_check_interval: 10, lost_sight_wait: 10, panic_max_steps: 1000, detour_distance: 1.0 },
+        events: vec![],
+    }
+}
+
+/// SPEC 5.1 with D15's 4 x 7 grid and its staircase trail.
+pub fn validation() -> Scenario {
+    let mut s = defaults();
+    s.name = "validation".into();
+    s.steps = 3200;
+    s.field = FieldSpec { width: 65.0, height: 100.0 };
+    let trail = [(0, 0), (0, 1), (1, 1), (1, 2), (2, 2), (2, 3), (3, 3), (3, 4), (3, 5), (3, 6)];
+    let hops = trail.len() as i32 - 1;
+    let at = |col: i32, row: i32| (7.0 + col as f64 * 43.0 / 3.0, 7.0 + row as f64 * 88.0 / 6.0);
+    let gradient = |col, row| match trail.iter().position(|&p| p == (col, row)) {
+        Some(k) => (0.99f64.powi(k as i32), 0.99f64.powi(hops - k as i32)),
+        None => (0.0, 0.0),
+    };
+    s.food = LandmarkSpec { x: 7.0, y: 7.0, radius: 6.0, foraging: 1.0, ferrying: 0.99f64.powi(hops) };
+    s.nest = LandmarkSpec { x: 50.0, y: 95.0, radius: 6.0, foraging: 0.99f64.powi(hops), ferrying: 1.0 };
+    let mut placed = vec![];
+    for row in 0..7 {
+        for col in 0..4 {
+            if (col, row) == (0, 0) || (col, row) == (3, 6) {
+                continue;
+            }
+            let (x, y) = at(col, row);
+            let (foraging, ferrying) = gradient(col, row);
+            placed.push(PlacedBeacon { x, y, status: PlacedStatus::Deployed, foraging, ferrying });
+        }
+    }
+    s.beacons = BeaconSpec { total: 26, range: 15.0, interaction_distance: 2.0, decay: 0.99, disuse_period: 203, placed };
+    s.robots = RobotSpec { count: 8, radius: 2.0, release: Release::Staggered, ..s.robots };
+    s.probabilities = ProbabilitySpec {
+        p_follow: 0.95,
+        p_explore: 0.05,
+        p_acquire: 0.0,
+        p_return: 0.0,
+        p_deploy: 0.0,
+        p_optimize: 0.0,
+        p_remove: 0.0,
+        p_give_up: 0.5,
+        p_occlude: 0.25,
+        p_unreliable: 0.0,
+    };
+    s.world.detour_distance = 4.0;
+    s
+}
+
+/// Every invariant that must hold between any two steps.
+fn check_invariants(world: &World, total_beacons: usize) {
+    let c = &world.constants;
+    let r = c.robot_radius;
+    let released: Vec<usize> = (0..world.robots.len()).filter(|&i| world.robots[i].released).collect();
+    for &i in &released {
+        let p = world.robots[i].position;
+        assert!(
+            p.x >= r - 1e-9 && p.x <= c.width - r + 1e-9 && p.y >= r - 1e-9 && p.y <= c.height - r + 1e-9,
+            "step {}: robot {i} at {p:?} leaves the field",
+            world.step
+        );
+        for &j in &released {
+            if j > i {
+                let d = p.distance(world.robots[j].position);
+                assert!(d >= 2.0 * r - 1e-9, "step {}: robots {i} and {j} overlap ({d} < {})", world.step, 2.0 * r);
+            }
+        }
+        for landmark in &world.beacons.list[..2] {
+            let d = p.distance(landmark.position);
+            assert!(d >= landmark.radius + r - 1e-9, "step {}: robot {i} inside a landmark", world.step);
+        }
+    }
+    let regular = &world.beacons.list[2..];
+    assert_eq!(regular.len(), total_beacons, "beacons appeared or vanished");
+    let carried: u32 = world.robots.iter().map(|r| r.beacons_carried).sum();
+    let carried_beacons = regular.iter().filter(|b| matches!(b.place, Place::Carried(_))).count();
+    assert_eq!(carried as usize, carried_beacons, "step {}: grippers and beacons disagree", world.step);
+    let in_dispenser = regular.iter().filter(|b| b.place == Place::Dispenser).count();
+    assert_eq!(in_dispenser, world.beacons.dispenser.len(), "step {}: dispenser out of sync", world.step);
+}
+
+#[test]
+fn defaults_deploy_beacons_and_conserve_them_at_every_step() {
+    let mut scenario = defaults();
+    scenario.steps = 3200;
+    let mut sim = Simulation::new(&scenario, 3).unwrap();
+    while !sim.finished() {
+        sim.step();
+        check_invariants(sim.world(), 160);
+    }
+    for row in sim.measurements() {
+        let total = row.beacons_in_field + row.beacons_carried + row.beacons_in_dispenser + row.beacons_removed;
+        assert_eq!(total, 160, "beacons not conserved at step {}: {row:?}", row.step);
+    }
+    let last = sim.measurements().last().unwrap();
+    assert!(last.beacons_deployed > 0, "no beacon deployed in 3200 steps: {last:?}");
+    assert_eq!(last.robots_released, 100);
+}
+
+#[test]
+fn validation_delivers_food_along_the_preset_trail() {
+    let mut sim = Simulation::new(&validation(), 1).unwrap();
+    while !sim.finished() {
+        sim.step();
+        check_invariants(sim.world(), 26);
+    }
+    let rows = sim.measurements();
+    assert_eq!(rows.iter().map(|r| r.step).collect::<Vec<_>>(), vec![800, 1600, 2400, 3200]);
+    assert!(rows[3].pellets_delivered > 0, "8 robots delivered nothing in an hour: {rows:?}");
+}
+
+#[test]
+fn same_seed_gives_the_same_run_and_another_seed_another() {
+    let mut scenario = validation();
+    scenario.steps = 1600;
+    let run = |seed| {
+        let mut sim = Simulation::new(&scenario, seed).unwrap();
+        sim.run_to_end();
+        let positions: Vec<_> = sim.world().robots.iter().map(|r| (r.position.x.to_bits(), r.position.y.to_bits())).collect();
+        format!("{:?} {:?}", sim.measurements(), positions)
+    };
+    assert_eq!(run(5), run(5), "a run is not a pure function of scenario and seed");
+    assert_ne!(run(5), run(6), "the seed has no effect");
+}
+
+#[test]
+fn staggered_release_sends_robots_out_one_at_a_time() {
+    let mut sim = Simulation::new(&validation(), 1).unwrap();
+    let mut released_at = vec![];
+    for _ in 0..40 {
+        sim.step();
+        let released = sim.world().robots.iter().filter(|r| r.released).count();
+        released_at.push(released);
+    }
+    // A survey of 7 steps at 1 rad/step: one robot every 4 steps (half a survey).
+    assert_eq!(released_at[0], 1);
+    assert_eq!(released_at[3], 1);
+    assert_eq!(released_at[4], 2);
+    assert_eq!(*released_at.last().unwrap(), 8);
+}
+
+#[test]
+fn strip_removal_removes_the_strip_and_pushes_robots_out() {
+    let mut scenario = defaults();
+    scenario.steps = 2500;
+    scenario.events = vec![EventSpec::StripRemoval { step: 2400, width: 40.0 }];
+    let mut sim = Simulation::new(&scenario, 2).unwrap();
+    sim.advance(2399);
+    let in_strip = |sim: &Simulation| {
+        sim.world().beacons.list[2..].iter().filter(|b| b.place == Place::Field && (b.position.x - 50.0).abs() <= 20.0).count()
+    };
+    let before = in_strip(&sim);
+    assert!(before > 0, "the swarm should have deployed into the strip by step 2400");
+    sim.step();
+    assert_eq!(in_strip(&sim), 0, "beacons left in the strip");
+    let removed = sim.world().beacons.list.iter().filter(|b| b.place == Place::Removed).count();
+    assert_eq!(removed, before);
+    for robot in sim.world().robots.iter().filter(|r| r.released) {
+        assert!((robot.position.x - 50.0).abs() >= 20.0 + 0.5 - 1e-9, "robot left inside the strip at {:?}", robot.position);
+    }
+    check_invariants(sim.world(), 160);
+    sim.run_to_end();
+    let last = sim.measurements().last().unwrap();
+    assert_eq!(last.beacons_removed as usize, removed, "removed beacons never come back");
+}
+
+#[test]
+fn every_robot_starts_at_the_nest_and_first_walks_to_it() {
+    let mut scenario = defaults();
+    scenario.robots.count = 4;
+    let mut sim = Simulation::new(&scenario, 9).unwrap();
+    sim.advance(200);
+    let nest = sim.world().beacons.get(NEST).position;
+    for robot in &sim.world().robots {
+        assert!(robot.position.distance(nest) < 25.0, "robot wandered off at once: {:?}", robot.position);
+        assert!(robot.telemetry.loop_iterations >= 1, "robot never completed a loop iteration");
+        assert!(!matches!(robot.program, Program::Idle), "robot never started");
+    }
+}
+
+#[test]
+fn too_many_robots_for_the_field_is_a_setup_error() {
+    let mut scenario = validation();
+    scenario.robots.count = 400;
+    let error = Simulation::new(&scenario, 1).err().expect("400 robots of radius 2 cannot fit");
+    assert!(error.0.starts_with("robots.count: 400 robots"), "unexpected message: {error}");
+}
+
+fn small_world() -> impl Strategy<Value = (Scenario, u64)> {
+    (
+        (30.0f64..80.0, 30.0f64..80.0),
+        1u32..30,
+        0.3f64..2.0,
+        (0.0f64..1.0, 0.0f64..1.0, 0.0f64..1.0),
+        any::<u64>(),
+    )
+        .prop_map(|((width, height), count, radius, (p_occlude, p_give_up, p_deploy), seed)| {
+            let mut s = defaults();
+            s.steps = 400;
+            s.field = FieldSpec { width, height };
+            s.nest = LandmarkSpec { x: width * 0.2, y: height * 0.2, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 };
+            s.food = LandmarkSpec { x: width * 0.8, y: height * 0.8, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 };
+            s.robots.count = count;
+            s.robots.radius = radius;
+            s.world.detour_distance = 2.0 * radius;
+            s.beacons.range = width.min(height) / 3.0;
+            s.beacons.total = 20;
+            s.probabilities.p_occlude = p_occlude;
+            s.probabilities.p_give_up = p_give_up;
+            s.probabilities.p_deploy = p_deploy;
+            (s, seed)
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// Robots never overlap each other or the landmarks, never leave the field, and
+    /// beacons are conserved, at every step of random scenarios.
+    #[test]
+    fn robots_never_overlap_or_leave_the_field((scenario, seed) in small_world()) {
+        let mut sim = match Simulation::new(&scenario, seed) {
+            Ok(sim) => sim,
+            Err(_) => return Ok(()), // too many robots for this field: refused, not run
+        };
+        while !sim.finished() {
+            sim.step();
+            check_invariants(sim.world(), 20);
+        }
+    }
+}
+

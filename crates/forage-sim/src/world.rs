@@ -1,0 +1,455 @@
+//! The simulated world: field, landmarks, robots and beacons, and the world's answers to
+//! the controllers' requests (the simulated body and beacon link).
+
+use forage_core::{
+    rand_with, rng_stream, BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Pheromones, RobotId, Status, Tick,
+    Travel, Vec2, Walk,
+};
+use rand_chacha::ChaCha8Rng;
+
+use crate::grid::Grid;
+use crate::motion::{Program, Route, SpiralState, TravelState};
+use crate::port::{Reply, Request, Telemetry};
+use crate::scenario::{PlacedStatus, Release, Scenario};
+
+/// The nest's beacon id; the food's is [`FOOD`]; regular beacons follow.
+pub const NEST: BeaconId = BeaconId(0);
+/// The food's beacon id.
+pub const FOOD: BeaconId = BeaconId(1);
+
+/// Where a beacon is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Place {
+    /// Lying in the field, deployed or inactive.
+    Field,
+    /// In the gripper of this robot.
+    Carried(u32),
+    /// Waiting in the nest's dispenser.
+    Dispenser,
+    /// Gone for good (strip removal).
+    Removed,
+}
+
+/// One beacon: a mote with its memory, somewhere.
+#[derive(Clone, Debug)]
+pub struct Beacon {
+    pub kind: BeaconKind,
+    /// Last position in the field (meaningless while carried or in the dispenser).
+    pub position: Vec2,
+    /// 0 for regular beacons (points robots drive over); the disk radius of a landmark.
+    pub radius: f64,
+    pub place: Place,
+    pub memory: BeaconMemory,
+}
+
+/// Every beacon of the run; ids index `list` and stay valid for the whole run.
+#[derive(Clone, Debug)]
+pub struct Beacons {
+    pub list: Vec<Beacon>,
+    /// Stack of beacons in the nest's dispenser; robots take from the top.
+    pub dispenser: Vec<BeaconId>,
+    /// Regular beacons lying in the field (landmarks are checked directly).
+    pub grid: Grid,
+}
+
+impl Beacons {
+    /// The beacon with id `id`.
+    pub fn get(&self, id: BeaconId) -> &Beacon {
+        &self.list[id.0 as usize]
+    }
+
+    fn get_mut(&mut self, id: BeaconId) -> &mut Beacon {
+        &mut self.list[id.0 as usize]
+    }
+
+    /// Put a regular beacon down in the field at `position`.
+    pub fn place_in_field(&mut self, id: BeaconId, position: Vec2) {
+        let beacon = self.get_mut(id);
+        beacon.position = position;
+        beacon.place = Place::Field;
+        self.grid.insert(id.0, position);
+    }
+
+    /// Take a regular beacon out of the field (to a gripper, or gone).
+    pub fn take_from_field(&mut self, id: BeaconId, to: Place) {
+        let position = self.get(id).position;
+        self.grid.remove(id.0, position);
+        self.get_mut(id).place = to;
+    }
+}
+
+/// One robot's body.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    pub position: Vec2,
+    /// Radians from the x axis.
+    pub heading: f64,
+    /// In the field yet (robots may be released one at a time).
+    pub released: bool,
+    /// The step from which the robot may enter the field.
+    pub release_step: Tick,
+    pub program: Program,
+    pub beacons_carried: u32,
+    pub food: bool,
+    /// The controller's last report of itself.
+    pub telemetry: Telemetry,
+}
+
+/// Everything fixed for a run, in the units the world computes in.
+#[derive(Clone, Debug)]
+pub struct Constants {
+    pub width: f64,
+    pub height: f64,
+    pub robot_radius: f64,
+    pub forward_speed: f64,
+    pub rotation_speed: f64,
+    pub max_beacons_held: u32,
+    pub beacon_range: f64,
+    pub interaction_distance: f64,
+    pub beacon: BeaconConfig,
+    pub p_give_up: f64,
+    pub p_occlude: f64,
+    pub p_unreliable: f64,
+    pub sight_check_interval: u64,
+    pub lost_sight_wait: u64,
+    pub panic_max_steps: u64,
+    pub detour_distance: f64,
+    /// Steps of a full-turn survey (D3).
+    pub look_steps: u32,
+}
+
+/// A scenario the world cannot be built from, although it passed validation.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SetupError(pub String);
+
+impl std::fmt::Display for SetupError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SetupError {}
+
+/// The state of the simulated world.
+#[derive(Clone, Debug)]
+pub struct World {
+    /// Steps done so far; also every beacon's clock.
+    pub step: Tick,
+    pub constants: Constants,
+    pub robots: Vec<Robot>,
+    pub beacons: Beacons,
+    /// Robots in the field, by position.
+    pub robot_grid: Grid,
+    /// The world's own random stream (stream 0 of the run seed).
+    pub rng: ChaCha8Rng,
+    pub pellets_delivered: u64,
+    /// Reused buffer of beacon ids for surveys.
+    pub(crate) scratch: Vec<BeaconId>,
+}
+
+impl World {
+    /// The world at step 0 of `scenario` with `seed`.
+    pub fn new(scenario: &Scenario, seed: u64) -> Result<World, SetupError> {
+        let constants = constants_of(scenario);
+        let (width, height) = (constants.width, constants.height);
+        let mut beacons = Beacons {
+            list: Vec::with_capacity(2 + scenario.beacons.total as usize),
+            dispenser: Vec::new(),
+            // A survey asks for beacons within range: cells of one range make it 3 x 3 cells.
+            grid: Grid::new(width, height, constants.beacon_range),
+        };
+        for (kind, spec) in [(BeaconKind::Nest, &scenario.nest), (BeaconKind::Food, &scenario.food)] {
+            let pheromones = Pheromones { foraging: spec.foraging, ferrying: spec.ferrying, wandering: 0.0 };
+            beacons.list.push(Beacon {
+                kind,
+                position: Vec2::new(spec.x, spec.y),
+                radius: spec.radius,
+                place: Place::Field,
+                memory: BeaconMemory::new(Status::Deployed, pheromones, 0),
+            });
+        }
+        if scenario.beacons.placed.len() > scenario.beacons.total as usize {
+            return Err(SetupError(format!(
+                "beacons.placed: {} beacons placed but beacons.total is {}",
+                scenario.beacons.placed.len(),
+                scenario.beacons.total
+            )));
+        }
+        for index in 0..scenario.beacons.total as usize {
+            let id = BeaconId(beacons.list.len() as u32);
+            let (memory, position) = match scenario.beacons.placed.get(index) {
+                Some(placed) => {
+                    let status = match placed.status {
+                        PlacedStatus::Deployed => Status::Deployed,
+                        PlacedStatus::Inactive => Status::Inactive,
+                    };
+                    let pheromones = Pheromones { foraging: placed.foraging, ferrying: placed.ferrying, wandering: 0.0 };
+                    (BeaconMemory::new(status, pheromones, 0), Some(Vec2::new(placed.x, placed.y)))
+                }
+                None => (BeaconMemory::new(Status::Inactive, Pheromones::default(), 0), None),
+            };
+            let nest = beacons.list[NEST.0 as usize].position;
+            beacons.list.push(Beacon { kind: BeaconKind::Regular, position: nest, radius: 0.0, place: Place::Dispenser, memory });
+            match position {
+                Some(position) => beacons.place_in_field(id, position),
+                None => beacons.dispenser.push(id),
+            }
+        }
+        // Dispense in id order: the lowest id comes off the top first.
+        beacons.dispenser.reverse();
+
+        let starts = start_positions(scenario, &constants)?;
+        let release_interval = match scenario.robots.release {
+            Release::Together => 0,
+            // Each robot when the previous one is half-way through its first survey.
+            Release::Staggered => u64::from(constants.look_steps).div_ceil(2),
+        };
+        let nest = beacons.list[NEST.0 as usize].position;
+        let robots = starts
+            .iter()
+            .enumerate()
+            .map(|(i, &position)| Robot {
+                position,
+                heading: (position - nest).angle(),
+                released: false,
+                release_step: i as u64 * release_interval,
+                program: Program::Idle,
+                beacons_carried: 0,
+                food: false,
+                telemetry: Telemetry::START,
+            })
+            .collect();
+        // Collision queries reach 2 radii plus a step; occlusion queries reach interaction
+        // distance plus a radius. One cell covers either, so queries stay at 3 x 3 cells.
+        let reach = (2.0 * constants.robot_radius + constants.forward_speed)
+            .max(constants.interaction_distance + constants.robot_radius);
+        Ok(World {
+            step: 0,
+            robot_grid: Grid::new(width, height, reach),
+            constants,
+            robots,
+            beacons,
+            rng: rng_stream(seed, 0),
+            pellets_delivered: 0,
+            scratch: Vec::new(),
+        })
+    }
+
+    /// Rand(p) on the world's stream.
+    pub fn rand(&mut self, p: f64) -> bool {
+        // Skipping the draw at p = 0 keeps runs with a feature off cheap; it is still a
+        // pure function of the scenario.
+        p > 0.0 && rand_with(&mut self.rng, p)
+    }
+
+    /// Distance from a robot to a beacon's edge.
+    pub fn gap_to(&self, robot: usize, beacon: BeaconId) -> f64 {
+        let b = self.beacons.get(beacon);
+        self.robots[robot].position.distance(b.position) - b.radius
+    }
+
+    /// Is the robot within interaction distance of the beacon (D20)?
+    pub fn within_reach(&self, robot: usize, beacon: BeaconId) -> bool {
+        // Slack for rounding: a robot stopped by a landmark touches it from SKIN away.
+        self.gap_to(robot, beacon) <= self.constants.interaction_distance + 1e-6
+    }
+
+    /// Has a GoTo to `beacon` arrived (D28)? A landmark is reached within interaction
+    /// distance of its edge (D20). A regular beacon is a point robots drive over: reached
+    /// on it, or within interaction distance when a robot stops the approach. Surveys see
+    /// from where the robot stands, so stopping short would shrink the graph's range.
+    pub fn arrived_at(&self, robot: usize, beacon: BeaconId, stopped_by_robot: bool) -> bool {
+        if self.beacons.get(beacon).kind != BeaconKind::Regular {
+            return self.within_reach(robot, beacon);
+        }
+        self.gap_to(robot, beacon) <= 1e-6 || (stopped_by_robot && self.within_reach(robot, beacon))
+    }
+
+    /// Answer a controller's request: at once, or by starting a motor program.
+    pub fn handle(&mut self, robot: usize, request: Request) -> Answer {
+        let id = robot as u32;
+        let reply = match request {
+            Request::Look => return Answer::Started(Program::Look { steps_left: self.constants.look_steps }),
+            Request::TravelTo(beacon) => {
+                if self.arrived_at(robot, beacon, false) {
+                    Reply::Travel(Travel::Arrived)
+                } else {
+                    return Answer::Started(Program::Travel(TravelState::new(beacon, &self.constants)));
+                }
+            }
+            Request::WalkTo(offset) => {
+                if offset.length() == 0.0 {
+                    Reply::Walk(Walk::Arrived)
+                } else {
+                    let r = &self.robots[robot];
+                    let target = r.position + offset.rotated(r.heading);
+                    return Answer::Started(Program::Walk { target, route: Route::default() });
+                }
+            }
+            Request::SpiralSearch(ignore) => return Answer::Started(Program::Spiral(SpiralState::new(ignore))),
+            Request::PickUp(beacon) => {
+                let b = self.beacons.get(beacon);
+                let can = b.kind == BeaconKind::Regular
+                    && b.place == Place::Field
+                    && self.within_reach(robot, beacon)
+                    && self.robots[robot].beacons_carried < self.constants.max_beacons_held;
+                if can {
+                    self.beacons.take_from_field(beacon, Place::Carried(id));
+                    self.robots[robot].beacons_carried += 1;
+                }
+                Reply::Flag(can)
+            }
+            Request::PutDown(beacon) => {
+                if self.beacons.get(beacon).place == Place::Carried(id) {
+                    self.beacons.place_in_field(beacon, self.robots[robot].position);
+                    self.robots[robot].beacons_carried -= 1;
+                }
+                Reply::Done
+            }
+            Request::TakeFromDispenser => {
+                let can = self.within_reach(robot, NEST)
+                    && self.robots[robot].beacons_carried < self.constants.max_beacons_held;
+                let taken = if can { self.beacons.dispenser.pop() } else { None };
+                if let Some(beacon) = taken {
+                    self.beacons.get_mut(beacon).place = Place::Carried(id);
+                    self.robots[robot].beacons_carried += 1;
+                }
+                Reply::Beacon(taken)
+            }
+            Request::DispenserHasBeacons => {
+                Reply::Flag(self.within_reach(robot, NEST) && !self.beacons.dispenser.is_empty())
+            }
+            Request::ReturnToDispenser(beacon) => {
+                if self.beacons.get(beacon).place == Place::Carried(id) {
+                    let now = self.step;
+                    let b = self.beacons.get_mut(beacon);
+                    b.place = Place::Dispenser;
+                    b.memory.set_status(Status::Inactive, now);
+                    self.beacons.dispenser.push(beacon);
+                    self.robots[robot].beacons_carried -= 1;
+                }
+                Reply::Done
+            }
+            Request::PickUpFood => {
+                if self.within_reach(robot, FOOD) {
+                    self.robots[robot].food = true;
+                }
+                Reply::Done
+            }
+            Request::DropFood => {
+                let delivered = self.robots[robot].food && self.within_reach(robot, NEST);
+                if delivered {
+                    self.robots[robot].food = false;
+                    self.pellets_delivered += 1;
+                }
+                Reply::Flag(delivered)
+            }
+            Request::Read(beacon) => {
+                // P_unreliable: the beacon does not answer. Only reads are unreliable here,
+                // so an update fails exactly when its read of c does (D27).
+                let unreliable = self.constants.p_unreliable;
+                if self.beacons.get(beacon).place == Place::Removed || self.rand(unreliable) {
+                    Reply::Reading(Err(forage_core::LinkError::NoReply))
+                } else {
+                    Reply::Reading(Ok(self.beacons.get(beacon).memory.read(self.step, &self.constants.beacon)))
+                }
+            }
+            Request::WritePheromones { beacon, pheromones, expected_version } => {
+                let now = self.step;
+                Reply::Link(self.with_mote(beacon, |m| m.write_pheromones(now, pheromones, expected_version)).and_then(|r| r))
+            }
+            Request::Touch(beacon) => {
+                let now = self.step;
+                Reply::Link(self.with_mote(beacon, |m| m.touch(now)))
+            }
+            Request::Lock(beacon) => Reply::Lock(self.with_mote(beacon, |m| m.try_lock(RobotId(id)))),
+            Request::Unlock(beacon) => Reply::Link(self.with_mote(beacon, |m| m.unlock(RobotId(id)))),
+            Request::SetStatus(beacon, status) => {
+                let now = self.step;
+                Reply::Link(self.with_mote(beacon, |m| m.set_status(status, now)))
+            }
+        };
+        Answer::Reply(reply)
+    }
+
+    /// Apply `operation` to a beacon's memory, unless the beacon is gone for good.
+    fn with_mote<T>(
+        &mut self,
+        beacon: BeaconId,
+        operation: impl FnOnce(&mut BeaconMemory) -> T,
+    ) -> Result<T, forage_core::LinkError> {
+        let b = self.beacons.get_mut(beacon);
+        if b.place == Place::Removed {
+            Err(forage_core::LinkError::NoReply)
+        } else {
+            Ok(operation(&mut b.memory))
+        }
+    }
+}
+
+/// How the world takes a request.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Answer {
+    /// Answered now; the controller goes on in this step.
+    Reply(Reply),
+    /// A motor program started; the controller waits until it ends.
+    Started(Program),
+}
+
+fn constants_of(scenario: &Scenario) -> Constants {
+    let robots = &scenario.robots;
+    let p = &scenario.probabilities;
+    let world = &scenario.world;
+    Constants {
+        width: scenario.field.width,
+        height: scenario.field.height,
+        robot_radius: robots.radius,
+        forward_speed: robots.forward_speed,
+        rotation_speed: robots.rotation_speed,
+        max_beacons_held: robots.max_beacons_held,
+        beacon_range: scenario.beacons.range,
+        interaction_distance: scenario.beacons.interaction_distance,
+        beacon: BeaconConfig { decay: scenario.beacons.decay, disuse_period: scenario.beacons.disuse_period },
+        p_give_up: p.p_give_up,
+        p_occlude: p.p_occlude,
+        p_unreliable: p.p_unreliable,
+        sight_check_interval: world.sight_check_interval.max(1),
+        lost_sight_wait: world.lost_sight_wait,
+        panic_max_steps: world.panic_max_steps,
+        detour_distance: world.detour_distance,
+        look_steps: (core::f64::consts::TAU / robots.rotation_speed).ceil().max(1.0) as u32,
+    }
+}
+
+/// D29: robots start around the nest on a hexagonal lattice two diameters apart (room to
+/// turn and pass), nearest places first, inside the field and clear of both landmarks.
+fn start_positions(scenario: &Scenario, constants: &Constants) -> Result<Vec<Vec2>, SetupError> {
+    let count = scenario.robots.count as usize;
+    let r = constants.robot_radius;
+    let spacing = 4.0 * r;
+    let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
+    let landmarks = [(nest, scenario.nest.radius), (Vec2::new(scenario.food.x, scenario.food.y), scenario.food.radius)];
+    let row_height = spacing * 3f64.sqrt() / 2.0;
+    let reach = constants.width.hypot(constants.height);
+    let (columns, rows) = ((reach / spacing).ceil() as i64, (reach / row_height).ceil() as i64);
+    let mut candidates = Vec::new();
+    for row in -rows..=rows {
+        let shift = if row.rem_euclid(2) == 1 { spacing / 2.0 } else { 0.0 };
+        for column in -columns..=columns {
+            let at = nest + Vec2::new(column as f64 * spacing + shift, row as f64 * row_height);
+            let inside = at.x >= r && at.x <= constants.width - r && at.y >= r && at.y <= constants.height - r;
+            let clear = landmarks.iter().all(|&(center, radius)| at.distance(center) >= radius + r * 1.05);
+            if inside && clear {
+                candidates.push((at.distance(nest), row, column, at));
+            }
+        }
+    }
+    if candidates.len() < count {
+        return Err(SetupError(format!(
+            "robots.count: {count} robots of radius {r} do not fit in the field (room for {})",
+            candidates.len()
+        )));
+    }
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    Ok(candidates.into_iter().take(count).map(|(.., at)| at).collect())
+}
