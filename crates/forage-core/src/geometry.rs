@@ -98,7 +98,13 @@ impl Neg for Vec2 {
 
 /// `angle` wrapped into [0, 2 pi).
 pub fn wrap_angle(angle: f64) -> f64 {
-    angle.rem_euclid(core::f64::consts::TAU)
+    use core::f64::consts::TAU;
+    // Headings drift by less than a turn per step: two comparisons beat a division.
+    match angle {
+        a if (0.0..TAU).contains(&a) => a,
+        a if (-TAU..0.0).contains(&a) && a + TAU < TAU => a + TAU,
+        a => a.rem_euclid(TAU),
+    }
 }
 
 /// Signed smallest turn from `from` to `to`, in (-pi, pi].

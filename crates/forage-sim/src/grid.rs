@@ -27,7 +27,8 @@ impl Grid {
     }
 
     fn coordinate(&self, value: f64, count: usize) -> usize {
-        let cell = (value / self.cell_size).floor();
+        // Truncation is floor for positive values, and needs no libm call.
+        let cell = value / self.cell_size;
         if cell <= 0.0 { 0 } else { (cell as usize).min(count - 1) }
     }
 

@@ -6,7 +6,7 @@
 
 use core::f64::consts::{FRAC_PI_2, TAU};
 
-use forage_core::geometry::angle_between;
+use forage_core::geometry::{angle_between, wrap_angle};
 use forage_core::{BeaconId, Travel, Vec2, Walk};
 
 use crate::port::Reply;
@@ -102,7 +102,7 @@ pub fn advance_programs(world: &mut World) {
             Program::Look { steps_left } => {
                 // Turn in place; after the last step the heading is where it started.
                 let robot = &mut world.robots[i];
-                robot.heading = (robot.heading + TAU / f64::from(world.constants.look_steps)).rem_euclid(TAU);
+                robot.heading = wrap_angle(robot.heading + TAU / f64::from(world.constants.look_steps));
                 if steps_left <= 1 { Program::Looked } else { Program::Look { steps_left: steps_left - 1 } }
             }
             Program::Travel(mut travel) => match advance_travel(world, i, &mut travel) {
@@ -129,10 +129,10 @@ fn turn_towards(world: &mut World, i: usize, heading: f64) -> bool {
     let robot = &mut world.robots[i];
     let turn = angle_between(robot.heading, heading);
     if turn.abs() <= speed {
-        robot.heading = heading.rem_euclid(TAU);
+        robot.heading = wrap_angle(heading);
         true
     } else {
-        robot.heading = (robot.heading + speed.copysign(turn)).rem_euclid(TAU);
+        robot.heading = wrap_angle(robot.heading + speed.copysign(turn));
         false
     }
 }
@@ -220,7 +220,7 @@ fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
     spiral.turned += turn;
     spiral.steps += 1;
     let robot = &mut world.robots[i];
-    robot.heading = (robot.heading + turn).rem_euclid(TAU);
+    robot.heading = wrap_angle(robot.heading + turn);
     let heading = robot.heading;
     move_robot(world, i, Vec2::from_angle(heading) * speed, true);
 }

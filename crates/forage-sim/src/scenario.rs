@@ -72,6 +72,8 @@ pub struct RobotSpec {
     pub rotation_speed: f64,
     pub max_beacons_held: u32,
     pub release: Release,
+    /// Distance between start places around the nest, in robot diameters (D29).
+    pub start_spacing: f64,
 }
 
 /// Status of a beacon placed by the experimenter.
@@ -157,6 +159,8 @@ pub struct WorldSpec {
     pub panic_max_steps: u64,
     /// Distance driven sideways to go around a robot after a bump (D25).
     pub detour_distance: f64,
+    /// GoTo ends on a regular beacon, not at interaction distance from it (D28).
+    pub arrive_on_beacon: bool,
 }
 
 /// An event scheduled at a step.

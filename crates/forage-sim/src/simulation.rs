@@ -21,7 +21,8 @@ use crate::world::{Answer, SetupError, World};
 /// is stuck in a loop: a bug, reported loudly rather than hanging the run.
 const MAX_CALLS_PER_STEP: usize = 100_000;
 
-type Coroutine = Pin<Box<dyn Future<Output = ()> + Send>>;
+// Send + Sync so a Simulation can live in a Python object and run without the GIL.
+type Coroutine = Pin<Box<dyn Future<Output = ()> + Send + Sync>>;
 
 /// One robot's controller, suspended between calls.
 struct Driver {

@@ -23,6 +23,7 @@ pub fn defaults() -> Scenario {
             rotation_speed: 1.0,
             max_beacons_held: 1,
             release: Release::Together,
+            start_spacing: 2.0,
         },
         beacons: BeaconSpec {
             total: 160,
@@ -52,7 +53,13 @@ pub fn defaults() -> Scenario {
             p_occlude: 0.01,
             p_unreliable: 0.0,
         },
-        world: WorldSpec { sight_check_interval: 10, lost_sight_wait: 10, panic_max_steps: 1000, detour_distance: 1.0 },
+        world: WorldSpec {
+            sight_check_interval: 10,
+            lost_sight_wait: 10,
+            panic_max_steps: 1000,
+            detour_distance: 1.0,
+            arrive_on_beacon: true,
+        },
         events: vec![],
     }
 }
@@ -196,15 +203,15 @@ fn staggered_release_sends_robots_out_one_at_a_time() {
 #[test]
 fn strip_removal_removes_the_strip_and_pushes_robots_out() {
     let mut scenario = defaults();
-    scenario.steps = 2500;
-    scenario.events = vec![EventSpec::StripRemoval { step: 2400, width: 40.0 }];
+    scenario.steps = 13_000;
+    scenario.events = vec![EventSpec::StripRemoval { step: 12_800, width: 40.0 }]; // D19
     let mut sim = Simulation::new(&scenario, 2).unwrap();
-    sim.advance(2399);
+    sim.advance(12_799);
     let in_strip = |sim: &Simulation| {
         sim.world().beacons.list[2..].iter().filter(|b| b.place == Place::Field && (b.position.x - 50.0).abs() <= 20.0).count()
     };
     let before = in_strip(&sim);
-    assert!(before > 0, "the swarm should have deployed into the strip by step 2400");
+    assert!(before > 0, "the swarm should have deployed into the strip by hour 4");
     sim.step();
     assert_eq!(in_strip(&sim), 0, "beacons left in the strip");
     let removed = sim.world().beacons.list.iter().filter(|b| b.place == Place::Removed).count();

@@ -114,6 +114,7 @@ pub struct Constants {
     pub lost_sight_wait: u64,
     pub panic_max_steps: u64,
     pub detour_distance: f64,
+    pub arrive_on_beacon: bool,
     /// Steps of a full-turn survey (D3).
     pub look_steps: u32,
 }
@@ -219,10 +220,10 @@ impl World {
                 telemetry: Telemetry::START,
             })
             .collect();
-        // Collision queries reach 2 radii plus a step; occlusion queries reach interaction
-        // distance plus a radius. One cell covers either, so queries stay at 3 x 3 cells.
-        let reach = (2.0 * constants.robot_radius + constants.forward_speed)
-            .max(constants.interaction_distance + constants.robot_radius);
+        // Cells fit the most frequent query, a move's collision sweep (two radii plus a
+        // step): it then touches at most 2 x 2 cells. Occlusion queries, ten times rarer,
+        // reach a little further and touch a few more.
+        let reach = 2.0 * constants.robot_radius + constants.forward_speed;
         Ok(World {
             step: 0,
             robot_grid: Grid::new(width, height, reach),
@@ -259,7 +260,7 @@ impl World {
     /// on it, or within interaction distance when a robot stops the approach. Surveys see
     /// from where the robot stands, so stopping short would shrink the graph's range.
     pub fn arrived_at(&self, robot: usize, beacon: BeaconId, stopped_by_robot: bool) -> bool {
-        if self.beacons.get(beacon).kind != BeaconKind::Regular {
+        if self.beacons.get(beacon).kind != BeaconKind::Regular || !self.constants.arrive_on_beacon {
             return self.within_reach(robot, beacon);
         }
         self.gap_to(robot, beacon) <= 1e-6 || (stopped_by_robot && self.within_reach(robot, beacon))
@@ -417,16 +418,18 @@ fn constants_of(scenario: &Scenario) -> Constants {
         lost_sight_wait: world.lost_sight_wait,
         panic_max_steps: world.panic_max_steps,
         detour_distance: world.detour_distance,
+        arrive_on_beacon: world.arrive_on_beacon,
         look_steps: (core::f64::consts::TAU / robots.rotation_speed).ceil().max(1.0) as u32,
     }
 }
 
-/// D29: robots start around the nest on a hexagonal lattice two diameters apart (room to
-/// turn and pass), nearest places first, inside the field and clear of both landmarks.
+/// D29: robots start around the nest on a hexagonal lattice, `start_spacing` diameters
+/// apart (2 by default: room to turn and pass), nearest places first, inside the field
+/// and clear of both landmarks.
 fn start_positions(scenario: &Scenario, constants: &Constants) -> Result<Vec<Vec2>, SetupError> {
     let count = scenario.robots.count as usize;
     let r = constants.robot_radius;
-    let spacing = 4.0 * r;
+    let spacing = 2.0 * r * scenario.robots.start_spacing;
     let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
     let landmarks = [(nest, scenario.nest.radius), (Vec2::new(scenario.food.x, scenario.food.y), scenario.food.radius)];
     let row_height = spacing * 3f64.sqrt() / 2.0;
