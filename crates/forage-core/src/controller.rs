@@ -143,7 +143,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         }
         self.decide_mode();
         self.decide_and_go().await;
-        self.state.loop_iterations += 1;
+        self.state.loop_iterations += 1; // D42: telemetry for the calibration of SPEC 6
     }
 
     /// Rand(p): true with probability p (never for 0, always for 1).
@@ -224,6 +224,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         }
         let pick = self.rng.random_range(0..self.survey.inactive.len());
         let beacon = self.survey.inactive[pick].id;
+        // D33: a carried beacon stays locked by its carrier until deployed or returned.
         if self.link.lock(beacon).await != Ok(true) {
             return;
         }
@@ -560,7 +561,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         }
     }
 
-    /// The deploy check (D12): look again from the spot; a beacon not in the survey's
+    /// The deploy check (D12, D31): look again from the spot; a beacon not in the survey's
     /// sightings within `min_spacing` of range means the place was misjudged.
     async fn spot_is_clear(&mut self) -> bool {
         self.body.look(&mut self.looked).await;
@@ -602,7 +603,8 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         neighbors.iter().find(|b| b.id == n).copied()
     }
 
-    /// Are two surveyed beacons within range of each other (from where they were seen)?
+    /// Are two surveyed beacons within range of each other? D41: computed from where the
+    /// robot saw them, in its own frame.
     fn in_range(&self, a: &Neighbor, b: &Neighbor) -> bool {
         a.offset.distance(b.offset) <= self.params.beacon_range
     }

@@ -6,7 +6,8 @@ use crate::motion::is_free;
 use crate::scenario::EventSpec;
 use crate::world::{Place, World};
 
-/// Stage: apply every event scheduled for the step that has just run.
+/// Stage: apply every event scheduled for the step that has just run (D35: after sensing,
+/// before this step's measurement).
 pub fn apply_events(world: &mut World, events: &[EventSpec]) {
     for event in events {
         match *event {
@@ -16,7 +17,7 @@ pub fn apply_events(world: &mut World, events: &[EventSpec]) {
     }
 }
 
-/// D19: every regular beacon lying in the vertical strip of `width` centred on the field
+/// D19, D36: every regular beacon lying in the vertical strip of `width` centred on the field
 /// is gone for good (carried ones travel on with their robot), and every robot inside the
 /// strip is pushed out to its nearer border.
 pub fn remove_strip(world: &mut World, width: f64) {

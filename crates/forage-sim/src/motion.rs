@@ -194,7 +194,7 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
     None
 }
 
-/// The deploy walk and the carry of MoveBeacon. "An obstacle in the way of deploying at a
+/// D30: the deploy walk and the carry of MoveBeacon. "An obstacle in the way of deploying at a
 /// given location" (the paper): a wall or landmark touched, or a robot touched within one
 /// diameter of the spot, blocks it; robots met on the way are gone around as in GoTo.
 fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route) -> Option<Walk> {

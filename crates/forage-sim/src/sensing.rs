@@ -58,7 +58,7 @@ impl World {
         found
     }
 
-    /// The end of a survey (D3): every beacon in range and not occluded, in id order, as
+    /// The end of a survey (D3, D32): every beacon in range and not occluded, in id order, as
     /// offsets in the robot's frame.
     pub fn look_around(&mut self, robot: usize, sightings: &mut Vec<Sighting>) {
         sightings.clear();
@@ -73,7 +73,8 @@ impl World {
         self.scratch = candidates;
     }
 
-    /// During a panic spiral: a deployed beacon other than `ignore` in sight?
+    /// During a panic spiral (D38, checked every step): a deployed beacon other than
+    /// `ignore` in sight?
     fn sees_network(&mut self, robot: usize, ignore: Option<BeaconId>) -> bool {
         let candidates = self.beacons_in_range(robot, true);
         let found = candidates.iter().any(|&beacon| Some(beacon) != ignore && self.target_in_sight(robot, beacon));

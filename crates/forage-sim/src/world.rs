@@ -22,7 +22,8 @@ pub const FOOD: BeaconId = BeaconId(1);
 pub enum Place {
     /// Lying in the field, deployed or inactive.
     Field,
-    /// In the gripper of this robot.
+    /// In the gripper of this robot. D34: it keeps its memory and status, but no survey
+    /// sees it: it is not in the field.
     Carried(u32),
     /// Waiting in the nest's dispenser.
     Dispenser,
@@ -202,7 +203,7 @@ impl World {
         let starts = start_positions(scenario, &constants)?;
         let release_interval = match scenario.robots.release {
             Release::Together => 0,
-            // Each robot when the previous one is half-way through its first survey.
+            // D37: each robot when the previous one is half-way through its first survey.
             Release::Staggered => u64::from(constants.look_steps).div_ceil(2),
         };
         let nest = beacons.list[NEST.0 as usize].position;
@@ -211,7 +212,7 @@ impl World {
             .enumerate()
             .map(|(i, &position)| Robot {
                 position,
-                heading: (position - nest).angle(),
+                heading: (position - nest).angle(), // D40: facing away from the nest
                 released: false,
                 release_step: i as u64 * release_interval,
                 program: Program::Idle,
@@ -331,6 +332,7 @@ impl World {
                 }
                 Reply::Done
             }
+            // D39: one pellet per trip; picking up again while carrying one changes nothing.
             Request::PickUpFood => {
                 if self.within_reach(robot, FOOD) {
                     self.robots[robot].food = true;
