@@ -1,0 +1,41 @@
+# make demo: build and run the validation scenario; make test: every test, Rust and Python.
+# Works on a fresh clone with python3, cargo and gcc; builds only what changed.
+
+VENV := .venv
+PYTHON := $(VENV)/bin/python
+# The project's runtime and test dependencies, read from pyproject.toml (one list only).
+DEPENDENCIES = $(shell python3 -c 'import shlex, tomllib; p = tomllib.load(open("pyproject.toml", "rb"))["project"]; print(shlex.join(p["dependencies"] + p["optional-dependencies"]["dev"]))')
+# Rust sources and manifests: the extension is rebuilt when any of them changes.
+RUST_SOURCES := Cargo.toml $(wildcard Cargo.lock) $(shell find crates -name "*.rs" -o -name Cargo.toml 2>/dev/null)
+
+# rustup installs cargo there; a non-login shell may not have it on PATH.
+export PATH := $(HOME)/.cargo/bin:$(PATH)
+
+.PHONY: .venv build demo test clean
+
+.venv: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PYTHON) -m pip install -q -U pip
+	$(PYTHON) -m pip install -q maturin $(DEPENDENCIES)
+	touch $@
+
+build: $(VENV)/.built
+
+# maturin develop installs the package editable: Python edits need no rebuild.
+$(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
+	VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/maturin develop --release --quiet
+	touch $@
+
+demo: build
+	$(VENV)/bin/beaconforage run scenarios/validation.toml --robots 8 --seed 1
+
+# BEACONFORAGE_REQUIRE_CORE: tests that need the extension fail instead of skipping.
+test: build
+	cargo test --release -p forage-core -p forage-sim
+	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
+
+clean:
+	rm -rf $(VENV) target python/beaconforage/_core*.so .pytest_cache
+	find python tests -name __pycache__ -type d -prune -exec rm -rf {} +

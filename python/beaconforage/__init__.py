@@ -1,0 +1,31 @@
+"""beaconforage: swarm robot foraging with wireless sensor motes (AAMAS 2015), simulated.
+
+The simulator is written in Rust (`beaconforage._core`); this package loads scenario
+files, runs them and returns the measurements as pandas DataFrames.
+
+Example:
+    >>> import beaconforage as bf
+    >>> scenario = bf.load_scenario("scenarios/validation.toml", {"robots.count": "8"})
+    >>> result = bf.run(scenario, seed=1)
+    >>> result.measurements["pellets_delivered"].iloc[-1]  # doctest: +SKIP
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from beaconforage.run import RunResult, run
+from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario
+
+try:
+    __version__ = version("beaconforage")
+except PackageNotFoundError:  # imported from a source tree that was never installed
+    __version__ = "0.0.0+unknown"
+
+__all__ = [
+    "Override",
+    "RunResult",
+    "Scenario",
+    "ScenarioError",
+    "__version__",
+    "load_scenario",
+    "run",
+]

@@ -1,0 +1,57 @@
+"""The Rust simulator (crates/forage-py), as seen from Python.
+
+Use `beaconforage.run` rather than this module: it validates the scenario first and
+returns the measurements as a DataFrame.
+"""
+
+from typing import Any, Final
+
+MEASUREMENT_COLUMNS: Final[list[str]]
+"""The columns of `Simulation.measurements()`, in order:
+
+- `step`: the step the row was taken at (every multiple of `measure_every`, and the last).
+- `pellets_delivered`: pellets delivered to the nest so far.
+- `pellets_window`: pellets delivered in the last `measure_every` steps.
+- `beacons_deployed`: beacons in the network (nest and food not counted).
+- `beacons_inactive_in_field`: inactive beacons lying in the field.
+- `beacons_in_field`: deployed plus inactive beacons lying in the field.
+- `beacons_carried`: beacons robots are carrying.
+- `beacons_in_dispenser`: beacons waiting in the nest's dispenser.
+- `beacons_removed`: beacons gone for good (strip removal).
+- `robots_released`: robots in the field so far.
+- `robots_foraging`: released robots in FORAGING mode.
+- `robots_ferrying`: released robots in FERRYING mode.
+- `loop_iterations`: controller loop iterations so far, summed over all robots.
+"""
+
+class Simulation:
+    """One run of a scenario with a seed; a pure function of the two."""
+
+    def __init__(self, scenario: dict[str, Any], seed: int) -> None:
+        """Set the world up from a complete scenario dict (`Scenario.to_core()`).
+
+        Raises:
+            ValueError: One line, if the scenario cannot be set up (e.g. the robots do
+                not fit in the field).
+        """
+
+    def advance(self, steps: int) -> None:
+        """Run up to `steps` more steps, never past the scenario's `steps`.
+
+        Releases the GIL while it runs.
+        """
+
+    @property
+    def step(self) -> int:
+        """Steps done so far."""
+
+    @property
+    def total_steps(self) -> int:
+        """The scenario's `steps`: where `advance` stops."""
+
+    @property
+    def finished(self) -> bool:
+        """Whether all the scenario's steps are done."""
+
+    def measurements(self) -> dict[str, list[int]]:
+        """The measurement rows taken so far, as columns in `MEASUREMENT_COLUMNS` order."""

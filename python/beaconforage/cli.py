@@ -1,0 +1,156 @@
+"""The `beaconforage` command.
+
+    beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
+                              [--out FILE.csv|FILE.parquet]
+
+A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
+output extension, a scenario the simulator cannot set up) prints one line `error: ...`
+on stderr and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from beaconforage.run import output_format, run
+from beaconforage.scenario import Override, ScenarioError, load_scenario
+
+try:  # typer vendors click from 0.2x on; older releases raise click's own exceptions
+    from typer import TyperException as _UsageError
+except ImportError:  # pragma: no cover
+    from click import ClickException as _UsageError  # type: ignore[assignment,no-redef]
+
+__all__ = ["app", "main"]
+
+USAGE_ERROR = 2
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+    help="Swarm robot foraging with wireless sensor motes (AAMAS 2015), simulated.",
+)
+
+
+@app.callback()
+def _commands() -> None:
+    """Swarm robot foraging with wireless sensor motes (AAMAS 2015), simulated."""
+    # A callback keeps `run` a subcommand while it is the only one.
+
+
+@app.command("run")
+def run_command(
+    scenario: Annotated[
+        Path,
+        typer.Argument(metavar="SCENARIO", help="A scenario TOML file.", show_default=False),
+    ],
+    robots: Annotated[
+        int | None, typer.Option("--robots", help="Override robots.count.", show_default=False)
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed (0 to 2**64 - 1).")] = 1,
+    steps: Annotated[
+        int | None, typer.Option("--steps", help="Override steps.", show_default=False)
+    ] = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Override any key (dotted, or a bare name like p_occlude); repeatable.",
+            show_default=False,
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", help="Write the measurements to FILE.csv or FILE.parquet.", show_default=False
+        ),
+    ] = None,
+) -> None:
+    """Run one scenario with one seed; print a one-line summary."""
+    with _user_errors():
+        overrides = [Override.parse(text) for text in settings or []]
+        # The dedicated options apply last, so they win over a --set of the same key.
+        if robots is not None:
+            overrides.append(Override("robots.count", str(robots), f"--robots {robots}"))
+        if steps is not None:
+            overrides.append(Override("steps", str(steps), f"--steps {steps}"))
+        loaded = load_scenario(scenario, overrides)
+        if out is not None:
+            output_format(out)  # refuse a bad extension before a long run, not after
+            if not out.parent.is_dir():
+                raise ValueError(f"{out}: directory {out.parent} does not exist")
+        with _progress_bar(loaded.name, loaded.steps) as progress:
+            result = run(loaded, seed, progress)
+        if out is not None:
+            result.save(out)
+    typer.echo(result.summary())
+
+
+@contextmanager
+def _user_errors() -> Iterator[None]:
+    """Turn the errors a user can cause into `error: ...` and exit status 2."""
+    try:
+        yield
+    except (ScenarioError, ValueError, OSError) as error:
+        _fail(str(error) or type(error).__name__)
+    except ModuleNotFoundError as error:
+        if error.name != "beaconforage._core":
+            raise
+        _fail("the Rust extension beaconforage._core is not built (run `make build`)")
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        raise typer.Exit(130) from None
+
+
+def _fail(message: str) -> NoReturn:
+    typer.echo("error: " + " ".join(message.split()), err=True)
+    raise typer.Exit(USAGE_ERROR)
+
+
+@contextmanager
+def _progress_bar(name: str, total: int) -> Iterator[Callable[[int, int], None] | None]:
+    """A rich progress bar on stderr when it is a terminal; otherwise nothing."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("steps"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(name, total=total)
+        yield lambda done, _total: bar.update(task, completed=done)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `beaconforage` script; returns the exit status.
+
+    Args:
+        argv: The arguments after the program name; None reads `sys.argv`.
+
+    Typer's own usage errors (an unknown option, `--robots abc`) are shortened to the
+    same one-line `error: ...` as every other mistake.
+    """
+    try:
+        status = app(args=list(argv) if argv is not None else None, standalone_mode=False)
+    except _UsageError as error:
+        message = error.format_message() if hasattr(error, "format_message") else str(error)
+        if message:  # empty when the help was shown for want of arguments
+            typer.echo("error: " + " ".join(message.split()), err=True)
+        status = getattr(error, "exit_code", USAGE_ERROR)
+    except typer.Abort:
+        typer.echo("error: interrupted", err=True)
+        status = 130
+    return status if isinstance(status, int) else 0

@@ -1,0 +1,169 @@
+"""Run one scenario with one seed and collect its measurements.
+
+Example:
+    >>> from beaconforage import load_scenario, run
+    >>> result = run(load_scenario("scenarios/validation.toml"), seed=1)
+    >>> print(result.summary())  # doctest: +SKIP
+    pellets delivered 17, beacons deployed 26, 3200 steps, 0.05 s, 512k robot-steps/s
+    >>> result.save("validation.parquet")  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import secrets
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from beaconforage.scenario import Scenario
+
+__all__ = ["OUTPUT_FORMATS", "RunResult", "output_format", "run"]
+
+_U64_MAX = 2**64 - 1
+
+OUTPUT_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet"}
+"""Measurement file formats by file extension."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """What one run produced.
+
+    Attributes:
+        scenario: The scenario that was run.
+        seed: The seed it was run with.
+        measurements: One row per measurement (every `measure_every` steps and at the
+            last step), columns as `beaconforage._core.MEASUREMENT_COLUMNS`, all int64.
+        steps: Steps simulated.
+        wall_time: Seconds the run took (setting up and stepping).
+    """
+
+    scenario: Scenario
+    seed: int
+    measurements: pd.DataFrame
+    steps: int
+    wall_time: float
+
+    @property
+    def robot_steps_per_second(self) -> float:
+        """Simulation speed: robots x steps per wall-clock second."""
+        return self.scenario.robots.count * self.steps / max(self.wall_time, 1e-9)
+
+    def summary(self) -> str:
+        """One line: pellets, beacons deployed, steps, time and speed."""
+        last = self.measurements.iloc[-1] if len(self.measurements) else None
+        pellets = int(last["pellets_delivered"]) if last is not None else 0
+        deployed = int(last["beacons_deployed"]) if last is not None else 0
+        return (
+            f"pellets delivered {pellets}, beacons deployed {deployed}, {self.steps} steps, "
+            f"{self.wall_time:.2f} s, {_si(self.robot_steps_per_second)} robot-steps/s"
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Write the measurements to a `.csv` or `.parquet` file, atomically.
+
+        The data go to a temporary file beside `path` that replaces it only once complete,
+        so an error or an interrupt never leaves a partial file. The bytes depend only on
+        the measurements (no timestamps), so equal runs give equal files.
+
+        Raises:
+            ValueError: If the extension is neither `.csv` nor `.parquet`.
+            OSError: If the file cannot be written.
+        """
+        _write_atomically(self.measurements, Path(path))
+
+
+def output_format(path: str | Path) -> str:
+    """The format (`csv` or `parquet`) for a measurements file, from its extension.
+
+    Raises:
+        ValueError: For any other extension.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in OUTPUT_FORMATS:
+        known = " or ".join(OUTPUT_FORMATS)
+        raise ValueError(f"{path}: unknown output format '{suffix}' (use {known})")
+    return OUTPUT_FORMATS[suffix]
+
+
+def run(
+    scenario: Scenario,
+    seed: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Simulate `scenario` with `seed`; the result depends on nothing else.
+
+    Args:
+        scenario: A validated scenario (`load_scenario` or `Scenario(...)`).
+        seed: Any integer from 0 to 2**64 - 1.
+        progress: Called as `progress(steps_done, steps_total)` after each chunk of
+            about 1% of the run.
+
+    Returns:
+        The measurements and timings.
+
+    Raises:
+        ValueError: If the seed is out of range or the simulator cannot set the scenario
+            up (e.g. the robots do not fit in the field); the message is one line.
+        ModuleNotFoundError: If the Rust extension was not built (`make build`).
+    """
+    if not 0 <= seed <= _U64_MAX:
+        raise ValueError(f"seed {seed} is out of range (0 to 2**64 - 1)")
+    import beaconforage._core as _core  # here, so that scenario work needs no compiled code
+
+    total = scenario.steps
+    chunk = max(1, total // 100)  # about 1%: progress and Ctrl-C stay responsive
+    started = time.perf_counter()
+    simulation = _core.Simulation(scenario.to_core(), seed)
+    while not simulation.finished:
+        before = simulation.step
+        simulation.advance(chunk)
+        if simulation.step <= before and not simulation.finished:
+            raise RuntimeError(f"the simulator made no progress at step {before}")
+        if progress is not None:
+            progress(simulation.step, total)
+    wall_time = time.perf_counter() - started
+    columns = simulation.measurements()
+    measurements = pd.DataFrame(
+        {name: np.asarray(columns[name], dtype=np.int64) for name in _core.MEASUREMENT_COLUMNS}
+    )
+    return RunResult(scenario, seed, measurements, simulation.step, wall_time)
+
+
+def _write_atomically(frame: pd.DataFrame, path: Path) -> None:
+    kind = output_format(path)
+    directory = path.parent
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{path}: directory {directory} does not exist")
+    # Created like any new file (mode 0666 less the umask); the name is unique to us.
+    temporary = directory / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(descriptor, "wb") as handle:
+            if kind == "csv":
+                frame.to_csv(handle, index=False, lineterminator="\n")
+            else:
+                table = pa.Table.from_pandas(frame, preserve_index=False)
+                # Without the pandas metadata the bytes do not depend on the pandas version.
+                pq.write_table(table.replace_schema_metadata(None), handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def _si(value: float) -> str:
+    """`4.57M`, `512k`, `950`: three significant digits and a metric prefix."""
+    for factor, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if value >= factor:
+            return f"{value / factor:.3g}{prefix}"
+    return f"{value:.3g}"

@@ -1,0 +1,720 @@
+"""Scenario files: load, validate, fill in the paper's defaults.
+
+A scenario is everything a run needs besides its seed. It is written as a TOML file whose
+tables mirror the Rust type `forage_sim::scenario::Scenario` one to one; every key may be
+left out and then takes the paper's simulation default (SPEC section 6). A few defaults
+are derived from other values (the landmark radius, the disuse period, gamma, the detour
+distance); they stay `None` until the model validator resolves them, so the dict handed
+to Rust is always complete.
+
+Example:
+    >>> from beaconforage.scenario import load_scenario
+    >>> scenario = load_scenario("scenarios/validation.toml", {"robots.count": "16"})
+    >>> scenario.robots.count
+    16
+    >>> scenario.nest.radius  # D20: 3 x robot radius
+    6.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
+
+__all__ = [
+    "BeaconSpec",
+    "ControllerSpec",
+    "FieldSpec",
+    "LandmarkSpec",
+    "Override",
+    "PlacedBeacon",
+    "ProbabilitySpec",
+    "RobotSpec",
+    "Scenario",
+    "ScenarioError",
+    "StripRemoval",
+    "WorldSpec",
+    "load_scenario",
+]
+
+# Rust stores these as u32 / u64; values beyond them would fail inside the binding with
+# a less helpful message, so they are refused here.
+_U32_MAX = 2**32 - 1
+_U64_MAX = 2**64 - 1
+
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class ScenarioError(Exception):
+    """A scenario that cannot be used, with where and why, as one line.
+
+    `str(error)` reads like `scenarios/x.toml: probabilities.p_occlude = 1.5: must be at
+    most 1`, naming the file (or the `--set` override) the bad value came from.
+
+    Attributes:
+        source: The file path, or the override (`--set KEY=VALUE`), that is at fault.
+        key: The dotted key (`beacons.placed[3].x`), or None for the whole file.
+        value: The offending value as written, or None when there is none to show.
+        reason: What is wrong, e.g. `must be at most 1`.
+        more: How many further problems were found and not reported.
+    """
+
+    def __init__(
+        self,
+        source: str,
+        reason: str,
+        key: str | None = None,
+        value: str | None = None,
+        more: int = 0,
+    ) -> None:
+        self.source = source
+        self.key = key
+        self.value = value
+        self.reason = reason
+        self.more = more
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        parts = [self.source, self.reason]
+        if self.key:
+            parts.insert(1, self.key if self.value is None else f"{self.key} = {self.value}")
+        line = ": ".join(parts)
+        if self.more:
+            line += f" (and {self.more} more problem{'s' if self.more > 1 else ''})"
+        return " ".join(line.splitlines())  # one line, whatever a message contained
+
+
+class _Table(BaseModel):
+    """Common configuration: strict types, no unknown keys, no inf or nan."""
+
+    # strict: a TOML string "8" is not the integer 8, and 8.0 is not a count.
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class FieldSpec(_Table):
+    """The rectangular field; walls run along its border.
+
+    Attributes:
+        width: Extent along x.
+        height: Extent along y.
+    """
+
+    width: float = Field(100.0, gt=0)
+    height: float = Field(100.0, gt=0)
+
+
+class LandmarkSpec(_Table):
+    """The nest or the food source: an immobile disk that is also a beacon (D20).
+
+    Attributes:
+        x: Centre, x (in a scenario: 10 for the nest, 90 for the food by default).
+        y: Centre, y (likewise).
+        radius: Disk radius; None means 3 x the robot radius (D20).
+        foraging: Initial FORAGING pheromone of the landmark's beacon.
+        ferrying: Initial FERRYING pheromone of the landmark's beacon.
+    """
+
+    x: float
+    y: float
+    radius: float | None = Field(None, gt=0)
+    foraging: float = Field(0.0, ge=0)
+    ferrying: float = Field(0.0, ge=0)
+
+
+class RobotSpec(_Table):
+    """The robots: disks with differential drive.
+
+    Attributes:
+        count: Number of robots.
+        radius: Disk radius.
+        forward_speed: Units per step.
+        rotation_speed: Radians per step.
+        max_beacons_held: Beacons a robot can carry at once (1 in the paper).
+        release: `together` (all around the nest at step 0) or `staggered` (one at a
+            time, each when the previous is half-way through its first survey).
+        start_spacing: Distance between start places around the nest, in robot
+            diameters (D29).
+    """
+
+    count: int = Field(100, ge=1, le=_U32_MAX)
+    radius: float = Field(0.5, gt=0)
+    forward_speed: float = Field(0.2, gt=0)
+    rotation_speed: float = Field(1.0, gt=0)
+    max_beacons_held: int = Field(1, ge=1, le=_U32_MAX)
+    release: Literal["together", "staggered"] = "together"
+    start_spacing: float = Field(2.0, ge=1)
+
+
+class PlacedBeacon(_Table):
+    """A beacon the experimenter put in the field before the run.
+
+    Attributes:
+        x: Position, x.
+        y: Position, y.
+        status: `deployed` (part of the network) or `inactive` (lying there for robots
+            to pick up).
+        foraging: Initial FORAGING pheromone.
+        ferrying: Initial FERRYING pheromone.
+    """
+
+    x: float
+    y: float
+    status: Literal["deployed", "inactive"]
+    foraging: float = Field(0.0, ge=0)
+    ferrying: float = Field(0.0, ge=0)
+
+
+class BeaconSpec(_Table):
+    """The beacon supply and the beacons' own behaviour.
+
+    Attributes:
+        total: Regular beacons in all (nest and food not counted); those not placed
+            start in the nest's dispenser.
+        range: Distance within which a robot sees a beacon and beacons are connected.
+        interaction_distance: Distance within which a robot can interact with a beacon
+            (from its edge).
+        decay: Per-step pheromone decay factor (D1).
+        disuse_period: Steps without an update after which a beacon reports itself
+            disused; None means 3 x deploy distance / forward speed (D22).
+        placed: Beacons in the field at step 0.
+    """
+
+    total: int = Field(160, ge=0, le=_U32_MAX)
+    range: float = Field(20.0, gt=0)
+    interaction_distance: float = Field(2.0, gt=0)
+    decay: float = Field(0.99, gt=0, le=1)
+    disuse_period: int | None = Field(None, ge=1, le=_U64_MAX)
+    placed: list[PlacedBeacon] = Field(default_factory=list)
+
+
+class ControllerSpec(_Table):
+    """The controller's constants (SPEC sections 3 and 5).
+
+    Attributes:
+        reward: REWARD (D17).
+        gamma: gamma of Equation 1; None means the same as `beacons.decay` (D6).
+        epsilon: Foraging and ferrying values below this become 0.
+        explore_countdown: EXPLORE_COUNTDOWN (D16).
+        deploy_fraction: Deploy distance as a fraction of beacon range (D11).
+        deploy_min_spacing: A newly seen beacon this close to the deploy spot (as a
+            fraction of range) fails the deployment (D12).
+    """
+
+    reward: float = Field(1.0, gt=0)
+    gamma: float | None = Field(None, gt=0, le=1)
+    epsilon: float = Field(1e-9, ge=0)
+    explore_countdown: int = Field(1, ge=0, le=_U32_MAX)
+    deploy_fraction: float = Field(0.9, gt=0, le=1)
+    deploy_min_spacing: float = Field(0.5, ge=0, le=1)
+
+
+class ProbabilitySpec(_Table):
+    """Every probability of the paper, controller and simulated realities alike.
+
+    Attributes:
+        p_follow: Follow the gradient to the next beacon.
+        p_explore: Start an exploration countdown.
+        p_acquire: Pick up an inactive beacon (or one from the nest's dispenser).
+        p_return: Return a carried beacon to the dispenser on arrival with food.
+        p_deploy: Deploy a carried beacon although neighbours are in sight.
+        p_optimize: Move the current beacon to the midpoint of its neighbours.
+        p_remove: Remove a redundant or unused beacon.
+        p_give_up: Give up travelling after bumping into a robot.
+        p_occlude: Another robot next to a beacon hides it.
+        p_unreliable: A beacon fails to answer, or a pheromone update fails.
+    """
+
+    p_follow: Probability = 0.9
+    p_explore: Probability = 0.05
+    p_acquire: Probability = 0.75
+    p_return: Probability = 0.5
+    p_deploy: Probability = 0.25
+    p_optimize: Probability = 0.0
+    p_remove: Probability = 0.0
+    p_give_up: Probability = 0.05
+    p_occlude: Probability = 0.01
+    p_unreliable: Probability = 0.0
+
+
+class WorldSpec(_Table):
+    """How the simulated bodies behave where the paper leaves it to the simulator.
+
+    Attributes:
+        sight_check_interval: Steps between sight checks of a travel target (D21).
+        lost_sight_wait: Steps a robot waits for a lost target to reappear (D9, D21).
+        panic_max_steps: Steps after which a panic spiral gives up (D13).
+        detour_distance: Distance driven sideways to go around a robot after a bump;
+            None means 2 x the robot radius (D25).
+        arrive_on_beacon: GoTo ends on a regular beacon (true) or at interaction
+            distance from it (D28).
+    """
+
+    sight_check_interval: int = Field(10, ge=1, le=_U64_MAX)
+    lost_sight_wait: int = Field(10, ge=0, le=_U64_MAX)
+    panic_max_steps: int = Field(1000, ge=1, le=_U64_MAX)
+    detour_distance: float | None = Field(None, gt=0)
+    arrive_on_beacon: bool = True
+
+
+class StripRemoval(_Table):
+    """At `step`, remove every beacon in a vertical strip centred on the field (D19).
+
+    Robots inside the strip are pushed to its nearer border.
+
+    Attributes:
+        kind: Always `strip_removal`.
+        step: When the strip is cleared.
+        width: Width of the strip, from 0 to the field's width.
+    """
+
+    kind: Literal["strip_removal"]
+    step: int = Field(ge=0, le=_U64_MAX)
+    width: float = Field(ge=0)
+
+
+# One member today; a new event kind is one more class in this union.
+EventSpec = Annotated[Union[StripRemoval], Field(discriminator="kind")]
+
+
+_NEST_AT = {"x": 10.0, "y": 10.0}
+_FOOD_AT = {"x": 90.0, "y": 90.0}
+
+
+def _constraint(key: str, shown: str, reason: str) -> PydanticCustomError:
+    """A cross-field error carrying the dotted key it is about and the value as shown."""
+    return PydanticCustomError(
+        "scenario_constraint",
+        "{key} = {value}: {reason}",
+        {"key": key, "value": shown, "reason": reason},
+    )
+
+
+class Scenario(_Table):
+    """One run's full description; with a seed it determines the run completely.
+
+    Every field defaults to the paper's simulation defaults (SPEC section 6), so
+    `Scenario()` is the defaults scenario and `Scenario(robots={"count": 8})` differs from
+    it in one value. Derived defaults are resolved on validation.
+
+    Attributes:
+        name: A short name, used in reports.
+        steps: Number of timesteps to simulate (3,200 steps are an hour).
+        measure_every: Measurement interval in steps (800 = 15 minutes).
+        field: The field.
+        nest: The nest.
+        food: The food source.
+        robots: The robots.
+        beacons: The beacons.
+        controller: The controller's constants.
+        probabilities: The probabilities.
+        world: The simulated bodies.
+        events: Scheduled events.
+
+    Example:
+        >>> scenario = Scenario(robots={"count": 8})
+        >>> scenario.beacons.disuse_period  # D22: round(3 x 0.9 x 20 / 0.2)
+        270
+    """
+
+    name: str = Field("defaults", min_length=1)
+    steps: int = Field(38_400, ge=1, le=_U64_MAX)
+    measure_every: int = Field(800, ge=1, le=_U64_MAX)
+    field: FieldSpec = Field(default_factory=FieldSpec)
+    nest: LandmarkSpec = Field(default_factory=lambda: LandmarkSpec(**_NEST_AT))
+    food: LandmarkSpec = Field(default_factory=lambda: LandmarkSpec(**_FOOD_AT))
+    robots: RobotSpec = Field(default_factory=RobotSpec)
+    beacons: BeaconSpec = Field(default_factory=BeaconSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    probabilities: ProbabilitySpec = Field(default_factory=ProbabilitySpec)
+    world: WorldSpec = Field(default_factory=WorldSpec)
+    events: list[EventSpec] = Field(default_factory=list)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_landmark_positions(cls, data: Any) -> Any:
+        # Nest and food share a model but not a default position; fill it in here so
+        # that `[nest]` with only `radius` keeps the paper's (10, 10).
+        if isinstance(data, dict):
+            data = dict(data)
+            for name, position in (("nest", _NEST_AT), ("food", _FOOD_AT)):
+                if isinstance(data.get(name), dict):
+                    data[name] = {**position, **data[name]}
+        return data
+
+    @model_validator(mode="after")
+    def _resolve_derived_defaults(self) -> Self:
+        # Copies, not in-place edits: a nested model passed in by a caller may be shared.
+        radius = self.robots.radius
+        if self.nest.radius is None:  # D20
+            self.nest = self.nest.model_copy(update={"radius": 3.0 * radius})
+        if self.food.radius is None:  # D20
+            self.food = self.food.model_copy(update={"radius": 3.0 * radius})
+        if self.beacons.disuse_period is None:  # D22
+            travel = 3.0 * self.controller.deploy_fraction * self.beacons.range
+            period = travel / self.robots.forward_speed
+            # Half up, like Rust's f64::round (Python's round() would go half to even).
+            resolved = min(max(1, math.floor(period + 0.5)), _U64_MAX)
+            self.beacons = self.beacons.model_copy(update={"disuse_period": resolved})
+        if self.controller.gamma is None:  # D6
+            self.controller = self.controller.model_copy(update={"gamma": self.beacons.decay})
+        if self.world.detour_distance is None:  # D25
+            self.world = self.world.model_copy(update={"detour_distance": 2.0 * radius})
+        return self
+
+    @model_validator(mode="after")
+    def _check_geometry_and_events(self) -> Self:
+        width, height = self.field.width, self.field.height
+        for name in ("nest", "food"):
+            landmark: LandmarkSpec = getattr(self, name)
+            _check_inside(f"{name}.x", landmark.x, width, "field.width")
+            _check_inside(f"{name}.y", landmark.y, height, "field.height")
+        nest, food = self.nest, self.food
+        distance = math.hypot(nest.x - food.x, nest.y - food.y)
+        assert nest.radius is not None and food.radius is not None  # resolved above
+        if distance < nest.radius + food.radius:
+            raise _constraint(
+                "food",
+                f"({food.x:g}, {food.y:g})",
+                f"disk overlaps the nest's (centres {distance:g} apart, radii "
+                f"{food.radius:g} + {nest.radius:g})",
+            )
+        placed = self.beacons.placed
+        if len(placed) > self.beacons.total:
+            raise _constraint(
+                "beacons.placed",
+                f"{len(placed)} beacons",
+                f"more than beacons.total = {self.beacons.total}",
+            )
+        for index, beacon in enumerate(placed):
+            _check_inside(f"beacons.placed[{index}].x", beacon.x, width, "field.width")
+            _check_inside(f"beacons.placed[{index}].y", beacon.y, height, "field.height")
+        for index, event in enumerate(self.events):
+            if event.width > width:
+                raise _constraint(
+                    f"events[{index}].width",
+                    _format_value(event.width),
+                    f"wider than field.width = {width:g}",
+                )
+            if event.step > self.steps:
+                raise _constraint(
+                    f"events[{index}].step",
+                    _format_value(event.step),
+                    f"after the last step ({self.steps})",
+                )
+        return self
+
+    def to_core(self) -> dict[str, Any]:
+        """The complete plain dict `beaconforage._core.Simulation` expects."""
+        return self.model_dump(mode="json")
+
+    def scenario_hash(self) -> str:
+        """The sha256 (hex) of the resolved scenario's canonical JSON.
+
+        Two scenarios with the same hash run identically for the same seed, however their
+        files were written (key order, omitted defaults, overrides).
+        """
+        canonical = json.dumps(
+            self.to_core(), sort_keys=True, separators=(",", ":"), allow_nan=False
+        )
+        return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def _check_inside(key: str, value: float, limit: float, limit_key: str) -> None:
+    if not 0.0 <= value <= limit:
+        reason = f"outside the field (0 to {limit_key} = {limit:g})"
+        raise _constraint(key, _format_value(value), reason)
+
+
+# --- overrides -------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Override:
+    """One `KEY=VALUE` change applied to the file's contents before validation.
+
+    Attributes:
+        key: A dotted path (`probabilities.p_occlude`) or a bare leaf name (`p_occlude`)
+            that names exactly one leaf of the schema.
+        value: Parsed as a TOML value (`1.5`, `true`, `"x"`, `[1, 2]`); anything that is
+            not one is taken as a plain string.
+        source: How to name this override in error messages.
+    """
+
+    key: str
+    value: str
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.source:
+            object.__setattr__(self, "source", f"--set {self.key}={self.value}")
+
+    @classmethod
+    def parse(cls, text: str) -> Override:
+        """Parse `KEY=VALUE` (as given to `--set`).
+
+        Raises:
+            ScenarioError: If there is no `=` or no key.
+        """
+        key, sep, value = text.partition("=")
+        if not sep or not key.strip():
+            raise ScenarioError(f"--set {text}", "expected KEY=VALUE")
+        return cls(key.strip(), value.strip(), f"--set {text}")
+
+
+def _schema_paths(
+    model: type[BaseModel], prefix: tuple[str, ...] = ()
+) -> Iterator[tuple[tuple[str, ...], bool]]:
+    """Every (dotted path, is_leaf) of the schema; lists (placed, events) are leaves."""
+    for name, info in model.model_fields.items():
+        path = (*prefix, name)
+        annotation = info.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            yield path, False
+            yield from _schema_paths(annotation, path)
+        else:
+            yield path, True
+
+
+_PATHS: dict[str, bool] = {".".join(path): leaf for path, leaf in _schema_paths(Scenario)}
+
+
+def _resolve_key(override: Override) -> tuple[str, ...]:
+    key = override.key
+    if key in _PATHS:
+        return tuple(key.split("."))
+    leaves = [path for path, leaf in _PATHS.items() if leaf]
+    if "." not in key:
+        candidates = [path for path in leaves if path.rsplit(".", 1)[-1] == key]
+        if len(candidates) == 1:
+            return tuple(candidates[0].split("."))
+        if candidates:
+            raise ScenarioError(
+                override.source,
+                f"ambiguous key '{key}': could be {', '.join(candidates)}",
+            )
+    names = list(_PATHS) + sorted({path.rsplit(".", 1)[-1] for path in leaves})
+    close = difflib.get_close_matches(key, names, n=1)
+    hint = f" (did you mean {close[0]}?)" if close else ""
+    raise ScenarioError(override.source, f"unknown key '{key}'{hint}")
+
+
+def _parse_value(text: str) -> Any:
+    """A TOML value, or the text itself when it is not one (so `name=fast` works)."""
+    try:
+        parsed = tomllib.loads(f"value = {text}")
+    except tomllib.TOMLDecodeError:
+        return text
+    # A value with a newline could smuggle in other keys; then it is just text.
+    return parsed["value"] if list(parsed) == ["value"] else text
+
+
+def _apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, source: str) -> None:
+    table = data
+    for depth, part in enumerate(path[:-1]):
+        child = table.setdefault(part, {})
+        if not isinstance(child, dict):
+            dotted = ".".join(path[: depth + 1])
+            raise ScenarioError(source, "must be a table", dotted, _format_value(child))
+        table = child
+    table[path[-1]] = value
+
+
+# --- loading and error translation -----------------------------------------------------
+
+
+def load_scenario(
+    path: str | Path,
+    overrides: Mapping[str, str] | Sequence[Override] | None = None,
+) -> Scenario:
+    """Read, override and validate a scenario file.
+
+    Args:
+        path: A TOML scenario file.
+        overrides: `KEY=VALUE` changes applied in order on top of the file, each key a
+            dotted path or an unambiguous bare leaf name, each value a TOML value; as a
+            mapping (`{"p_occlude": "0.3"}`) or as `Override`s.
+
+    Returns:
+        The validated scenario, derived defaults resolved.
+
+    Raises:
+        ScenarioError: If the file cannot be read or parsed, an override is malformed,
+            or any value is invalid; its message is one line naming the source.
+
+    Example:
+        >>> scenario = load_scenario("scenarios/defaults.toml", {"p_occlude": "0.3"})
+        >>> scenario.probabilities.p_occlude
+        0.3
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except OSError as error:
+        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError(source, f"not UTF-8 text: {error.reason}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(source, f"invalid TOML: {error}") from None
+
+    if overrides is None:
+        changes: list[Override] = []
+    elif isinstance(overrides, Mapping):
+        changes = [Override(str(key), str(value)) for key, value in overrides.items()]
+    else:
+        changes = list(overrides)
+
+    sources: dict[tuple[str, ...], str] = {}
+    for change in changes:
+        key_path = _resolve_key(change)
+        _apply_override(data, key_path, _parse_value(change.value), change.source)
+        sources[key_path] = change.source
+    return _validate(data, source, sources)
+
+
+def _validate(
+    data: dict[str, Any], source: str, override_sources: Mapping[tuple[str, ...], str]
+) -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as error:
+        first, *rest = error.errors(include_url=False)
+        raise _translate(first, data, source, override_sources, len(rest)) from None
+
+
+def _translate(
+    error: Any,
+    data: Mapping[str, Any],
+    source: str,
+    override_sources: Mapping[tuple[str, ...], str],
+    more: int,
+) -> ScenarioError:
+    kind: str = error["type"]
+    ctx: dict[str, Any] = error.get("ctx") or {}
+    loc: tuple[str | int, ...] = tuple(error["loc"])
+    if len(loc) > 2 and loc[0] == "events" and isinstance(loc[2], str) and loc[2] != "kind":
+        loc = loc[:2] + loc[3:]  # pydantic puts the union's tag in the location
+    if kind == "scenario_constraint":
+        key, value = ctx["key"], ctx["value"]
+        loc = tuple(key.replace("[", ".").replace("]", "").split("."))
+    elif kind in ("union_tag_invalid", "union_tag_not_found"):
+        loc = (*loc, "kind")
+        key = _dotted(loc)
+        value = _format_value(ctx["tag"]) if kind == "union_tag_invalid" else None
+    else:
+        key = _dotted(loc)
+        value = None if kind == "missing" else _format_value(error["input"])
+    # Name the override when the bad value (or a table containing it) came from one.
+    path = tuple(str(part) for part in loc)
+    for override_path, override_source in override_sources.items():
+        if path[: len(override_path)] == override_path or override_path[: len(path)] == path:
+            source = override_source
+    return ScenarioError(source, _reason(kind, ctx, loc, error["msg"]), key or None, value, more)
+
+
+def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: str) -> str:
+    match kind:
+        case "greater_than":
+            return (
+                "must be positive" if ctx["gt"] == 0 else f"must be greater than {_num(ctx['gt'])}"
+            )
+        case "greater_than_equal":
+            return f"must be at least {_num(ctx['ge'])}"
+        case "less_than_equal":
+            return f"must be at most {_num(ctx['le'])}"
+        case "less_than":
+            return f"must be less than {_num(ctx['lt'])}"
+        case "extra_forbidden":
+            known = list(_model_at(loc[:-1]).model_fields)
+            close = difflib.get_close_matches(str(loc[-1]), known, n=1)
+            if close:
+                return f"unknown key (did you mean {close[0]}?)"
+            return f"unknown key (known: {', '.join(known)})"
+        case "missing":
+            return "missing key"
+        case "int_type" | "int_parsing" | "int_from_float":
+            return "must be an integer"
+        case "float_type" | "float_parsing":
+            return "must be a number"
+        case "finite_number":
+            return "must be a finite number"
+        case "string_type":
+            return "must be a string"
+        case "string_too_short":
+            return "must not be empty"
+        case "bool_type" | "bool_parsing":
+            return "must be true or false"
+        case "literal_error":
+            return f"must be one of {ctx['expected']}"
+        case "model_type" | "model_attributes_type" | "dict_type":
+            return "must be a table"
+        case "list_type":
+            return "must be a list"
+        case "union_tag_invalid":
+            return f"unknown event kind (known: {ctx['expected_tags']})"
+        case "union_tag_not_found":
+            return "missing key"
+        case "scenario_constraint":
+            return ctx["reason"]
+        case _:
+            return msg
+
+
+def _model_at(loc: tuple[str | int, ...]) -> type[BaseModel]:
+    """The model class describing the table at `loc` (list indices step into items)."""
+    model: type[BaseModel] = Scenario
+    for part in loc:
+        if isinstance(part, str):
+            model = _model_in(model.model_fields[part].annotation) or model
+    return model
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    """The first model class in an annotation such as `list[Annotated[Union[X], ...]]`."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for inner in getattr(annotation, "__args__", ()):
+        if found := _model_in(inner):
+            return found
+    return None
+
+
+def _num(bound: float) -> str:
+    """A bound as a person writes it: `1`, not `1.0`; `4294967295`, not `4.29e+09`."""
+    return str(int(bound)) if float(bound).is_integer() else f"{bound:g}"
+
+
+def _dotted(loc: Sequence[str | int]) -> str:
+    text = ""
+    for part in loc:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        else:
+            text += f".{part}" if text else part
+    return text
+
+
+def _format_value(value: Any, limit: int = 60) -> str:
+    """A value as TOML would write it, shortened to one short line."""
+    if isinstance(value, str):
+        text = json.dumps(value, ensure_ascii=False)
+    elif isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, dict):
+        text = "{" + ", ".join(f"{k} = {_format_value(v)}" for k, v in value.items()) + "}"
+    elif isinstance(value, list):
+        text = "[" + ", ".join(_format_value(v) for v in value) + "]"
+    else:
+        text = str(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

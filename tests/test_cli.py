@@ -1,0 +1,218 @@
+"""The `beaconforage run` command and the `run()` API, as a user meets them."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from beaconforage import load_scenario, run
+from conftest import SCENARIOS, beaconforage
+
+DEFAULTS = SCENARIOS / "defaults.toml"
+VALIDATION = SCENARIOS / "validation.toml"
+
+COLUMNS = [
+    "step",
+    "pellets_delivered",
+    "pellets_window",
+    "beacons_deployed",
+    "beacons_inactive_in_field",
+    "beacons_in_field",
+    "beacons_carried",
+    "beacons_in_dispenser",
+    "beacons_removed",
+    "robots_released",
+    "robots_foraging",
+    "robots_ferrying",
+    "loop_iterations",
+]
+SUMMARY = re.compile(
+    r"pellets delivered \d+, beacons deployed \d+, \d+ steps, \d+\.\d\d s, "
+    r"[\d.]+[kMG]? robot-steps/s"
+)
+
+
+# --- mistakes: these fail before any simulation, so they need no Rust extension ---
+
+MISTAKES = [
+    (
+        ["run", "scenarios/no_such.toml"],
+        "error: scenarios/no_such.toml: cannot read: No such file or directory",
+    ),
+    (
+        ["run", VALIDATION, "--set", "p_occlude=1.5"],
+        "error: --set p_occlude=1.5: probabilities.p_occlude = 1.5: must be at most 1",
+    ),
+    (
+        ["run", VALIDATION, "--set", "no_such_key=1"],
+        "error: --set no_such_key=1: unknown key 'no_such_key'",
+    ),
+    (
+        ["run", VALIDATION, "--set", "x=3"],
+        "error: --set x=3: ambiguous key 'x': could be nest.x, food.x",
+    ),
+    (["run", VALIDATION, "--set", "p_occlude"], "error: --set p_occlude: expected KEY=VALUE"),
+    (
+        ["run", VALIDATION, "--robots", "0"],
+        "error: --robots 0: robots.count = 0: must be at least 1",
+    ),
+    (["run", VALIDATION, "--steps", "-5"], "error: --steps -5: steps = -5: must be at least 1"),
+    (
+        ["run", VALIDATION, "--out", "a.txt"],
+        "error: a.txt: unknown output format '.txt' (use .csv or .parquet)",
+    ),
+    (["run", VALIDATION, "--seed", "-1"], None),
+    (["run", VALIDATION, "--robots", "many"], None),
+]
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"), MISTAKES, ids=[" ".join(map(str, a[1:])) for a, _ in MISTAKES]
+)
+def test_mistake_prints_one_error_line_and_exits_2(args: list[str], expected: str | None) -> None:
+    process = beaconforage(*args)
+    assert process.returncode == 2, process.stderr
+    assert process.stdout == ""
+    lines = process.stderr.splitlines()
+    assert len(lines) == 1, process.stderr
+    assert lines[0].startswith("error: ")
+    if expected is not None:
+        assert lines[0] == expected
+
+
+def test_toml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    scenario = tmp_path / "broken.toml"
+    scenario.write_text("steps = 800\n[robots\ncount = 8\n")
+    process = beaconforage("run", scenario)
+    assert process.returncode == 2
+    assert process.stderr.startswith(f"error: {scenario}: invalid TOML: ")
+    assert "line 2" in process.stderr
+    assert len(process.stderr.splitlines()) == 1
+
+
+# --- runs: these need the Rust extension ---
+
+
+@pytest.mark.core
+def test_same_seed_and_scenario_give_identical_csv_bytes(tmp_path: Path) -> None:
+    outputs = []
+    for name in ("a.csv", "b.csv"):
+        process = beaconforage(
+            "run",
+            VALIDATION,
+            "--robots",
+            "8",
+            "--seed",
+            "1",
+            "--steps",
+            "800",
+            "--out",
+            tmp_path / name,
+        )
+        assert process.returncode == 0, process.stderr
+        assert SUMMARY.fullmatch(process.stdout.strip()), process.stdout
+        outputs.append((tmp_path / name).read_bytes())
+    result = outputs[0]
+    expected = outputs[1]
+    assert result == expected
+    assert result.decode().splitlines()[0] == ",".join(COLUMNS)
+
+
+@pytest.mark.core
+def test_parquet_output_has_the_same_rows_as_csv(tmp_path: Path) -> None:
+    for name in ("m.csv", "m.parquet"):
+        process = beaconforage(
+            "run", VALIDATION, "--seed", "3", "--steps", "1600", "--out", tmp_path / name
+        )
+        assert process.returncode == 0, process.stderr
+    parquet = pd.read_parquet(tmp_path / "m.parquet")
+    csv = pd.read_csv(tmp_path / "m.csv")
+    assert list(parquet.columns) == COLUMNS
+    pd.testing.assert_frame_equal(parquet, csv)
+
+
+@pytest.mark.core
+def test_short_defaults_run_conserves_beacons(tmp_path: Path) -> None:
+    out = tmp_path / "defaults.csv"
+    process = beaconforage("run", DEFAULTS, "--steps", "1600", "--out", out)
+    assert process.returncode == 0, process.stderr
+    rows = pd.read_csv(out)
+    result = (
+        rows.beacons_in_field
+        + rows.beacons_carried
+        + rows.beacons_in_dispenser
+        + rows.beacons_removed
+    ).tolist()
+    expected = [160] * len(rows)
+    assert result == expected
+    assert rows.step.iloc[-1] == 1600
+
+
+@pytest.mark.core
+def test_failed_run_leaves_no_output_file(tmp_path: Path) -> None:
+    # 10,000 robots of radius 2 cannot fit in a 65 x 100 field.
+    process = beaconforage("run", VALIDATION, "--robots", "10000", "--out", tmp_path / "a.csv")
+    assert process.returncode == 2
+    assert len(process.stderr.splitlines()) == 1, process.stderr
+    assert process.stderr.startswith("error: ")
+    result = sorted(path.name for path in tmp_path.iterdir())
+    expected: list[str] = []
+    assert result == expected
+
+
+@pytest.mark.core
+def test_failed_run_keeps_an_existing_output_file(tmp_path: Path) -> None:
+    out = tmp_path / "a.csv"
+    out.write_text("earlier results\n")
+    process = beaconforage("run", VALIDATION, "--robots", "10000", "--out", out)
+    assert process.returncode == 2
+    result = sorted(path.name for path in tmp_path.iterdir()), out.read_text()
+    expected = (["a.csv"], "earlier results\n")
+    assert result == expected
+
+
+@pytest.mark.core
+def test_robots_option_wins_over_set_of_the_same_key(tmp_path: Path) -> None:
+    out = tmp_path / "a.csv"
+    process = beaconforage(
+        "run",
+        VALIDATION,
+        "--set",
+        "robots.count=2",
+        "--robots",
+        "4",
+        "--steps",
+        "800",
+        "--out",
+        out,
+    )
+    assert process.returncode == 0, process.stderr
+    result = pd.read_csv(out).robots_released.iloc[-1]
+    expected = 4
+    assert result == expected
+
+
+@pytest.mark.core
+def test_run_api_returns_measurements_and_reports_progress() -> None:
+    scenario = load_scenario(VALIDATION, {"steps": "1000"})
+    calls: list[tuple[int, int]] = []
+    result = run(scenario, seed=1, progress=lambda done, total: calls.append((done, total)))
+    assert list(result.measurements.columns) == COLUMNS
+    assert result.steps == 1000
+    assert result.measurements.step.iloc[-1] == 1000
+    assert all(step % 800 == 0 for step in result.measurements.step.iloc[:-1])
+    assert calls[-1] == (1000, 1000)
+    assert [done for done, _ in calls] == sorted({done for done, _ in calls})
+    assert SUMMARY.fullmatch(result.summary()), result.summary()
+    assert result.robot_steps_per_second > 0
+
+
+@pytest.mark.core
+def test_run_api_save_refuses_unknown_extension(tmp_path: Path) -> None:
+    result = run(load_scenario(VALIDATION, {"steps": "100"}), seed=1)
+    with pytest.raises(ValueError, match="unknown output format '.json'"):
+        result.save(tmp_path / "m.json")
+    assert list(tmp_path.iterdir()) == []

@@ -1,0 +1,444 @@
+"""Scenario files: validation messages, derived defaults, the paper's two scenarios."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from beaconforage import Override, Scenario, ScenarioError, load_scenario
+from conftest import SCENARIOS
+
+DEFAULTS = SCENARIOS / "defaults.toml"
+VALIDATION = SCENARIOS / "validation.toml"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "x.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def error_of(path: Path, overrides: dict[str, str] | None = None) -> str:
+    with pytest.raises(ScenarioError) as caught:
+        load_scenario(path, overrides)
+    return str(caught.value)
+
+
+PLACED = 'status = "deployed", foraging = 0.0, ferrying = 0.0'
+
+# (TOML text of a file that is otherwise all defaults, expected "key = value: reason")
+BAD_FILES = [
+    ('colour = "red"', 'colour = "red": unknown key'),
+    ("[robots]\ncuont = 3", "robots.cuont = 3: unknown key (did you mean count?)"),
+    (
+        "[wrold]\nlost_sight_wait = 3",
+        "wrold = {lost_sight_wait = 3}: unknown key (did you mean world?)",
+    ),
+    ('[robots]\ncount = "8"', 'robots.count = "8": must be an integer'),
+    ("steps = 800.0", "steps = 800.0: must be an integer"),
+    ("[field]\nwidth = true", "field.width = true: must be a number"),
+    ("robots = 3", "robots = 3: must be a table"),
+    ("name = 7", "name = 7: must be a string"),
+    ('name = ""', 'name = "": must not be empty'),
+    ('[beacons]\nobstacles = false', "beacons.obstacles = false: unknown key"),
+    ("[beacons]\nplaced = {x = 1.0}", "beacons.placed = {x = 1.0}: must be a list"),
+    ("[probabilities]\np_occlude = 1.5", "probabilities.p_occlude = 1.5: must be at most 1"),
+    ("[probabilities]\np_follow = -0.1", "probabilities.p_follow = -0.1: must be at least 0"),
+    ("[probabilities]\np_give_up = nan", "probabilities.p_give_up = nan: must be a finite number"),
+    ("[beacons]\ndecay = 0.0", "beacons.decay = 0.0: must be positive"),
+    ("[beacons]\ndecay = 1.01", "beacons.decay = 1.01: must be at most 1"),
+    ("[controller]\ngamma = 0.0", "controller.gamma = 0.0: must be positive"),
+    ("[controller]\ngamma = 2.0", "controller.gamma = 2.0: must be at most 1"),
+    ("[field]\nwidth = 0.0", "field.width = 0.0: must be positive"),
+    ("[field]\nheight = -5.0", "field.height = -5.0: must be positive"),
+    ("[nest]\nradius = 0.0", "nest.radius = 0.0: must be positive"),
+    ("[robots]\nradius = 0.0", "robots.radius = 0.0: must be positive"),
+    ("[robots]\nforward_speed = 0.0", "robots.forward_speed = 0.0: must be positive"),
+    ("[robots]\nrotation_speed = -1.0", "robots.rotation_speed = -1.0: must be positive"),
+    ("[robots]\ncount = 0", "robots.count = 0: must be at least 1"),
+    ("[robots]\nmax_beacons_held = 0", "robots.max_beacons_held = 0: must be at least 1"),
+    (
+        '[robots]\nrelease = "sometimes"',
+        "robots.release = \"sometimes\": must be one of 'together' or 'staggered'",
+    ),
+    ("[beacons]\ntotal = -1", "beacons.total = -1: must be at least 0"),
+    ("[beacons]\nrange = 0.0", "beacons.range = 0.0: must be positive"),
+    (
+        "[beacons]\ninteraction_distance = 0.0",
+        "beacons.interaction_distance = 0.0: must be positive",
+    ),
+    ("[beacons]\ndisuse_period = 0", "beacons.disuse_period = 0: must be at least 1"),
+    ("steps = 0", "steps = 0: must be at least 1"),
+    ("measure_every = -800", "measure_every = -800: must be at least 1"),
+    ("[controller]\nreward = 0.0", "controller.reward = 0.0: must be positive"),
+    ("[controller]\nepsilon = -1e-9", "controller.epsilon = -1e-09: must be at least 0"),
+    (
+        "[controller]\nexplore_countdown = -1",
+        "controller.explore_countdown = -1: must be at least 0",
+    ),
+    ("[controller]\ndeploy_fraction = 0.0", "controller.deploy_fraction = 0.0: must be positive"),
+    ("[controller]\ndeploy_fraction = 1.5", "controller.deploy_fraction = 1.5: must be at most 1"),
+    (
+        "[controller]\ndeploy_min_spacing = 1.5",
+        "controller.deploy_min_spacing = 1.5: must be at most 1",
+    ),
+    (
+        "[controller]\ndeploy_min_spacing = -0.5",
+        "controller.deploy_min_spacing = -0.5: must be at least 0",
+    ),
+    ("[world]\nsight_check_interval = 0", "world.sight_check_interval = 0: must be at least 1"),
+    ("[world]\npanic_max_steps = 0", "world.panic_max_steps = 0: must be at least 1"),
+    ("[world]\ndetour_distance = 0.0", "world.detour_distance = 0.0: must be positive"),
+    ("[nest]\nx = 120.0\ny = 10.0", "nest.x = 120.0: outside the field (0 to field.width = 100)"),
+    ("[food]\nx = 90.0\ny = -1.0", "food.y = -1.0: outside the field (0 to field.height = 100)"),
+    ('[beacons]\nplaced = [{y = 5.0, status = "inactive"}]', "beacons.placed[0].x: missing key"),
+    ("[food]\nx = 11.0\ny = 10.0", "food = (11, 10): disk overlaps the nest's"),
+    (
+        f"[beacons]\nplaced = [{{x = 150.0, y = 5.0, {PLACED}}}]",
+        "beacons.placed[0].x = 150.0: outside the field (0 to field.width = 100)",
+    ),
+    (
+        f"[beacons]\ntotal = 1\nplaced = [{{x = 5.0, y = 5.0, {PLACED}}}, {{x = 6.0, y = 5.0, {PLACED}}}]",
+        "beacons.placed = 2 beacons: more than beacons.total = 1",
+    ),
+    ("[beacons]\nplaced = [{x = 5.0, y = 5.0}]", "beacons.placed[0].status: missing key"),
+    (
+        '[beacons]\nplaced = [{x = 5.0, y = 5.0, status = "lost"}]',
+        "beacons.placed[0].status = \"lost\": must be one of 'deployed' or 'inactive'",
+    ),
+    (
+        '[[events]]\nkind = "strip_removal"\nstep = 100\nwidth = 150.0',
+        "events[0].width = 150.0: wider than field.width = 100",
+    ),
+    (
+        '[[events]]\nkind = "strip_removal"\nstep = 100\nwidth = -1.0',
+        "events[0].width = -1.0: must be at least 0",
+    ),
+    (
+        '[[events]]\nkind = "strip_removal"\nstep = 40000\nwidth = 20.0',
+        "events[0].step = 40000: after the last step (38400)",
+    ),
+    (
+        '[[events]]\nkind = "strip_removal"\nstep = 100\nwidth = 20.0\ncolour = 1',
+        "events[0].colour = 1: unknown key (known: kind, step, width)",
+    ),
+    (
+        '[[events]]\nkind = "flood"\nstep = 100',
+        "events[0].kind = \"flood\": unknown event kind (known: 'strip_removal')",
+    ),
+    ("[[events]]\nstep = 100", "events[0].kind: missing key"),
+]
+
+
+@pytest.mark.parametrize(("text", "expected"), BAD_FILES, ids=[e for _, e in BAD_FILES])
+def test_bad_file_is_refused_in_one_line_naming_file_key_and_value(
+    tmp_path: Path, text: str, expected: str
+) -> None:
+    path = write(tmp_path, text)
+    message = error_of(path)
+    assert message.startswith(f"{path}: {expected}"), message
+    assert "\n" not in message
+
+
+# (overrides on defaults.toml, the whole expected message)
+BAD_OVERRIDES = [
+    (
+        {"p_occlude": "1.5"},
+        "--set p_occlude=1.5: probabilities.p_occlude = 1.5: must be at most 1",
+    ),
+    (
+        {"probabilities.p_occlude": "1.5"},
+        "--set probabilities.p_occlude=1.5: probabilities.p_occlude = 1.5: must be at most 1",
+    ),
+    ({"no_such_key": "1"}, "--set no_such_key=1: unknown key 'no_such_key'"),
+    (
+        {"probabilities.p_ocklude": "0.1"},
+        (
+            "--set probabilities.p_ocklude=0.1: unknown key 'probabilities.p_ocklude' "
+            "(did you mean probabilities.p_occlude?)"
+        ),
+    ),
+    ({"x": "3"}, "--set x=3: ambiguous key 'x': could be nest.x, food.x"),
+    (
+        {"radius": "1"},
+        "--set radius=1: ambiguous key 'radius': could be nest.radius, food.radius, robots.radius",
+    ),
+    ({"count": "many"}, '--set count=many: robots.count = "many": must be an integer'),
+    (
+        {"nest.x": "500"},
+        "--set nest.x=500: nest.x = 500.0: outside the field (0 to field.width = 100)",
+    ),
+    (
+        {"release": "later"},
+        "--set release=later: robots.release = \"later\": must be one of 'together' or 'staggered'",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"), BAD_OVERRIDES, ids=[e for _, e in BAD_OVERRIDES]
+)
+def test_bad_override_is_refused_naming_the_override(
+    overrides: dict[str, str], expected: str
+) -> None:
+    result = error_of(DEFAULTS, overrides)
+    assert result == expected
+
+
+def test_override_without_equals_sign_is_refused() -> None:
+    with pytest.raises(ScenarioError) as caught:
+        Override.parse("p_occlude")
+    assert str(caught.value) == "--set p_occlude: expected KEY=VALUE"
+
+
+def test_missing_file_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "nope.toml"
+    result = error_of(path)
+    expected = f"{path}: cannot read: No such file or directory"
+    assert result == expected
+
+
+def test_toml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    path = write(tmp_path, "steps = 10\nrobots = [\n[field]\n")
+    result = error_of(path)
+    assert result.startswith(f"{path}: invalid TOML: "), result
+    assert "line 3" in result
+
+
+def test_several_problems_report_the_first_and_count_the_rest(tmp_path: Path) -> None:
+    path = write(tmp_path, "[probabilities]\np_follow = 2.0\np_explore = 2.0\np_acquire = 2.0\n")
+    result = error_of(path)
+    expected = f"{path}: probabilities.p_follow = 2.0: must be at most 1 (and 2 more problems)"
+    assert result == expected
+
+
+def test_defaults_file_is_the_model_defaults() -> None:
+    result = load_scenario(DEFAULTS).to_core()
+    expected = Scenario().to_core()
+    assert result == expected
+
+
+def test_defaults_resolve_derived_values() -> None:
+    scenario = load_scenario(DEFAULTS)
+    result = (
+        scenario.nest.radius,
+        scenario.food.radius,
+        scenario.beacons.disuse_period,
+        scenario.controller.gamma,
+        scenario.world.detour_distance,
+    )
+    expected = (1.5, 1.5, 270, 0.99, 1.0)
+    assert result == expected
+
+
+def test_validation_resolves_landmark_radius_from_robot_radius() -> None:
+    scenario = load_scenario(VALIDATION)
+    result = (scenario.nest.radius, scenario.food.radius, scenario.world.detour_distance)
+    expected = (6.0, 6.0, 4.0)
+    assert result == expected
+
+
+def test_disuse_period_rounds_half_up() -> None:
+    # D22 for the validation field: 3 x 0.9 x 15 / 0.2 = 202.5.
+    result = load_scenario(VALIDATION).beacons.disuse_period
+    expected = 203
+    assert result == expected
+
+
+def test_derived_defaults_follow_overrides() -> None:
+    scenario = load_scenario(DEFAULTS, {"robots.radius": "1.0", "beacons.decay": "0.95"})
+    result = (scenario.nest.radius, scenario.world.detour_distance, scenario.controller.gamma)
+    expected = (3.0, 2.0, 0.95)
+    assert result == expected
+
+
+def test_partial_landmark_table_keeps_the_default_position(tmp_path: Path) -> None:
+    scenario = load_scenario(write(tmp_path, "[nest]\nradius = 2.0\n[food]\ny = 80.0\n"))
+    result = (
+        (scenario.nest.x, scenario.nest.y, scenario.nest.radius),
+        (scenario.food.x, scenario.food.y, scenario.food.radius),
+    )
+    expected = ((10.0, 10.0, 2.0), (90.0, 80.0, 1.5))
+    assert result == expected
+
+
+def test_explicit_value_beats_derived_default(tmp_path: Path) -> None:
+    path = write(tmp_path, "[nest]\nx = 10.0\ny = 10.0\nradius = 4.0\n[controller]\ngamma = 0.5\n")
+    scenario = load_scenario(path, {"robots.radius": "1.0"})
+    result = (scenario.nest.radius, scenario.food.radius, scenario.controller.gamma)
+    expected = (4.0, 3.0, 0.5)
+    assert result == expected
+
+
+def test_override_beats_file_and_later_override_beats_earlier() -> None:
+    base = load_scenario(VALIDATION).probabilities.p_occlude
+    once = load_scenario(VALIDATION, {"p_occlude": "0.5"}).probabilities.p_occlude
+    twice = load_scenario(
+        VALIDATION,
+        [Override("p_occlude", "0.1"), Override("probabilities.p_occlude", "0.2")],
+    ).probabilities.p_occlude
+    result = (base, once, twice)
+    expected = (0.25, 0.5, 0.2)
+    assert result == expected
+
+
+def test_override_values_are_toml_values_or_plain_strings() -> None:
+    scenario = load_scenario(
+        DEFAULTS,
+        {"name": "fast run", "count": "8", "release": '"staggered"', "steps": "1_600"},
+    )
+    result = (scenario.name, scenario.robots.count, scenario.robots.release, scenario.steps)
+    expected = ("fast run", 8, "staggered", 1600)
+    assert result == expected
+
+
+def test_override_can_add_an_event() -> None:
+    scenario = load_scenario(
+        DEFAULTS, {"events": '[{kind = "strip_removal", step = 12800, width = 40.0}]'}
+    )
+    result = scenario.to_core()["events"]
+    expected = [{"kind": "strip_removal", "step": 12800, "width": 40.0}]
+    assert result == expected
+
+
+def test_to_core_is_complete() -> None:
+    def nones(value: object, key: str = "") -> list[str]:
+        if isinstance(value, dict):
+            return [found for k, v in value.items() for found in nones(v, f"{key}.{k}")]
+        if isinstance(value, list):
+            return [found for i, v in enumerate(value) for found in nones(v, f"{key}[{i}]")]
+        return [key] if value is None else []
+
+    core = load_scenario(VALIDATION).to_core()
+    result = (nones(core), sorted(core))
+    expected = (
+        [],
+        sorted(
+            [
+                "name",
+                "steps",
+                "measure_every",
+                "field",
+                "nest",
+                "food",
+                "robots",
+                "beacons",
+                "controller",
+                "probabilities",
+                "world",
+                "events",
+            ]
+        ),
+    )
+    assert result == expected
+
+
+def test_scenario_hash_ignores_how_the_file_is_written(tmp_path: Path) -> None:
+    reordered = write(tmp_path, "[probabilities]\np_occlude = 0.01\n[robots]\ncount = 100\n")
+    result = load_scenario(reordered).scenario_hash()
+    expected = load_scenario(DEFAULTS).scenario_hash()
+    assert result == expected
+    assert len(result) == 64
+
+
+def test_scenario_hash_changes_with_any_value() -> None:
+    result = load_scenario(DEFAULTS, {"p_occlude": "0.3"}).scenario_hash()
+    unexpected = load_scenario(DEFAULTS).scenario_hash()
+    assert result != unexpected
+
+
+# --- validation.toml: SPEC 5.1 and D15 ---
+
+TRAIL = [(0, 0), (0, 1), (1, 1), (1, 2), (2, 2), (2, 3), (3, 3), (3, 4), (3, 5), (3, 6)]
+
+
+def grid_point(col: int, row: int) -> tuple[float, float]:
+    return 7 + col * 43 / 3, 7 + row * 88 / 6
+
+
+def test_validation_places_the_26_regular_grid_beacons() -> None:
+    placed = load_scenario(VALIDATION).beacons.placed
+    result = sorted((round(b.x, 6), round(b.y, 6), b.status) for b in placed)
+    expected = sorted(
+        (round(x, 6), round(y, 6), "deployed")
+        for col in range(4)
+        for row in range(7)
+        if (col, row) not in [(0, 0), (3, 6)]
+        for x, y in [grid_point(col, row)]
+    )
+    assert len(result) == 26
+    assert result == expected
+
+
+def test_validation_trail_carries_reward_times_gamma_to_the_hops() -> None:
+    scenario = load_scenario(VALIDATION)
+    hops = {grid_point(*point): k for k, point in enumerate(TRAIL)}
+    for beacon in scenario.beacons.placed:
+        k = next(
+            (
+                k
+                for (x, y), k in hops.items()
+                if math.isclose(x, beacon.x, abs_tol=1e-6)
+                and math.isclose(y, beacon.y, abs_tol=1e-6)
+            ),
+            None,
+        )
+        result = (beacon.foraging, beacon.ferrying)
+        expected = (0.0, 0.0) if k is None else (0.99**k, 0.99 ** (9 - k))
+        assert result == pytest.approx(expected, rel=1e-9), (beacon.x, beacon.y)
+    landmarks = (
+        scenario.food.foraging,
+        scenario.food.ferrying,
+        scenario.nest.foraging,
+        scenario.nest.ferrying,
+    )
+    assert landmarks == pytest.approx((1.0, 0.99**9, 0.99**9, 1.0), rel=1e-9)
+
+
+def test_validation_follows_section_5_1() -> None:
+    s = load_scenario(VALIDATION)
+    result = (
+        s.name,
+        s.steps,
+        s.measure_every,
+        (s.field.width, s.field.height),
+        (s.nest.x, s.nest.y),
+        (s.food.x, s.food.y),
+        (
+            s.robots.count,
+            s.robots.radius,
+            s.robots.forward_speed,
+            s.robots.rotation_speed,
+            s.robots.max_beacons_held,
+            s.robots.release,
+        ),
+        (s.beacons.range, s.beacons.interaction_distance, s.beacons.total),
+        s.controller.explore_countdown,
+        s.probabilities.model_dump(),
+    )
+    expected = (
+        "validation",
+        3200,
+        800,
+        (65.0, 100.0),
+        (50.0, 95.0),
+        (7.0, 7.0),
+        (8, 2.0, 0.2, 1.0, 1, "staggered"),
+        (15.0, 2.0, 26),
+        1,
+        {
+            "p_follow": 0.95,
+            "p_explore": 0.05,
+            "p_acquire": 0.0,
+            "p_return": 0.0,
+            "p_deploy": 0.0,
+            "p_optimize": 0.0,
+            "p_remove": 0.0,
+            "p_give_up": 0.5,
+            "p_occlude": 0.25,
+            "p_unreliable": 0.0,
+        },
+    )
+    assert result == expected
