@@ -63,7 +63,7 @@ class RunResult:
         deployed = int(last["beacons_deployed"]) if last is not None else 0
         return (
             f"pellets delivered {pellets}, beacons deployed {deployed}, {self.steps} steps, "
-            f"{self.wall_time:.2f} s, {_si(self.robot_steps_per_second)} robot-steps/s"
+            f"{self.wall_time:.3g} s, {_si(self.robot_steps_per_second)} robot-steps/s"
         )
 
     def save(self, path: str | Path) -> None:
@@ -123,10 +123,7 @@ def run(
     started = time.perf_counter()
     simulation = _core.Simulation(scenario.to_core(), seed)
     while not simulation.finished:
-        before = simulation.step
         simulation.advance(chunk)
-        if simulation.step <= before and not simulation.finished:
-            raise RuntimeError(f"the simulator made no progress at step {before}")
         if progress is not None:
             progress(simulation.step, total)
     wall_time = time.perf_counter() - started

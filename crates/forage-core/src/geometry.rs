@@ -49,15 +49,30 @@ impl Vec2 {
         libm::atan2(self.y, self.x)
     }
 
-    /// This vector turned by `angle` radians counter-clockwise.
-    pub fn rotated(self, angle: f64) -> Vec2 {
-        let (s, c) = (libm::sin(angle), libm::cos(angle));
-        Vec2::new(c * self.x - s * self.y, s * self.x + c * self.y)
-    }
-
     /// The vector turned a quarter counter-clockwise.
     pub fn perpendicular(self) -> Vec2 {
         Vec2::new(-self.y, self.x)
+    }
+
+    /// z component of the cross product: positive when `other` lies to the left.
+    pub fn cross(self, other: Vec2) -> f64 {
+        self.x * other.y - self.y * other.x
+    }
+
+    /// This vector turned by the rotation `turn` (a unit vector: cos and sin of the angle).
+    pub fn turned(self, turn: Vec2) -> Vec2 {
+        Vec2::new(turn.x * self.x - turn.y * self.y, turn.y * self.x + turn.x * self.y)
+    }
+
+    /// This vector in the frame whose x axis is the unit vector `axis`.
+    pub fn in_frame(self, axis: Vec2) -> Vec2 {
+        Vec2::new(self.dot(axis), axis.cross(self))
+    }
+
+    /// The unit vector along this one; `fallback` for the zero vector.
+    pub fn normalized_or(self, fallback: Vec2) -> Vec2 {
+        let length = self.length();
+        if length > 0.0 { self / length } else { fallback }
     }
 }
 
@@ -107,16 +122,6 @@ pub fn wrap_angle(angle: f64) -> f64 {
     }
 }
 
-/// Signed smallest turn from `from` to `to`, in (-pi, pi].
-pub fn angle_between(from: f64, to: f64) -> f64 {
-    let d = wrap_angle(to - from);
-    if d > core::f64::consts::PI {
-        d - core::f64::consts::TAU
-    } else {
-        d
-    }
-}
-
 /// `base` raised to a whole power by repeated squaring: plain multiplications, so the
 /// same bits everywhere, unlike `powi`, whose accuracy the platform decides.
 pub fn pow_u64(base: f64, mut exponent: u64) -> f64 {
@@ -136,9 +141,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn angle_between_takes_the_short_way_round() {
-        let turn = angle_between(0.1, core::f64::consts::TAU - 0.1);
-        assert!((turn + 0.2).abs() < 1e-12, "expected -0.2, got {turn}");
+    fn turning_and_frames_agree_with_angles() {
+        let v = Vec2::new(3.0, 1.0);
+        let turn = Vec2::from_angle(0.7);
+        let expected = Vec2::from_angle(v.angle() + 0.7) * v.length();
+        assert!((v.turned(turn) - expected).length() < 1e-12);
+        let axis = Vec2::from_angle(0.7);
+        assert!((expected.in_frame(axis) - v).length() < 1e-12, "in_frame undoes the turn");
+        assert!(Vec2::new(1.0, 0.0).cross(Vec2::new(0.0, 1.0)) > 0.0, "left is positive");
     }
 
     #[test]

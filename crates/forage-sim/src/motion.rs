@@ -4,9 +4,8 @@
 //! landmarks and the robots' current positions, so no two robots ever overlap and none
 //! leaves the field.
 
-use core::f64::consts::{FRAC_PI_2, TAU};
+use core::f64::consts::TAU;
 
-use forage_core::geometry::{angle_between, wrap_angle};
 use forage_core::{BeaconId, Travel, Vec2, Walk};
 
 use crate::port::Reply;
@@ -58,10 +57,10 @@ pub struct Route {
     pub detour: Option<Detour>,
 }
 
-/// A sidestep: drive along `heading` for `distance_left`.
+/// A sidestep: drive along `direction` (a unit vector) for `distance_left`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Detour {
-    pub heading: f64,
+    pub direction: Vec2,
     pub distance_left: f64,
 }
 
@@ -101,8 +100,9 @@ pub fn advance_programs(world: &mut World) {
         let next = match program {
             Program::Look { steps_left } => {
                 // Turn in place; after the last step the heading is where it started.
+                let turn = world.constants.look_turn;
                 let robot = &mut world.robots[i];
-                robot.heading = wrap_angle(robot.heading + TAU / f64::from(world.constants.look_steps));
+                robot.heading = robot.heading.turned(turn).normalized_or(robot.heading);
                 if steps_left <= 1 { Program::Looked } else { Program::Look { steps_left: steps_left - 1 } }
             }
             Program::Travel(mut travel) => match advance_travel(world, i, &mut travel) {
@@ -123,26 +123,31 @@ pub fn advance_programs(world: &mut World) {
     }
 }
 
-/// Turn towards `heading` at rotation speed; true once facing it.
-fn turn_towards(world: &mut World, i: usize, heading: f64) -> bool {
-    let speed = world.constants.rotation_speed;
+/// Turn towards `direction` (a unit vector) at rotation speed; true once facing it.
+/// Headings are unit vectors, so driving straight needs no trigonometry.
+fn turn_towards(world: &mut World, i: usize, direction: Vec2) -> bool {
+    let constants = &world.constants;
     let robot = &mut world.robots[i];
-    let turn = angle_between(robot.heading, heading);
-    if turn.abs() <= speed {
-        robot.heading = wrap_angle(heading);
-        true
-    } else {
-        robot.heading = wrap_angle(robot.heading + speed.copysign(turn));
-        false
+    if robot.heading.dot(direction) >= constants.rotation_turn.x {
+        robot.heading = direction; // within one step's turn
+        return true;
     }
+    let turn = constants.rotation_turn;
+    // Turn the short way round; exactly behind, turn left.
+    let turn = if robot.heading.cross(direction) >= 0.0 { turn } else { Vec2::new(turn.x, -turn.y) };
+    robot.heading = robot.heading.turned(turn).normalized_or(direction);
+    false
 }
 
 /// One step along `route` towards `goal`: turn, or drive (sliding along what it touches).
 /// Returns `None` while turning, else what the move ran into.
 fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<Option<Contact>> {
-    let position = world.robots[i].position;
-    let heading = route.detour.map_or((goal - position).angle(), |d| d.heading);
-    if !turn_towards(world, i, heading) {
+    let (position, heading) = (world.robots[i].position, world.robots[i].heading);
+    let direction = match route.detour {
+        Some(detour) => detour.direction,
+        None => (goal - position).normalized_or(heading),
+    };
+    if !turn_towards(world, i, direction) {
         return None;
     }
     let speed = world.constants.forward_speed;
@@ -154,7 +159,7 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
         }
         None => speed.min(position.distance(goal)),
     };
-    let contact = move_robot(world, i, Vec2::from_angle(heading) * length, true);
+    let contact = move_robot(world, i, direction * length, true);
     // A sidestep ends when done, or at once when it runs into something.
     if route.detour.is_some_and(|d| d.distance_left <= 0.0 || contact.is_some()) {
         route.detour = None;
@@ -173,8 +178,8 @@ fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: 
     if world.rand(world.constants.p_give_up) {
         return true;
     }
-    let heading = world.robots[i].heading + FRAC_PI_2;
-    route.detour = Some(Detour { heading, distance_left: world.constants.detour_distance });
+    let direction = world.robots[i].heading.perpendicular();
+    route.detour = Some(Detour { direction, distance_left: world.constants.detour_distance });
     false
 }
 
@@ -220,9 +225,9 @@ fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
     spiral.turned += turn;
     spiral.steps += 1;
     let robot = &mut world.robots[i];
-    robot.heading = wrap_angle(robot.heading + turn);
+    robot.heading = robot.heading.turned(Vec2::from_angle(turn)).normalized_or(robot.heading);
     let heading = robot.heading;
-    move_robot(world, i, Vec2::from_angle(heading) * speed, true);
+    move_robot(world, i, heading * speed, true);
 }
 
 /// Move robot `i` by `displacement`, stopping at the first contact; with `slide`, the rest

@@ -67,7 +67,7 @@ impl World {
         for &beacon in &candidates {
             if !self.occluded(robot, beacon) {
                 let b = self.beacons.get(beacon);
-                sightings.push(Sighting { beacon, kind: b.kind, offset: (b.position - position).rotated(-heading) });
+                sightings.push(Sighting { beacon, kind: b.kind, offset: (b.position - position).in_frame(heading) });
             }
         }
         self.scratch = candidates;

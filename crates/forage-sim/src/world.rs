@@ -83,8 +83,8 @@ impl Beacons {
 #[derive(Clone, Debug)]
 pub struct Robot {
     pub position: Vec2,
-    /// Radians from the x axis.
-    pub heading: f64,
+    /// The unit vector the robot faces.
+    pub heading: Vec2,
     /// In the field yet (robots may be released one at a time).
     pub released: bool,
     /// The step from which the robot may enter the field.
@@ -118,6 +118,9 @@ pub struct Constants {
     pub arrive_on_beacon: bool,
     /// Steps of a full-turn survey (D3).
     pub look_steps: u32,
+    /// One step's turn at rotation speed, and one step of a survey's turn (cos, sin).
+    pub rotation_turn: Vec2,
+    pub look_turn: Vec2,
 }
 
 /// A scenario the world cannot be built from, although it passed validation.
@@ -212,7 +215,7 @@ impl World {
             .enumerate()
             .map(|(i, &position)| Robot {
                 position,
-                heading: (position - nest).angle(), // D40: facing away from the nest
+                heading: (position - nest).normalized_or(Vec2::new(1.0, 0.0)), // D40: away from the nest
                 released: false,
                 release_step: i as u64 * release_interval,
                 program: Program::Idle,
@@ -284,7 +287,7 @@ impl World {
                     Reply::Walk(Walk::Arrived)
                 } else {
                     let r = &self.robots[robot];
-                    let target = r.position + offset.rotated(r.heading);
+                    let target = r.position + r.heading * offset.x + r.heading.perpendicular() * offset.y;
                     return Answer::Started(Program::Walk { target, route: Route::default() });
                 }
             }
@@ -403,6 +406,7 @@ fn constants_of(scenario: &Scenario) -> Constants {
     let robots = &scenario.robots;
     let p = &scenario.probabilities;
     let world = &scenario.world;
+    let look_steps = (core::f64::consts::TAU / robots.rotation_speed).ceil().max(1.0) as u32;
     Constants {
         width: scenario.field.width,
         height: scenario.field.height,
@@ -421,7 +425,9 @@ fn constants_of(scenario: &Scenario) -> Constants {
         panic_max_steps: world.panic_max_steps,
         detour_distance: world.detour_distance,
         arrive_on_beacon: world.arrive_on_beacon,
-        look_steps: (core::f64::consts::TAU / robots.rotation_speed).ceil().max(1.0) as u32,
+        look_steps,
+        rotation_turn: Vec2::from_angle(robots.rotation_speed.min(core::f64::consts::PI)),
+        look_turn: Vec2::from_angle(core::f64::consts::TAU / f64::from(look_steps)),
     }
 }
 
