@@ -858,3 +858,12 @@ fn loop_iteration_from_the_start_walks_to_the_nest_and_counts_itself() {
     assert_eq!((ctl.state.p, ctl.state.c), (Some(NEST), Some(BeaconId(40))));
     assert!(ctl.state.carrying.is_empty());
 }
+
+#[test]
+fn rand_is_never_true_at_zero_and_always_at_one() {
+    let mut ctl = controller();
+    let draws: Vec<(bool, bool)> = (0..1000).map(|_| (ctl.rand(0.0), ctl.rand(1.0))).collect();
+    assert!(draws.iter().all(|&(zero, one)| !zero && one));
+    let heads = (0..10_000).filter(|_| ctl.rand(0.25)).count();
+    assert!((2300..2700).contains(&heads), "Rand(0.25) came up {heads} times in 10,000");
+}

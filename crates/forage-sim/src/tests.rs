@@ -291,3 +291,42 @@ proptest! {
     }
 }
 
+
+/// Counts heap allocations made by the current thread, so the test below sees only its own.
+mod allocations {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    pub struct Counting;
+
+    thread_local! {
+        pub static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            COUNT.with(|count| count.set(count.get() + 1));
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+}
+
+#[test]
+fn stepping_a_warm_world_allocates_almost_nothing() {
+    let mut scenario = defaults();
+    scenario.steps = 12_000;
+    let mut sim = Simulation::new(&scenario, 3).unwrap();
+    sim.advance(8_000); // warm-up: buffers and grid cells reach their working size
+    let before = allocations::COUNT.with(|c| c.get());
+    sim.advance(4_000);
+    let allocated = allocations::COUNT.with(|c| c.get()) - before;
+    let robot_steps = 100 * 4_000;
+    // Measurement rows and the odd buffer growth remain; nothing per robot per step.
+    assert!(allocated * 1000 < robot_steps, "{allocated} allocations in {robot_steps} robot-steps");
+}
