@@ -30,7 +30,7 @@ COLUMNS = [
     "loop_iterations",
 ]
 SUMMARY = re.compile(
-    r"pellets delivered \d+, beacons deployed \d+, \d+ steps, \d+\.\d\d s, "
+    r"pellets delivered \d+, beacons deployed \d+, \d+ steps, [\d.]+(e-\d+)? s, "
     r"[\d.]+[kMG]? robot-steps/s"
 )
 

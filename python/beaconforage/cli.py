@@ -2,6 +2,7 @@
 
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
                               [--out FILE.csv|FILE.parquet]
+    beaconforage bench [--repeat N] [--quick]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
 output extension, a scenario the simulator cannot set up) prints one line `error: ...`
@@ -38,12 +39,6 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
     help="Swarm robot foraging with wireless sensor motes (AAMAS 2015), simulated.",
 )
-
-
-@app.callback()
-def _commands() -> None:
-    """Swarm robot foraging with wireless sensor motes (AAMAS 2015), simulated."""
-    # A callback keeps `run` a subcommand while it is the only one.
 
 
 @app.command("run")
@@ -93,6 +88,22 @@ def run_command(
         if out is not None:
             result.save(out)
     typer.echo(result.summary())
+
+
+@app.command("bench")
+def bench_command(
+    repeat: Annotated[int, typer.Option("--repeat", min=1, help="Runs per workload.")] = 3,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="A tenth of the steps, for a smoke test.")
+    ] = False,
+) -> None:
+    """Time the simulator on the workloads of benches/RESULTS.md; print a Markdown table."""
+    from beaconforage.bench import peak_memory_mib, run_benchmarks, to_markdown
+
+    with _user_errors():
+        rows = run_benchmarks(repeat, quick, lambda name: typer.echo(f"running {name}", err=True))
+    typer.echo(to_markdown(rows))
+    typer.echo(f"\npeak resident memory {peak_memory_mib():.0f} MiB")
 
 
 @contextmanager

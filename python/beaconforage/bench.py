@@ -1,0 +1,125 @@
+"""Benchmarks of the simulator: the workloads behind the speed figures in benches/RESULTS.md.
+
+Each workload is a scenario from `scenarios/` with overrides, run a few times; the figure
+is the median wall time. `scaling` keeps the density of robots and beacons fixed while the
+field grows, so its nanoseconds per robot-step show whether the spatial index does its job
+(they should stay flat).
+
+Example:
+    >>> from beaconforage.bench import run_benchmarks
+    >>> rows = run_benchmarks(repeat=1, quick=True)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import resource
+import statistics
+from collections.abc import Callable
+from pathlib import Path
+
+from beaconforage.run import run
+from beaconforage.scenario import load_scenario
+
+__all__ = ["BenchRow", "WORKLOADS", "run_benchmarks", "to_markdown"]
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+
+
+@dataclasses.dataclass(frozen=True)
+class Workload:
+    """A named scenario with overrides."""
+
+    name: str
+    scenario: str
+    overrides: dict[str, str]
+    seed: int = 3
+
+
+def _scaled(robots: int, steps: int) -> Workload:
+    """The defaults at their density (100 robots and 160 beacons per 100 x 100), scaled."""
+    side = 100.0 * math.sqrt(robots / 100)
+    overrides = {
+        "robots.count": str(robots),
+        "beacons.total": str(robots * 160 // 100),
+        "field.width": str(side),
+        "field.height": str(side),
+        "nest.x": str(0.1 * side),
+        "nest.y": str(0.1 * side),
+        "food.x": str(0.9 * side),
+        "food.y": str(0.9 * side),
+        "steps": str(steps),
+    }
+    return Workload(f"scaling, {robots} robots", "defaults.toml", overrides)
+
+
+WORKLOADS: list[Workload] = [
+    Workload("defaults", "defaults.toml", {}),
+    Workload("validation", "validation.toml", {}, seed=1),
+    *(_scaled(robots, 6400) for robots in (100, 400, 1600)),
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchRow:
+    """One workload's figures."""
+
+    name: str
+    robots: int
+    steps: int
+    median_seconds: float
+    robot_steps_per_second: float
+    nanoseconds_per_robot_step: float
+    pellets_delivered: int
+
+
+def run_benchmarks(
+    repeat: int = 3, quick: bool = False, progress: Callable[[str], None] | None = None
+) -> list[BenchRow]:
+    """Run every workload `repeat` times; `quick` cuts each run to a tenth of its steps."""
+    rows = []
+    for workload in WORKLOADS:
+        if progress is not None:
+            progress(workload.name)
+        overrides = dict(workload.overrides)
+        scenario = load_scenario(SCENARIOS / workload.scenario, overrides)
+        if quick:
+            scenario = load_scenario(
+                SCENARIOS / workload.scenario, overrides | {"steps": str(max(1, scenario.steps // 10))}
+            )
+        results = [run(scenario, workload.seed) for _ in range(repeat)]
+        seconds = statistics.median(r.wall_time for r in results)
+        robot_steps = scenario.robots.count * scenario.steps
+        rows.append(
+            BenchRow(
+                name=workload.name,
+                robots=scenario.robots.count,
+                steps=scenario.steps,
+                median_seconds=seconds,
+                robot_steps_per_second=robot_steps / seconds,
+                nanoseconds_per_robot_step=seconds * 1e9 / robot_steps,
+                pellets_delivered=int(results[0].measurements["pellets_delivered"].iloc[-1]),
+            )
+        )
+    return rows
+
+
+def peak_memory_mib() -> float:
+    """Peak resident memory of this process so far, in MiB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def to_markdown(rows: list[BenchRow]) -> str:
+    """The rows as a Markdown table, as benches/RESULTS.md keeps them."""
+    lines = [
+        "| workload | robots | steps | median wall time | robot-steps/s | ns per robot-step | pellets |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row.name} | {row.robots} | {row.steps:,} | {row.median_seconds:.3f} s | "
+            f"{row.robot_steps_per_second / 1e6:.2f} M | {row.nanoseconds_per_robot_step:.0f} | "
+            f"{row.pellets_delivered} |"
+        )
+    return "\n".join(lines)
