@@ -15,7 +15,7 @@ use crate::motion::{advance_programs, is_free, Program};
 use crate::port::{open, Exchange, Port, Reply, SimBody, SimLink};
 use crate::scenario::{EventSpec, Scenario};
 use crate::sensing::check_sight;
-use crate::world::{Answer, SetupError, World};
+use crate::world::{Answer, SetupError, World, NEST};
 
 /// A controller that makes this many calls in one step without starting a motor program
 /// is stuck in a loop: a bug, reported loudly rather than hanging the run.
@@ -132,12 +132,17 @@ impl Simulation {
             if robot.released || robot.release_step >= now {
                 continue;
             }
-            // A start place taken by a robot already out waits until it is free again.
-            let position: Vec2 = robot.position;
-            if is_free(&self.world, position, None) {
-                self.world.robots[i].released = true;
-                self.world.robot_grid.insert(i as u32, position);
-            }
+            // The nearest free start place; with none free the robot waits in the nest.
+            let world = &self.world;
+            let Some(&place) = world.start_places.iter().find(|&&place| is_free(world, place, None)) else {
+                continue;
+            };
+            let nest = world.beacons.get(NEST).position;
+            let robot = &mut self.world.robots[i];
+            robot.position = place;
+            robot.heading = (place - nest).normalized_or(Vec2::new(1.0, 0.0)); // D40: away from the nest
+            robot.released = true;
+            self.world.robot_grid.insert(i as u32, place);
         }
     }
 

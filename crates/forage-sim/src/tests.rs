@@ -240,11 +240,26 @@ fn every_robot_starts_at_the_nest_and_first_walks_to_it() {
 }
 
 #[test]
-fn too_many_robots_for_the_field_is_a_setup_error() {
+fn too_many_robots_to_stand_around_the_nest_at_once_is_a_setup_error() {
     let mut scenario = validation();
     scenario.robots.count = 400;
-    let error = Simulation::new(&scenario, 1).err().expect("400 robots of radius 2 cannot fit");
+    scenario.robots.release = Release::Together;
+    let error = Simulation::new(&scenario, 1).err().expect("400 robots of radius 2 cannot stand at once");
     assert!(error.0.starts_with("robots.count: 400 robots"), "unexpected message: {error}");
+}
+
+#[test]
+fn staggered_robots_wait_in_the_nest_for_a_free_place() {
+    let mut scenario = validation();
+    scenario.robots.count = 128; // the paper's "paralyzed" swarm: more than fit at once
+    scenario.steps = 800;
+    let mut sim = Simulation::new(&scenario, 1).unwrap();
+    while !sim.finished() {
+        sim.step();
+        check_invariants(sim.world(), 26);
+    }
+    let released = sim.world().robots.iter().filter(|r| r.released).count();
+    assert!(released > 8 && released <= 128, "{released} robots released");
 }
 
 fn small_world() -> impl Strategy<Value = (Scenario, u64)> {

@@ -145,6 +145,8 @@ pub struct World {
     pub beacons: Beacons,
     /// Robots in the field, by position.
     pub robot_grid: Grid,
+    /// Where robots enter the field, nearest the nest first (D29).
+    pub start_places: Vec<Vec2>,
     /// The world's own random stream (stream 0 of the run seed).
     pub rng: ChaCha8Rng,
     pub pellets_delivered: u64,
@@ -203,19 +205,25 @@ impl World {
         // Dispense in id order: the lowest id comes off the top first.
         beacons.dispenser.reverse();
 
-        let starts = start_positions(scenario, &constants)?;
+        let start_places = start_places(scenario, &constants);
+        let count = scenario.robots.count as usize;
+        let room = start_places.len();
+        if room == 0 || (scenario.robots.release == Release::Together && room < count) {
+            let r = constants.robot_radius;
+            return Err(SetupError(format!(
+                "robots.count: {count} robots of radius {r} do not fit in the field at once (room for {room})"
+            )));
+        }
         let release_interval = match scenario.robots.release {
             Release::Together => 0,
             // D37: each robot when the previous one is half-way through its first survey.
             Release::Staggered => u64::from(constants.look_steps).div_ceil(2),
         };
         let nest = beacons.list[NEST.0 as usize].position;
-        let robots = starts
-            .iter()
-            .enumerate()
-            .map(|(i, &position)| Robot {
-                position,
-                heading: (position - nest).normalized_or(Vec2::new(1.0, 0.0)), // D40: away from the nest
+        let robots = (0..count)
+            .map(|i| Robot {
+                position: nest,
+                heading: Vec2::new(1.0, 0.0),
                 released: false,
                 release_step: i as u64 * release_interval,
                 program: Program::Idle,
@@ -234,6 +242,7 @@ impl World {
             constants,
             robots,
             beacons,
+            start_places,
             rng: rng_stream(seed, 0),
             pellets_delivered: 0,
             scratch: Vec::new(),
@@ -431,10 +440,10 @@ fn constants_of(scenario: &Scenario) -> Constants {
     }
 }
 
-/// D29: robots start around the nest on a hexagonal lattice, `start_spacing` diameters
-/// apart (2 by default: room to turn and pass), nearest places first, inside the field
-/// and clear of both landmarks.
-fn start_positions(scenario: &Scenario, constants: &Constants) -> Result<Vec<Vec2>, SetupError> {
+/// D29: robots enter the field around the nest on a hexagonal lattice, `start_spacing`
+/// diameters apart (2 by default: room to turn and pass), at the nearest free place, inside
+/// the field and clear of both landmarks. Enough places for four swarms are kept.
+fn start_places(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
     let count = scenario.robots.count as usize;
     let r = constants.robot_radius;
     let spacing = 2.0 * r * scenario.robots.start_spacing;
@@ -455,12 +464,6 @@ fn start_positions(scenario: &Scenario, constants: &Constants) -> Result<Vec<Vec
             }
         }
     }
-    if candidates.len() < count {
-        return Err(SetupError(format!(
-            "robots.count: {count} robots of radius {r} do not fit in the field (room for {})",
-            candidates.len()
-        )));
-    }
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
-    Ok(candidates.into_iter().take(count).map(|(.., at)| at).collect())
+    candidates.into_iter().take(4 * count.max(16)).map(|(.., at)| at).collect()
 }
