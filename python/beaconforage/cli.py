@@ -2,6 +2,8 @@
 
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
                               [--out FILE.csv|FILE.parquet]
+    beaconforage sweep EXPERIMENT [--runs N] [--workers N] [--scheduler ADDRESS] [--slurm]
+                                  [--out DIR]
     beaconforage bench [--repeat N] [--quick]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
@@ -12,6 +14,7 @@ on stderr and exits with status 2.
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,8 +24,10 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from beaconforage.experiment import experiment_path, load_experiment
 from beaconforage.run import output_format, run
 from beaconforage.scenario import Override, ScenarioError, load_scenario
+from beaconforage.sweep import SweepError
 
 try:  # typer vendors click from 0.2x on; older releases raise click's own exceptions
     from typer import TyperException as _UsageError
@@ -90,6 +95,50 @@ def run_command(
     typer.echo(result.summary())
 
 
+@app.command("sweep")
+def sweep_command(
+    experiment: Annotated[
+        str,
+        typer.Argument(
+            metavar="EXPERIMENT",
+            help="An experiment file, or the name of one in scenarios/experiments.",
+            show_default=False,
+        ),
+    ],
+    runs: Annotated[
+        int | None, typer.Option("--runs", help="Replicates per treatment.", show_default=False)
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", min=1, help="Local worker processes (default: all cores); SLURM jobs with --slurm.", show_default=False),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler (tcp://host:port).", show_default=False),
+    ] = None,
+    slurm: Annotated[
+        bool, typer.Option("--slurm", help="Start a Dask cluster on SLURM with dask-jobqueue.")
+    ] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Results directory (default: results/NAME).", show_default=False),
+    ] = None,
+) -> None:
+    """Run every treatment x replicate of an experiment; resumes where a killed sweep stopped."""
+    from beaconforage.sweep import dask_client, run_sweep
+
+    with _user_errors():
+        loaded = load_experiment(experiment_path(experiment), runs)
+        directory = out or Path("results") / loaded.name
+        client = dask_client(scheduler, slurm, workers) if scheduler or slurm else None
+        started = time.perf_counter()
+        with _sweep_progress(loaded.name) as progress:
+            table = run_sweep(loaded, directory, workers, client, progress)
+        seconds = time.perf_counter() - started
+    count = table[["treatment", "replicate"]].drop_duplicates().shape[0] if len(table) else 0
+    typer.echo(f"{loaded.name}: {count} runs in {directory} ({seconds:.1f} s)")
+
+
 @app.command("bench")
 def bench_command(
     repeat: Annotated[int, typer.Option("--repeat", min=1, help="Runs per workload.")] = 3,
@@ -111,7 +160,7 @@ def _user_errors() -> Iterator[None]:
     """Turn the errors a user can cause into `error: ...` and exit status 2."""
     try:
         yield
-    except (ScenarioError, ValueError, OSError) as error:
+    except (ScenarioError, SweepError, ValueError, OSError) as error:
         _fail(str(error) or type(error).__name__)
     except ModuleNotFoundError as error:
         if error.name != "beaconforage._core":
@@ -125,6 +174,34 @@ def _user_errors() -> Iterator[None]:
 def _fail(message: str) -> NoReturn:
     typer.echo("error: " + " ".join(message.split()), err=True)
     raise typer.Exit(USAGE_ERROR)
+
+
+@contextmanager
+def _sweep_progress(name: str) -> Iterator[Callable[[int, int], None] | None]:
+    """Runs done, runs per second and time left, on stderr when it is a terminal."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs"),
+        TextColumn("{task.fields[rate]}"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(name, total=None, rate="")
+        started, first = time.perf_counter(), None
+
+        def update(done: int, total: int) -> None:
+            nonlocal first
+            first = done if first is None else first
+            elapsed = time.perf_counter() - started
+            rate = (done - first) / elapsed if elapsed > 0 else 0.0
+            bar.update(task, completed=done, total=total, rate=f"{rate:.2f} runs/s")
+
+        yield update
 
 
 @contextmanager

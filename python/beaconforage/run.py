@@ -11,17 +11,13 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import os
-import secrets
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
-
+from beaconforage.files import parquet_bytes, write_atomically
 from beaconforage.scenario import Scenario
 
 __all__ = ["OUTPUT_FORMATS", "RunResult", "output_format", "run"]
@@ -136,26 +132,10 @@ def run(
 
 def _write_atomically(frame: pd.DataFrame, path: Path) -> None:
     kind = output_format(path)
-    directory = path.parent
-    if not directory.is_dir():
-        raise FileNotFoundError(f"{path}: directory {directory} does not exist")
-    # Created like any new file (mode 0666 less the umask); the name is unique to us.
-    temporary = directory / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            if kind == "csv":
-                frame.to_csv(handle, index=False, lineterminator="\n")
-            else:
-                table = pa.Table.from_pandas(frame, preserve_index=False)
-                # Without the pandas metadata the bytes do not depend on the pandas version.
-                pq.write_table(table.replace_schema_metadata(None), handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"{path}: directory {path.parent} does not exist")
+    data = frame.to_csv(index=False, lineterminator="\n").encode() if kind == "csv" else parquet_bytes(frame)
+    write_atomically(path, data)
 
 
 def _si(value: float) -> str:

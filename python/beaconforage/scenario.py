@@ -445,13 +445,14 @@ class Override:
     Attributes:
         key: A dotted path (`probabilities.p_occlude`) or a bare leaf name (`p_occlude`)
             that names exactly one leaf of the schema.
-        value: Parsed as a TOML value (`1.5`, `true`, `"x"`, `[1, 2]`); anything that is
-            not one is taken as a plain string.
+        value: Text is parsed as a TOML value (`1.5`, `true`, `"x"`, `[1, 2]`), and text
+            that is not one is taken as a plain string; any other value (a number, a list,
+            from an experiment file) is used as it is.
         source: How to name this override in error messages.
     """
 
     key: str
-    value: str
+    value: Any
     source: str = ""
 
     def __post_init__(self) -> None:
@@ -488,10 +489,18 @@ def _schema_paths(
 _PATHS: dict[str, bool] = {".".join(path): leaf for path, leaf in _schema_paths(Scenario)}
 
 
+# List-valued keys whose items an override may reach by index: `events.0.width`.
+_LIST_PATHS = ("beacons.placed", "events")
+
+
 def _resolve_key(override: Override) -> tuple[str, ...]:
     key = override.key
     if key in _PATHS:
         return tuple(key.split("."))
+    for list_path in _LIST_PATHS:
+        index, _, rest = key.removeprefix(list_path + ".").partition(".")
+        if key.startswith(list_path + ".") and index.isdigit() and rest:
+            return (*list_path.split("."), index, *rest.split("."))
     leaves = [path for path, leaf in _PATHS.items() if leaf]
     if "." not in key:
         candidates = [path for path in leaves if path.rsplit(".", 1)[-1] == key]
@@ -519,13 +528,20 @@ def _parse_value(text: str) -> Any:
 
 
 def _apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, source: str) -> None:
-    table = data
+    table: Any = data
     for depth, part in enumerate(path[:-1]):
-        child = table.setdefault(part, {})
-        if not isinstance(child, dict):
-            dotted = ".".join(path[: depth + 1])
+        dotted = ".".join(path[: depth + 1])
+        if isinstance(table, list):  # an index into events or beacons.placed
+            if int(part) >= len(table):
+                raise ScenarioError(source, f"no item {part} (there are {len(table)})", dotted)
+            child = table[int(part)]
+        else:
+            child = table.setdefault(part, [] if ".".join(path[: depth + 1]) in _LIST_PATHS else {})
+        if not isinstance(child, dict | list):
             raise ScenarioError(source, "must be a table", dotted, _format_value(child))
         table = child
+    if isinstance(table, list):
+        raise ScenarioError(source, "set a field of the item, not the item", ".".join(path))
     table[path[-1]] = value
 
 
@@ -578,7 +594,8 @@ def load_scenario(
     sources: dict[tuple[str, ...], str] = {}
     for change in changes:
         key_path = _resolve_key(change)
-        _apply_override(data, key_path, _parse_value(change.value), change.source)
+        value = _parse_value(change.value) if isinstance(change.value, str) else change.value
+        _apply_override(data, key_path, value, change.source)
         sources[key_path] = change.source
     return _validate(data, source, sources)
 

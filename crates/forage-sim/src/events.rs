@@ -21,6 +21,9 @@ pub fn apply_events(world: &mut World, events: &[EventSpec]) {
 /// is gone for good (carried ones travel on with their robot), and every robot inside the
 /// strip is pushed out to its nearer border.
 pub fn remove_strip(world: &mut World, width: f64) {
+    if width == 0.0 {
+        return; // the control treatment of Figure 7: nothing removed
+    }
     let center = world.constants.width / 2.0;
     let half = width / 2.0;
     for id in 0..world.beacons.list.len() {
@@ -28,9 +31,6 @@ pub fn remove_strip(world: &mut World, width: f64) {
         if b.kind == BeaconKind::Regular && b.place == Place::Field && (b.position.x - center).abs() <= half {
             world.beacons.take_from_field(BeaconId(id as u32), Place::Removed);
         }
-    }
-    if half == 0.0 {
-        return;
     }
     let r = world.constants.robot_radius;
     for i in 0..world.robots.len() {

@@ -1,0 +1,187 @@
+"""Experiment files: a base scenario, the factors an experiment varies, and its runs.
+
+An experiment is a grid: the treatments are the cross product of its factors' values (the
+last factor varying fastest), each run `runs` times with seeds derived from (experiment
+name, treatment, replicate) alone, so results never depend on order, batching or the
+number of workers. The files live in `scenarios/experiments/`.
+
+Example:
+    >>> from beaconforage.experiment import load_experiment
+    >>> experiment = load_experiment("scenarios/experiments/occlusion.toml")
+    >>> [t.label for t in experiment.treatments()][:2]
+    ['P_occlude=0', 'P_occlude=0.1']
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from beaconforage.scenario import Override, Scenario, ScenarioError, _translate, load_scenario
+
+__all__ = ["Experiment", "Factor", "Treatment", "experiment_path", "load_experiment", "replicate_seed"]
+
+_SEED_MASK = 2**63 - 1  # seeds fit a signed 64-bit column
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Factor(_Table):
+    """One thing an experiment varies.
+
+    Attributes:
+        name: Column name of the factor in the results (`p_occlude`).
+        label: How figures and reports name it (`P_occlude`).
+        keys: Scenario keys the factor sets, all to the same value (the removal
+            experiment sets `p_optimize` and `p_remove` together).
+        values: The factor's levels, in the order figures list them.
+    """
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
+    label: str = ""
+    keys: list[str] = Field(min_length=1)
+    values: list[float | int] = Field(min_length=1)
+
+    def title(self) -> str:
+        """The label, or the name when no label was given."""
+        return self.label or self.name
+
+
+class Experiment(_Table):
+    """A whole experiment of the paper, as its file says.
+
+    Attributes:
+        name: Short name, also part of every seed (`occlusion`).
+        description: What the paper did, in a sentence.
+        figure: The paper's figure or table it reproduces.
+        scenario: The base scenario file, relative to the experiment file.
+        runs: Replicates per treatment (100 in the paper).
+        metric: The measurement the paper plots and tests.
+        set: Overrides applied to the base scenario in every treatment.
+        factors: What varies; treatments are their cross product.
+        source: The experiment file's path (filled in by `load_experiment`).
+    """
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9-]*$")
+    description: str = ""
+    figure: str = ""
+    scenario: str
+    runs: int = Field(100, ge=1)
+    metric: Literal["pellets_delivered", "pellets_window"] = "pellets_window"
+    set: dict[str, Any] = Field(default_factory=dict)
+    factors: list[Factor] = Field(min_length=1)
+    source: str = ""
+
+    @model_validator(mode="after")
+    def _distinct_factor_names(self) -> Experiment:
+        names = [factor.name for factor in self.factors]
+        if len(set(names)) != len(names):
+            raise ValueError(f"factor names must differ: {names}")
+        return self
+
+    def base_path(self) -> Path:
+        """The base scenario file."""
+        return (Path(self.source).parent / self.scenario).resolve()
+
+    def treatments(self) -> list[Treatment]:
+        """Every treatment, the last factor varying fastest, each with its scenario."""
+        treatments = []
+        for index, levels in enumerate(itertools.product(*(f.values for f in self.factors))):
+            values = {factor.name: level for factor, level in zip(self.factors, levels)}
+            label = ", ".join(f"{factor.title()}={level:g}" for factor, level in zip(self.factors, levels))
+            overrides = [Override(key, value, f"{self.source}: set.{key}") for key, value in self.set.items()]
+            for factor, level in zip(self.factors, levels):
+                overrides += [Override(key, level, f"{self.source}: factor {factor.name}") for key in factor.keys]
+            scenario = load_scenario(self.base_path(), overrides)
+            treatments.append(Treatment(index, label, values, scenario))
+        return treatments
+
+    def fingerprint(self) -> str:
+        """sha256 of what determines the results: everything but `runs`, plus every
+        treatment's resolved scenario (so an edited base scenario counts as a change)."""
+        described = self.model_dump(exclude={"runs", "source", "description", "figure"})
+        described["scenarios"] = [t.scenario.scenario_hash() for t in self.treatments()]
+        canonical = json.dumps(described, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class Treatment:
+    """One cell of an experiment's grid.
+
+    Attributes:
+        index: Position in `Experiment.treatments()`.
+        label: `P_occlude=0.3, P_remove=0.25`.
+        values: Factor name to level.
+        scenario: The scenario the treatment runs.
+    """
+
+    index: int
+    label: str
+    values: dict[str, float | int]
+    scenario: Scenario
+
+
+def replicate_seed(experiment: str, values: dict[str, float | int], replicate: int) -> int:
+    """The seed of one replicate: a hash of (experiment name, treatment, replicate) only.
+
+    Example:
+        >>> replicate_seed("occlusion", {"p_occlude": 0.3}, 0) == replicate_seed("occlusion", {"p_occlude": 0.3}, 0)
+        True
+    """
+    key = json.dumps([experiment, values, replicate], sort_keys=True, separators=(",", ":"))
+    return int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "big") & _SEED_MASK
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[2] / "scenarios" / "experiments"
+
+
+def experiment_path(name_or_path: str | Path) -> Path:
+    """An experiment file given as a path, or by name (`occlusion`) from
+    scenarios/experiments."""
+    path = Path(name_or_path)
+    if path.suffix or path.exists():
+        return path
+    return EXPERIMENTS / f"{name_or_path}.toml"
+
+
+def load_experiment(path: str | Path, runs: int | None = None) -> Experiment:
+    """Read and validate an experiment file, and every treatment's scenario.
+
+    Args:
+        path: A TOML experiment file.
+        runs: Replicates per treatment instead of the file's.
+
+    Raises:
+        ScenarioError: If the file, a key, a factor value or a resulting scenario is
+            invalid; one line naming the file, the key and the value.
+    """
+    source = str(path)
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as error:
+        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise ScenarioError(source, f"invalid TOML: {error}") from None
+    if runs is not None:
+        if runs < 1:
+            raise ScenarioError(f"--runs {runs}", "must be at least 1")
+        data["runs"] = runs
+    try:
+        experiment = Experiment.model_validate({**data, "source": source})
+    except ValidationError as error:
+        first, *rest = error.errors(include_url=False)
+        raise _translate(first, data, source, {}, len(rest)) from None
+    if not experiment.base_path().is_file():
+        raise ScenarioError(source, "no such scenario file", "scenario", repr(experiment.scenario))
+    experiment.treatments()  # every treatment must be a valid scenario: fail now, not mid-sweep
+    return experiment

@@ -1,0 +1,42 @@
+"""Writing result files so that nothing is ever half written."""
+
+from __future__ import annotations
+
+import os
+import secrets
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+__all__ = ["parquet_bytes", "write_atomically"]
+
+
+def parquet_bytes(frame: pd.DataFrame) -> bytes:
+    """`frame` as a Parquet file. Without pandas' metadata, the bytes depend only on the
+    data, not on the pandas version."""
+    table = pa.Table.from_pandas(frame, preserve_index=False).replace_schema_metadata(None)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
+def write_atomically(path: str | Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file beside it: `path` is then the old
+    file, the new one, or absent, never partial, whatever interrupts the write.
+
+    Raises:
+        OSError: If the directory does not exist or cannot be written.
+    """
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(temporary, "xb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise

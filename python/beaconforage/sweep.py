@@ -1,0 +1,295 @@
+"""Sweeps: every treatment x replicate of an experiment, on local processes or Dask.
+
+A sweep maps one pure function, `run_task`, over tasks and stores each result as it
+arrives (docs/results-format.md): one Parquet file per run, written atomically, so a
+sweep killed at any moment and started again runs only what is missing. Seeds come from
+(experiment, treatment, replicate), never from the order in which runs happen.
+
+Example:
+    >>> from beaconforage.experiment import load_experiment
+    >>> from beaconforage.sweep import run_sweep
+    >>> experiment = load_experiment("scenarios/experiments/occlusion.toml", runs=2)
+    >>> table = run_sweep(experiment, "results/occlusion", workers=2)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from importlib.metadata import version as package_version
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pyarrow.parquet as pq
+
+from beaconforage.experiment import Experiment, replicate_seed
+from beaconforage.files import parquet_bytes, write_atomically
+
+__all__ = ["RunTask", "SweepError", "load_results", "pending_tasks", "run_sweep", "run_task"]
+
+MANIFEST = "experiment.json"
+RUNS = "runs"
+
+
+class SweepError(Exception):
+    """A sweep that cannot start or go on (one line, naming the directory)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunTask:
+    """One replicate of one treatment: everything a worker needs, and nothing else."""
+
+    experiment: str
+    treatment: int
+    label: str
+    values: dict[str, float | int]
+    replicate: int
+    seed: int
+    scenario: dict[str, Any]
+    scenario_hash: str
+
+    @property
+    def file_name(self) -> str:
+        """The run's file in `runs/`."""
+        return run_file_name(self.treatment, self.replicate)
+
+
+def run_file_name(treatment: int, replicate: int) -> str:
+    """`t003-r0042.parquet`."""
+    return f"t{treatment:03d}-r{replicate:04d}.parquet"
+
+
+def run_task(task: RunTask) -> pd.DataFrame:
+    """Run one replicate: its measurement rows with the run's metadata. Pure but for
+    `wall_time`."""
+    import beaconforage._core as _core
+
+    started = time.perf_counter()
+    simulation = _core.Simulation(task.scenario, task.seed)
+    simulation.advance(simulation.total_steps)
+    wall_time = time.perf_counter() - started
+    columns = simulation.measurements()
+    rows = len(columns["step"])
+    frame = pd.DataFrame(
+        {
+            "experiment": [task.experiment] * rows,
+            "treatment": [task.treatment] * rows,
+            "label": [task.label] * rows,
+            **{name: [float(value)] * rows for name, value in task.values.items()},
+            "replicate": [task.replicate] * rows,
+            "seed": [task.seed] * rows,
+            **{name: columns[name] for name in _core.MEASUREMENT_COLUMNS},
+            "scenario_hash": [task.scenario_hash] * rows,
+            "version": [package_version("beaconforage")] * rows,
+            "wall_time": [wall_time] * rows,
+        }
+    )
+    return frame.astype({name: "int64" for name in ("treatment", "replicate", "seed", *_core.MEASUREMENT_COLUMNS)})
+
+
+def manifest_of(experiment: Experiment) -> dict[str, Any]:
+    """What `experiment.json` holds (docs/results-format.md)."""
+    treatments = experiment.treatments()
+    first = treatments[0].scenario
+    return {
+        "name": experiment.name,
+        "description": experiment.description,
+        "figure": experiment.figure,
+        "metric": experiment.metric,
+        "runs": experiment.runs,
+        "steps": first.steps,
+        "measure_every": first.measure_every,
+        "hash": experiment.fingerprint(),
+        "version": package_version("beaconforage"),
+        "factors": [factor.model_dump() for factor in experiment.factors],
+        "treatments": [
+            {
+                "index": t.index,
+                "label": t.label,
+                "values": t.values,
+                "scenario_hash": t.scenario.scenario_hash(),
+                "scenario": t.scenario.to_core(),
+            }
+            for t in treatments
+        ],
+    }
+
+
+def prepare(experiment: Experiment, out: Path) -> dict[str, Any]:
+    """Create `out` with the experiment's manifest, or check that the one there matches.
+
+    Raises:
+        SweepError: If `out` holds another experiment, or a changed one.
+    """
+    manifest = manifest_of(experiment)
+    path = out / MANIFEST
+    if path.exists():
+        try:
+            existing = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as error:
+            raise SweepError(f"{path}: unreadable manifest ({error}); use another --out") from None
+        if existing.get("name") != manifest["name"]:
+            raise SweepError(
+                f"{out}: holds the results of experiment '{existing.get('name')}', not "
+                f"'{manifest['name']}'; use another --out"
+            )
+        if existing.get("hash") != manifest["hash"]:
+            raise SweepError(
+                f"{out}: the results there were made with a different version of "
+                f"{experiment.source} (its factors, values, overrides or base scenario "
+                "changed); resuming would mix them. Use another --out, or delete the directory"
+            )
+    (out / RUNS).mkdir(parents=True, exist_ok=True)
+    write_atomically(path, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+    return manifest
+
+
+def pending_tasks(experiment: Experiment, out: Path) -> list[RunTask]:
+    """The tasks whose result file is not in `out/runs` yet, in (treatment, replicate)
+    order."""
+    done = {path.name for path in (out / RUNS).glob("*.parquet")}
+    tasks = []
+    for treatment in experiment.treatments():
+        scenario = treatment.scenario.to_core()
+        scenario_hash = treatment.scenario.scenario_hash()
+        for replicate in range(experiment.runs):
+            if run_file_name(treatment.index, replicate) in done:
+                continue
+            seed = replicate_seed(experiment.name, treatment.values, replicate)
+            tasks.append(
+                RunTask(experiment.name, treatment.index, treatment.label, treatment.values,
+                        replicate, seed, scenario, scenario_hash)
+            )
+    return tasks
+
+
+def store(out: Path, task: RunTask, frame: pd.DataFrame) -> None:
+    """Write one run's rows to its file in `out/runs`, atomically."""
+    write_atomically(out / RUNS / task.file_name, parquet_bytes(frame))
+
+
+def _remove_leftovers(out: Path) -> None:
+    """Temporary files of a sweep that was killed mid-write."""
+    for leftover in (out / RUNS).glob(".*.tmp"):
+        leftover.unlink(missing_ok=True)
+
+
+def _local(tasks: list[RunTask], workers: int) -> Iterator[tuple[RunTask, pd.DataFrame]]:
+    if workers == 1:
+        for task in tasks:
+            yield task, run_task(task)
+        return
+    # spawn: no fork of a process whose progress bar runs a thread.
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        futures = {pool.submit(run_task, task): task for task in tasks}
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                yield futures[future], future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+def _dask(tasks: list[RunTask], client: Any) -> Iterator[tuple[RunTask, pd.DataFrame]]:
+    from distributed import as_completed
+
+    futures = client.map(run_task, tasks, pure=False)
+    by_key = {future.key: task for future, task in zip(futures, tasks)}
+    try:
+        for future in as_completed(futures):
+            yield by_key[future.key], future.result()
+    finally:
+        client.cancel(futures)
+
+
+def dask_client(scheduler: str | None = None, slurm: bool = False, jobs: int | None = None) -> Any:
+    """A Dask client: on the scheduler at `scheduler` (`tcp://host:port`), or on a SLURM
+    cluster started through dask-jobqueue (its settings from the usual
+    `~/.config/dask/jobqueue.yaml`), with `jobs` jobs.
+
+    Raises:
+        SweepError: If the scheduler cannot be reached or dask-jobqueue is missing.
+    """
+    from distributed import Client
+
+    if slurm:
+        try:
+            from dask_jobqueue import SLURMCluster
+        except ImportError:
+            raise SweepError("--slurm needs dask-jobqueue: pip install dask-jobqueue") from None
+        cluster = SLURMCluster()
+        cluster.scale(jobs=jobs or 1)
+        return Client(cluster)
+    try:
+        return Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError) as error:
+        raise SweepError(f"--scheduler {scheduler}: cannot connect ({error})") from None
+
+
+def run_sweep(
+    experiment: Experiment,
+    out: str | Path,
+    workers: int | None = None,
+    client: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> pd.DataFrame:
+    """Run every missing replicate of `experiment` into `out`; return the whole table.
+
+    Args:
+        experiment: From `load_experiment`.
+        out: The results directory (created if needed; resumed if it holds this
+            experiment).
+        workers: Local worker processes (default: all cores); ignored with `client`.
+        client: A `distributed.Client` to run on instead of local processes.
+        progress: Called as `progress(done, total)` after each run, counting runs found
+            already done.
+
+    Raises:
+        SweepError: If `out` holds another or a changed experiment.
+    """
+    out = Path(out)
+    prepare(experiment, out)
+    _remove_leftovers(out)
+    tasks = pending_tasks(experiment, out)
+    total = len(experiment.treatments()) * experiment.runs
+    done = total - len(tasks)
+    if progress is not None:
+        progress(done, total)
+    results: Iterable[tuple[RunTask, pd.DataFrame]]
+    if client is not None:
+        results = _dask(tasks, client)
+    else:
+        results = _local(tasks, workers or os.cpu_count() or 1)
+    for task, frame in results:
+        store(out, task, frame)
+        done += 1
+        if progress is not None:
+            progress(done, total)
+    return load_results(out)[1]
+
+
+def load_results(out: str | Path) -> tuple[dict[str, Any], pd.DataFrame]:
+    """The manifest and every stored run of a results directory, sorted by treatment,
+    replicate and step.
+
+    Raises:
+        SweepError: If `out` holds no sweep results.
+    """
+    out = Path(out)
+    path = out / MANIFEST
+    if not path.is_file():
+        raise SweepError(f"{out}: no {MANIFEST} here, so no sweep results (run `beaconforage sweep` first)")
+    manifest = json.loads(path.read_text(encoding="utf-8"))
+    files = sorted((out / RUNS).glob("t*-r*.parquet"))
+    if not files:
+        return manifest, pd.DataFrame()
+    frame = pd.concat([pq.read_table(file).to_pandas() for file in files], ignore_index=True)
+    frame = frame.sort_values(["treatment", "replicate", "step"], kind="stable").reset_index(drop=True)
+    return manifest, frame

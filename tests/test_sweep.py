@@ -1,0 +1,185 @@
+"""Sweeps: seeds, results store, resuming after kill -9, Dask, and experiment files."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from beaconforage.experiment import load_experiment, replicate_seed
+from beaconforage.scenario import ScenarioError
+from beaconforage.sweep import SweepError, load_results, run_sweep
+from conftest import SCENARIOS, beaconforage
+
+EXPERIMENTS = SCENARIOS / "experiments"
+
+
+def small_experiment(directory: Path, values: str = "[2, 4]", runs: int = 3, steps: int = 800) -> Path:
+    """A two-treatment experiment on the validation field, quick to run."""
+    path = directory / "small.toml"
+    path.write_text(
+        f"""
+name = "small"
+scenario = "{SCENARIOS / 'validation.toml'}"
+runs = {runs}
+metric = "pellets_delivered"
+
+[set]
+steps = {steps}
+measure_every = 400
+
+[[factors]]
+name = "robots"
+keys = ["robots.count"]
+values = {values}
+"""
+    )
+    return path
+
+
+def without_wall_time(table: pd.DataFrame) -> pd.DataFrame:
+    return table.drop(columns=["wall_time"]).reset_index(drop=True)
+
+
+# --- experiment files ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_experiment_of_the_paper_loads(path: Path) -> None:
+    experiment = load_experiment(path)
+    assert experiment.runs == 100
+    assert len(experiment.treatments()) >= 5
+
+
+def test_removal_crosses_occlusion_with_removal_and_optimization() -> None:
+    experiment = load_experiment(EXPERIMENTS / "removal.toml")
+    treatments = experiment.treatments()
+    result = [(t.scenario.probabilities.p_occlude, t.scenario.probabilities.p_optimize, t.scenario.probabilities.p_remove) for t in treatments[:4]]
+    expected = [(0.0, 0.0, 0.0), (0.0, 0.25, 0.25), (0.0, 0.5, 0.5), (0.1, 0.0, 0.0)]
+    assert result == expected
+    assert len(treatments) == 18
+
+
+def test_strip_removal_sets_the_width_of_its_event() -> None:
+    treatments = load_experiment(EXPERIMENTS / "strip-removal.toml").treatments()
+    result = [(t.scenario.events[0].step, t.scenario.events[0].width) for t in treatments]
+    expected = [(12800, 0.0), (12800, 20.0), (12800, 40.0), (12800, 60.0), (12800, 80.0)]
+    assert result == expected
+
+
+BAD_EXPERIMENTS = [
+    ("runs = 0", "runs = 0: must be at least 1"),
+    ('metric = "speed"', "metric"),
+    ("no_such_key = 1", "no_such_key"),
+    ('factors = [{ name = "x", keys = ["probabilities.p_occlude"], values = [1.5] }]', "must be at most 1"),
+    ('factors = [{ name = "x", keys = ["no.such.key"], values = [1] }]', "unknown key"),
+    ('scenario = "missing.toml"', "no such scenario file"),
+]
+
+
+@pytest.mark.parametrize(("line", "message"), BAD_EXPERIMENTS)
+def test_a_bad_experiment_file_is_refused_with_file_key_and_value(tmp_path: Path, line: str, message: str) -> None:
+    key = line.split(" = ")[0]
+    text = small_experiment(tmp_path).read_text()
+    lines = [entry for entry in text.splitlines() if not entry.startswith(f"{key} =")]
+    if key == "factors":
+        lines = lines[: lines.index("[[factors]]")]
+    path = tmp_path / "bad.toml"
+    path.write_text("\n".join([line, *lines]) + "\n")
+    with pytest.raises(ScenarioError) as raised:
+        load_experiment(path)
+    assert str(raised.value).startswith(str(path)), str(raised.value)
+    assert message in str(raised.value)
+
+
+# --- seeds --------------------------------------------------------------------------------
+
+
+def test_seeds_depend_on_experiment_treatment_and_replicate_only() -> None:
+    seeds = {replicate_seed("occlusion", {"p_occlude": p}, r) for p in (0.0, 0.1) for r in range(50)}
+    assert len(seeds) == 100, "seeds collide"
+    assert replicate_seed("occlusion", {"p_occlude": 0.1}, 7) == replicate_seed("occlusion", {"p_occlude": 0.1}, 7)
+    assert replicate_seed("occlusion", {"p_occlude": 0.1}, 7) != replicate_seed("removal", {"p_occlude": 0.1}, 7)
+    assert all(0 <= seed < 2**63 for seed in seeds)
+
+
+# --- the store ------------------------------------------------------------------------------
+
+
+@pytest.mark.core
+def test_sweep_writes_one_row_per_treatment_replicate_and_time(tmp_path: Path) -> None:
+    experiment = load_experiment(small_experiment(tmp_path))
+    table = run_sweep(experiment, tmp_path / "out", workers=1)
+    result = table.groupby(["treatment", "replicate"]).step.apply(list).tolist()
+    expected = [[400, 800]] * 6
+    assert result == expected
+    manifest, stored = load_results(tmp_path / "out")
+    assert manifest["hash"] == experiment.fingerprint()
+    assert [t["label"] for t in manifest["treatments"]] == ["robots=2", "robots=4"]
+    assert set(stored.robots) == {2.0, 4.0}
+
+
+@pytest.mark.core
+def test_changed_experiment_is_refused_when_resuming(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path, runs=1)
+    run_sweep(load_experiment(path), tmp_path / "out", workers=1)
+    small_experiment(tmp_path, values="[2, 8]", runs=1)
+    with pytest.raises(SweepError, match="different version of"):
+        run_sweep(load_experiment(path), tmp_path / "out", workers=1)
+    process = beaconforage("sweep", path, "--out", tmp_path / "out", "--workers", "1")
+    assert process.returncode == 2
+    assert process.stderr.startswith("error: ") and len(process.stderr.splitlines()) == 1
+
+
+@pytest.mark.core
+def test_more_runs_extend_a_sweep_without_redoing_any(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path, runs=2)
+    run_sweep(load_experiment(path), tmp_path / "out", workers=1)
+    first = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "out" / "runs").iterdir()}
+    run_sweep(load_experiment(path, runs=3), tmp_path / "out", workers=1)
+    after = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "out" / "runs").iterdir()}
+    assert {name: after[name] for name in first} == first, "a finished run was redone"
+    assert len(after) == 6
+
+
+@pytest.mark.core
+def test_killed_sweep_resumes_without_redoing_losing_or_duplicating_runs(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path, runs=12, steps=3200)
+    out = tmp_path / "killed"
+    command = [str(Path(sys.executable).with_name("beaconforage")), "sweep", str(path), "--out", str(out), "--workers", "2"]
+    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while len(list((out / "runs").glob("*.parquet"))) < 3 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)  # the sweep and its workers, mid-run
+    process.wait()
+    done_before = sorted(p.name for p in (out / "runs").glob("*.parquet"))
+    assert 3 <= len(done_before) < 24, f"kill came too late to test anything: {len(done_before)} runs done"
+
+    resumed = beaconforage("sweep", path, "--out", out, "--workers", "2")
+    assert resumed.returncode == 0, resumed.stderr
+    files = sorted(p.name for p in (out / "runs").iterdir())
+    assert files == sorted(f"t{t:03d}-r{r:04d}.parquet" for t in range(2) for r in range(12)), "missing or stray files"
+
+    _, table = load_results(out)
+    assert not table.duplicated(["treatment", "replicate", "step"]).any()
+    uninterrupted = run_sweep(load_experiment(path), tmp_path / "whole", workers=1)
+    pd.testing.assert_frame_equal(without_wall_time(table), without_wall_time(uninterrupted))
+
+
+@pytest.mark.core
+def test_dask_cluster_gives_exactly_the_table_of_one_local_worker(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    experiment = load_experiment(small_experiment(tmp_path))
+    local = run_sweep(experiment, tmp_path / "local", workers=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            on_dask = run_sweep(experiment, tmp_path / "dask", client=client)
+    pd.testing.assert_frame_equal(without_wall_time(on_dask), without_wall_time(local))
+    assert len(local) == 2 * 3 * 2
