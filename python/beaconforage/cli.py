@@ -4,6 +4,8 @@
                               [--out FILE.csv|FILE.parquet]
     beaconforage sweep EXPERIMENT [--runs N] [--workers N] [--scheduler ADDRESS] [--slurm]
                                   [--out DIR]
+    beaconforage report DIR... [--out DIR]
+    beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
@@ -89,7 +91,10 @@ def run_command(
             if not out.parent.is_dir():
                 raise ValueError(f"{out}: directory {out.parent} does not exist")
         with _progress_bar(loaded.name, loaded.steps) as progress:
-            result = run(loaded, seed, progress)
+            try:
+                result = run(loaded, seed, progress)
+            except ValueError as error:  # the core refused the set-up: name the file too
+                raise ScenarioError(str(scenario), str(error)) from None
         if out is not None:
             result.save(out)
     typer.echo(result.summary())
@@ -137,6 +142,59 @@ def sweep_command(
         seconds = time.perf_counter() - started
     count = table[["treatment", "replicate"]].drop_duplicates().shape[0] if len(table) else 0
     typer.echo(f"{loaded.name}: {count} runs in {directory} ({seconds:.1f} s)")
+
+
+@app.command("report")
+def report_command(
+    results: Annotated[
+        list[Path],
+        typer.Argument(metavar="DIR...", help="Results directories of `beaconforage sweep`.", show_default=False),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Report directory (default: DIR/report for one DIR).", show_default=False),
+    ] = None,
+) -> None:
+    """Statistics (ANOVA, Tukey HSD), the paper's figures and a report beside the paper's findings."""
+    from beaconforage.report import build_report
+
+    with _user_errors():
+        written = build_report(results if len(results) > 1 else results[0], out)
+    typer.echo(f"report: {written}")
+
+
+@app.command("reproduce")
+def reproduce_command(
+    runs: Annotated[
+        int | None, typer.Option("--runs", min=1, help="Replicates per treatment (the paper: 100).", show_default=False)
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", min=1, help="Local worker processes (default: all cores).", show_default=False)
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler (tcp://host:port).", show_default=False),
+    ] = None,
+    out: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("results"),
+) -> None:
+    """Every experiment of the paper, then one report of them all."""
+    from beaconforage.experiment import PAPER_EXPERIMENTS
+    from beaconforage.report import build_report
+    from beaconforage.sweep import dask_client, run_sweep
+
+    with _user_errors():
+        experiments = [load_experiment(experiment_path(name), runs) for name in PAPER_EXPERIMENTS]
+        client = dask_client(scheduler) if scheduler else None
+        started = time.perf_counter()
+        directories = []
+        for experiment in experiments:
+            directory = out / experiment.name
+            with _sweep_progress(experiment.name) as progress:
+                run_sweep(experiment, directory, workers, client, progress)
+            typer.echo(f"{experiment.name}: done ({time.perf_counter() - started:.0f} s so far)", err=True)
+            directories.append(directory)
+        written = build_report(directories, out / "report")
+    typer.echo(f"reproduced {len(experiments)} experiments in {time.perf_counter() - started:.0f} s; report: {written}")
 
 
 @app.command("bench")

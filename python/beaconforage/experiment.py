@@ -144,6 +144,9 @@ def replicate_seed(experiment: str, values: dict[str, float | int], replicate: i
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "scenarios" / "experiments"
 
+PAPER_EXPERIMENTS = ["validation", "occlusion", "removal", "reliability", "strip-removal"]
+"""The paper's experiments, in its order (sections 5.1 to 6.3)."""
+
 
 def experiment_path(name_or_path: str | Path) -> Path:
     """An experiment file given as a path, or by name (`occlusion`) from

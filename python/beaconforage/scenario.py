@@ -278,7 +278,7 @@ class StripRemoval(_Table):
     """
 
     kind: Literal["strip_removal"]
-    step: int = Field(ge=0, le=_U64_MAX)
+    step: int = Field(ge=1, le=_U64_MAX)  # D35: applied at the end of step `step`
     width: float = Field(ge=0)
 
 
@@ -395,9 +395,26 @@ class Scenario(_Table):
                 f"{len(placed)} beacons",
                 f"more than beacons.total = {self.beacons.total}",
             )
+        radius = self.robots.radius
         for index, beacon in enumerate(placed):
             _check_inside(f"beacons.placed[{index}].x", beacon.x, width, "field.width")
             _check_inside(f"beacons.placed[{index}].y", beacon.y, height, "field.height")
+            # A robot drives onto a beacon it goes to (D28): it must fit there.
+            gap = min(beacon.x, width - beacon.x, beacon.y, height - beacon.y)
+            if gap < radius:
+                raise _constraint(
+                    f"beacons.placed[{index}]",
+                    f"({beacon.x:g}, {beacon.y:g})",
+                    f"closer to a wall than robots.radius = {radius:g}: no robot can reach it",
+                )
+            for name in ("nest", "food"):
+                landmark = getattr(self, name)
+                if math.hypot(beacon.x - landmark.x, beacon.y - landmark.y) < landmark.radius + radius:
+                    raise _constraint(
+                        f"beacons.placed[{index}]",
+                        f"({beacon.x:g}, {beacon.y:g})",
+                        f"inside the {name}'s disk (plus robots.radius): no robot can reach it",
+                    )
         for index, event in enumerate(self.events):
             if event.width > width:
                 raise _constraint(

@@ -87,6 +87,8 @@ pub struct Survey {
     pub current: Option<BeaconReading>,
     /// Every beacon seen, for the deploy check (D12).
     pub seen: Vec<Sighting>,
+    /// The robot moved since the survey (MoveBeacon): its offsets no longer hold (D44).
+    pub moved_since: bool,
 }
 
 /// One robot's controller: the paper's functions over its state.
@@ -140,6 +142,12 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         if self.state.c.is_some() {
             self.state.deploy_failed = false;
             self.update_current_beacon().await;
+        } else {
+            // D5, D45: a reward belongs to the food or nest where it was received; a robot that
+            // lost its place before updating there (TryToAcquireBeacon, the initial state)
+            // drops it, so no other beacon is ever rewarded.
+            self.state.r_foraging = 0.0;
+            self.state.r_ferrying = 0.0;
         }
         self.decide_mode();
         self.decide_and_go().await;
@@ -159,6 +167,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         self.survey.neighbors.clear();
         self.survey.inactive.clear();
         self.survey.current = None;
+        self.survey.moved_since = false;
         if let Some(c) = self.state.c {
             // D23: a current beacon that is no longer deployed (retired, or gone in a strip
             // removal) counts as not answering.
@@ -300,7 +309,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     }
 
     /// NextBeacon: the neighbor highest on the mode's gradient, if higher than `c` (D23:
-    /// than 0 when `c` did not answer). Ties go to the first surveyed.
+    /// than 0 when `c` did not answer). D32: ties go to the lowest id, surveys list by id.
     pub fn next_beacon(&self, neighbors: &[Neighbor], mode: Mode) -> Option<BeaconId> {
         let here = self.survey.current.map_or(0.0, |reading| reading.pheromones.gradient(mode));
         let best = best_by(neighbors, |b| b.reading.pheromones.gradient(mode))?;
@@ -317,6 +326,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         // (2) A path to optimise: c, p, n exist, p and n are in sight, and the mode's
         // pheromone is strictly monotone along p -> c -> n.
         let mode = self.state.mode;
+        // D23: a silent c, like a p or n out of sight, leaves no path to optimise.
         let (Some(here), Some(p), Some(n)) = (self.survey.current, self.seen_p(neighbors), self.seen_n(neighbors))
         else {
             return Err(Unmet(2));
@@ -370,6 +380,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
             self.body.report(&self.state);
             let _ = self.body.walk_to(midpoint).await; // Blocked or not, c goes down here.
             self.body.put_down(c).await;
+            self.survey.moved_since = true;
             self.state.carrying.retain(|&b| b != c);
         }
         self.release(&locked).await;
@@ -386,7 +397,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         self.c_is_regular()?;
         // (1) Nobody is using this path: no lock on c, and p and n unlocked or none. A p
         // or n not in sight cannot be checked, so it fails (D24).
-        let Some(here) = self.survey.current else { return Err(Unmet(1)) };
+        let Some(here) = self.survey.current else { return Err(Unmet(1)) }; // D23: c is silent
         let unlocked = |id: Option<BeaconId>| match id {
             None => true,
             Some(id) => neighbors.iter().find(|b| b.id == id).is_some_and(|b| b.reading.lock.is_none()),
@@ -429,6 +440,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     /// otherwise it stays in the field for later robots. Then `c` is unknown (D7).
     pub async fn remove_beacon(&mut self) {
         let Some(c) = self.state.c else { return };
+        // D33: taking c along means locking it, as any acquired beacon.
         if self.link.set_status(c, Status::Inactive).await.is_ok()
             && self.can_carry_another()
             && self.link.lock(c).await == Ok(true)
@@ -509,7 +521,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
             self.state.mode = Mode::Foraging;
             if arrived_with_food && !self.state.carrying.is_empty() && self.rand(self.params.acquire.p_return) {
                 let returned = self.state.carrying.pop().expect("checked non-empty");
-                let _ = self.link.unlock(returned).await;
+                let _ = self.link.unlock(returned).await; // D33: the carrier's lock ends here
                 self.body.return_to_dispenser(returned).await;
             }
         }
@@ -525,7 +537,9 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         if self.state.carrying.is_empty() {
             return Err(Unmet(2));
         }
-        if neighbors.len() >= 4 && largest_gap(neighbors).1 <= core::f64::consts::FRAC_PI_2 {
+        // D44: after MoveBeacon the survey's bearings were taken elsewhere: no place known.
+        let surrounded = neighbors.len() >= 4 && largest_gap(neighbors).1 <= core::f64::consts::FRAC_PI_2;
+        if surrounded || self.survey.moved_since {
             return Err(Unmet(3));
         }
         Ok(())
@@ -550,7 +564,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
                 self.body.put_down(beacon).await;
                 self.state.carrying.pop();
                 let _ = self.link.set_status(beacon, Status::Deployed).await;
-                let _ = self.link.unlock(beacon).await;
+                let _ = self.link.unlock(beacon).await; // D33: deployed beacons are free
                 self.state.p = self.state.c;
                 self.state.c = Some(beacon);
             }
@@ -572,7 +586,8 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         })
     }
 
-    /// NextWanderBeacon: the neighbor with the highest WANDERING value (ties: first seen).
+    /// NextWanderBeacon: the neighbor with the highest WANDERING value (D32: ties go to the
+    /// lowest id).
     pub fn next_wander_beacon(&self, neighbors: &[Neighbor]) -> Option<BeaconId> {
         best_by(neighbors, |b| b.reading.pheromones.wandering).map(|b| b.id)
     }
@@ -626,24 +641,26 @@ fn both_zero_or_both_not(pheromones: &Pheromones) -> bool {
     (pheromones.foraging == 0.0) == (pheromones.ferrying == 0.0)
 }
 
-/// The largest angular gap between consecutive neighbors as seen from the robot:
-/// (bearing of its middle, its width). One neighbor leaves a full turn.
+/// The largest angular gap between angularly consecutive neighbors as seen from the robot:
+/// (bearing of its middle, its width). One neighbor leaves a full turn. Each neighbor's
+/// gap runs to the nearest bearing counter-clockwise of it: quadratic, but with no buffer
+/// and no limit on the number of neighbors, and called once per deploy decision.
 fn largest_gap(neighbors: &[Neighbor]) -> (f64, f64) {
-    const MAX_SORTED: usize = 64;
-    let mut bearings = [0.0f64; MAX_SORTED];
-    let count = neighbors.len().min(MAX_SORTED);
-    for (slot, b) in bearings.iter_mut().zip(neighbors) {
-        *slot = wrap_angle(b.offset.angle());
-    }
-    let bearings = &mut bearings[..count];
-    bearings.sort_by(f64::total_cmp);
+    use core::f64::consts::TAU;
     let mut best = (0.0, -1.0);
-    for i in 0..count {
-        let from = bearings[i];
-        let to = if i + 1 < count { bearings[i + 1] } else { bearings[0] + core::f64::consts::TAU };
-        let width = to - from;
+    for (i, from) in neighbors.iter().enumerate() {
+        let start = wrap_angle(from.offset.angle());
+        let width = neighbors
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != i)
+            .map(|(_, to)| {
+                let turn = wrap_angle(to.offset.angle()) - start;
+                if turn <= 0.0 { turn + TAU } else { turn }
+            })
+            .fold(TAU, f64::min);
         if width > best.1 {
-            best = (wrap_angle(from + width / 2.0), width);
+            best = (wrap_angle(start + width / 2.0), width);
         }
     }
     best

@@ -118,7 +118,10 @@ pub fn wrap_angle(angle: f64) -> f64 {
     match angle {
         a if (0.0..TAU).contains(&a) => a,
         a if (-TAU..0.0).contains(&a) && a + TAU < TAU => a + TAU,
-        a => a.rem_euclid(TAU),
+        a => match a.rem_euclid(TAU) {
+            wrapped if wrapped < TAU => wrapped,
+            _ => 0.0, // rem_euclid rounds a tiny negative angle up to TAU itself
+        },
     }
 }
 

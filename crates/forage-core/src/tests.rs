@@ -867,3 +867,35 @@ fn rand_is_never_true_at_zero_and_always_at_one() {
     let heads = (0..10_000).filter(|_| ctl.rand(0.25)).count();
     assert!((2300..2700).contains(&heads), "Rand(0.25) came up {heads} times in 10,000");
 }
+
+#[test]
+fn a_reward_is_dropped_when_the_robot_loses_its_place_before_updating() {
+    // The robot starts believing it was just rewarded at the nest, with c unknown; its first
+    // beacon must not get that reward (D5).
+    let motes = Rc::new(RefCell::new(Motes::default()));
+    let mut ctl = controller_on(&motes, 1);
+    place(&motes, N, Status::Deployed, 0.0, 0.0);
+    ctl.body.looks = vec![vec![sighting(N, BeaconKind::Regular, 3.0, 0.0)]];
+    assert_eq!(ctl.state.r_ferrying, 1.0);
+    run(ctl.loop_iteration()); // c unknown: no update, goes to N
+    assert_eq!(ctl.state.c, Some(N));
+    run(ctl.loop_iteration()); // updates N
+    let at_n = motes.borrow().memory[&N].read(NOW, &CONFIG).pheromones;
+    assert_eq!(at_n.ferrying, 0.0, "the nest's reward leaked to another beacon");
+}
+
+#[test]
+fn can_deploy_knows_no_place_after_moving_a_beacon() {
+    let mut ctl = deployable();
+    ctl.survey.moved_since = true;
+    assert_eq!(ctl.can_deploy(&ctl.survey.neighbors), Err(Unmet(3)), "D44: the bearings are stale");
+}
+
+#[test]
+fn can_deploy_sees_a_crowd_of_any_size_around_the_robot() {
+    let ctl = deployable();
+    assert_eq!(ctl.can_deploy(&ring(100)), Err(Unmet(3)), "100 neighbors leave gaps of 3.6 degrees");
+    let mut half = ring(100);
+    half.retain(|b| b.offset.y > 1e-9);
+    assert_eq!(ctl.can_deploy(&half), Ok(()), "a half ring leaves a gap of about 180 degrees");
+}

@@ -189,8 +189,7 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
     }
     let goal = world.beacons.get(travel.target).position;
     let contact = drive(world, i, &mut travel.route, goal)?;
-    let stopped_by_robot = contact.is_some_and(|c| c.robot);
-    if world.arrived_at(i, travel.target, stopped_by_robot) {
+    if world.arrived_at(i, travel.target, contact.is_some()) {
         return Some(Travel::Arrived);
     }
     if gives_up_after_bump(world, i, &mut travel.route, contact) {

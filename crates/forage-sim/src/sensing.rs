@@ -28,6 +28,18 @@ impl World {
         hidden
     }
 
+    /// Another robot within interaction distance of this one's edge: an obstacle its
+    /// sensors notice (D43).
+    pub fn robot_alongside(&self, robot: usize) -> bool {
+        let position = self.robots[robot].position;
+        let reach = 2.0 * self.constants.robot_radius + self.constants.interaction_distance;
+        let mut found = false;
+        self.robot_grid.for_each_near(position, reach, |j| {
+            found |= j as usize != robot && self.robots[j as usize].position.distance(position) <= reach;
+        });
+        found
+    }
+
     /// Is the beacon lying in the field within range of the robot (from its edge)?
     fn in_range(&self, robot: usize, beacon: BeaconId) -> bool {
         self.beacons.get(beacon).place == Place::Field && self.gap_to(robot, beacon) <= self.constants.beacon_range
@@ -113,7 +125,10 @@ pub fn check_sight(world: &mut World) {
                     }
                     None => {
                         travel.until_sight_check = constants.sight_check_interval;
-                        if world.target_in_sight(i, travel.target) {
+                        // D43 (the paper, over SPEC's D21): sight lost with a robot sensed
+                        // next to this one means going around it and on; only sight lost
+                        // with nothing in the way means waiting, then failing.
+                        if world.target_in_sight(i, travel.target) || world.robot_alongside(i) {
                             None
                         } else if constants.lost_sight_wait == 0 {
                             Some(Travel::LostSight)

@@ -245,7 +245,7 @@ fn too_many_robots_to_stand_around_the_nest_at_once_is_a_setup_error() {
     scenario.robots.count = 400;
     scenario.robots.release = Release::Together;
     let error = Simulation::new(&scenario, 1).err().expect("400 robots of radius 2 cannot stand at once");
-    assert!(error.0.starts_with("robots.count: 400 robots"), "unexpected message: {error}");
+    assert!(error.0.starts_with("robots.count = 400: robots"), "unexpected message: {error}");
 }
 
 #[test]

@@ -177,9 +177,9 @@ impl World {
         }
         if scenario.beacons.placed.len() > scenario.beacons.total as usize {
             return Err(SetupError(format!(
-                "beacons.placed: {} beacons placed but beacons.total is {}",
-                scenario.beacons.placed.len(),
-                scenario.beacons.total
+                "beacons.total = {}: fewer than the {} beacons placed",
+                scenario.beacons.total,
+                scenario.beacons.placed.len()
             )));
         }
         for index in 0..scenario.beacons.total as usize {
@@ -211,7 +211,7 @@ impl World {
         if room == 0 || (scenario.robots.release == Release::Together && room < count) {
             let r = constants.robot_radius;
             return Err(SetupError(format!(
-                "robots.count: {count} robots of radius {r} do not fit in the field at once (room for {room})"
+                "robots.count = {count}: robots of radius {r} released together do not fit in the field at once (room for {room})"
             )));
         }
         let release_interval = match scenario.robots.release {
@@ -270,13 +270,14 @@ impl World {
 
     /// Has a GoTo to `beacon` arrived (D28)? A landmark is reached within interaction
     /// distance of its edge (D20). A regular beacon is a point robots drive over: reached
-    /// on it, or within interaction distance when a robot stops the approach. Surveys see
-    /// from where the robot stands, so stopping short would shrink the graph's range.
-    pub fn arrived_at(&self, robot: usize, beacon: BeaconId, stopped_by_robot: bool) -> bool {
+    /// on it, or within interaction distance when something (a robot, a wall, a landmark)
+    /// stops the approach. Surveys see from where the robot stands, so stopping short
+    /// would shrink the graph's range.
+    pub fn arrived_at(&self, robot: usize, beacon: BeaconId, stopped: bool) -> bool {
         if self.beacons.get(beacon).kind != BeaconKind::Regular || !self.constants.arrive_on_beacon {
             return self.within_reach(robot, beacon);
         }
-        self.gap_to(robot, beacon) <= 1e-6 || (stopped_by_robot && self.within_reach(robot, beacon))
+        self.gap_to(robot, beacon) <= 1e-6 || (stopped && self.within_reach(robot, beacon))
     }
 
     /// Answer a controller's request: at once, or by starting a motor program.
@@ -450,7 +451,7 @@ fn start_places(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
     let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
     let landmarks = [(nest, scenario.nest.radius), (Vec2::new(scenario.food.x, scenario.food.y), scenario.food.radius)];
     let row_height = spacing * 3f64.sqrt() / 2.0;
-    let reach = constants.width.hypot(constants.height);
+    let reach = libm::hypot(constants.width, constants.height);
     let (columns, rows) = ((reach / spacing).ceil() as i64, (reach / row_height).ceil() as i64);
     let mut candidates = Vec::new();
     for row in -rows..=rows {
