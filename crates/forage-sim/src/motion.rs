@@ -86,8 +86,8 @@ impl SpiralState {
 pub struct Contact {
     /// Unit normal of the obstacle's surface, pointing at the robot.
     pub normal: Vec2,
-    /// The obstacle was another robot (a bump), not a wall or landmark.
-    pub robot: bool,
+    /// The robot run into (a bump), or `None` for a wall or landmark.
+    pub robot: Option<usize>,
 }
 
 /// Stage: every released robot's motor program advances one step.
@@ -172,7 +172,7 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
 /// P_give_up (true), or sidestep to the left for one detour distance, then head for the
 /// goal again (D25). Pressing on into a robot that does not move is a bump each time.
 fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>) -> bool {
-    if !contact.is_some_and(|c| c.robot) {
+    if !contact.is_some_and(|c| c.robot.is_some()) {
         return false;
     }
     if world.rand(world.constants.p_give_up) {
@@ -199,21 +199,24 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
 }
 
 /// D30: the deploy walk and the carry of MoveBeacon. "An obstacle in the way of deploying at a
-/// given location" (the paper): a wall or landmark touched, or a robot touched within one
-/// diameter of the spot, blocks it; robots met on the way are gone around as in GoTo.
+/// given location" (the paper): a wall or landmark touched, or a robot touched while one
+/// occupies the spot, blocks it; robots met on the way are gone around as in GoTo.
 fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route) -> Option<Walk> {
     if world.robots[i].position.distance(target) <= SKIN {
         return Some(Walk::Arrived);
     }
     let contact = drive(world, i, route, target)?;
-    let remaining = world.robots[i].position.distance(target);
-    let at_the_spot = remaining <= 2.0 * world.constants.robot_radius;
     match contact {
-        Some(c) if !c.robot || at_the_spot => return Some(Walk::Blocked),
+        Some(Contact { robot: None, .. }) => return Some(Walk::Blocked),
+        Some(Contact { robot: Some(other), .. })
+            if world.robots[other].position.distance(target) < 2.0 * world.constants.robot_radius =>
+        {
+            return Some(Walk::Blocked); // the robot touched stands on the spot
+        }
         _ if gives_up_after_bump(world, i, route, contact) => return Some(Walk::Blocked),
         _ => {}
     }
-    (remaining <= SKIN).then_some(Walk::Arrived)
+    (world.robots[i].position.distance(target) <= SKIN).then_some(Walk::Arrived)
 }
 
 fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
@@ -259,7 +262,7 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     let constants = &world.constants;
     let r = constants.robot_radius;
     let mut best = (1.0, None);
-    let mut consider = |t: f64, normal: Vec2, robot: bool| {
+    let mut consider = |t: f64, normal: Vec2, robot: Option<usize>| {
         if t < best.0 {
             best = (t, Some(Contact { normal, robot }));
         }
@@ -273,20 +276,20 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     ];
     for (moving_towards, t, normal) in walls {
         if moving_towards {
-            consider((t - SKIN / length).max(0.0), normal, false);
+            consider((t - SKIN / length).max(0.0), normal, None);
         }
     }
     for landmark in [NEST, FOOD] {
         let b = world.beacons.get(landmark);
         if let Some((t, normal)) = circle_contact(from, displacement, b.position, b.radius + r) {
-            consider(t, normal, false);
+            consider(t, normal, None);
         }
     }
     world.robot_grid.for_each_near(from, 2.0 * r + length, |j| {
         if j as usize != i {
             let other = world.robots[j as usize].position;
             if let Some((t, normal)) = circle_contact(from, displacement, other, 2.0 * r) {
-                consider(t, normal, true);
+                consider(t, normal, Some(j as usize));
             }
         }
     });

@@ -345,3 +345,159 @@ fn stepping_a_warm_world_allocates_almost_nothing() {
     // Measurement rows and the odd buffer growth remain; nothing per robot per step.
     assert!(allocated * 1000 < robot_steps, "{allocated} allocations in {robot_steps} robot-steps");
 }
+
+// ---- Focused tests of the world's rules, on a hand-placed world -------------------------
+
+mod rules {
+    use forage_core::{BeaconId, LinkError, Travel, Vec2, Walk};
+
+    use super::defaults;
+    use crate::motion::{advance_programs, Program, SpiralState, TravelState};
+    use crate::port::{Reply, Request};
+    use crate::scenario::{PlacedBeacon, PlacedStatus, Scenario};
+    use crate::sensing::check_sight;
+    use crate::world::{Answer, Place, World};
+
+    /// The defaults' field with two robots and one deployed beacon at (50, 50).
+    fn scenario() -> Scenario {
+        let mut s = defaults();
+        s.robots.count = 2;
+        s.beacons.total = 1;
+        s.beacons.placed = vec![PlacedBeacon { x: 50.0, y: 50.0, status: PlacedStatus::Deployed, foraging: 0.0, ferrying: 0.0 }];
+        s
+    }
+
+    const BEACON: BeaconId = BeaconId(2);
+
+    fn world_with(scenario: &Scenario, robots: &[(f64, f64)]) -> World {
+        let mut world = World::new(scenario, 1).unwrap();
+        for (i, &(x, y)) in robots.iter().enumerate() {
+            let robot = &mut world.robots[i];
+            robot.position = Vec2::new(x, y);
+            robot.released = true;
+            world.robot_grid.insert(i as u32, Vec2::new(x, y));
+        }
+        world
+    }
+
+    fn steps(world: &mut World, count: usize) {
+        for _ in 0..count {
+            world.step += 1;
+            advance_programs(world);
+            check_sight(world);
+        }
+    }
+
+    fn start(world: &mut World, robot: usize, request: Request) {
+        match world.handle(robot, request) {
+            Answer::Started(program) => world.robots[robot].program = program,
+            Answer::Reply(reply) => panic!("{request:?} finished at once with {reply:?}"),
+        }
+    }
+
+    #[test]
+    fn a_robot_next_to_a_beacon_occludes_it_with_p_occlude() {
+        let mut hidden = scenario();
+        hidden.probabilities.p_occlude = 1.0;
+        let mut world = world_with(&hidden, &[(40.0, 50.0), (51.0, 50.0)]);
+        let mut seen = Vec::new();
+        world.look_around(0, &mut seen);
+        assert!(!seen.iter().any(|s| s.beacon == BEACON), "a robot beside the beacon hides it at P_occlude = 1");
+        world.look_around(1, &mut seen);
+        assert!(seen.iter().any(|s| s.beacon == BEACON), "a robot does not occlude a beacon from itself");
+
+        let mut clear = scenario();
+        clear.probabilities.p_occlude = 1.0;
+        let mut far = world_with(&clear, &[(40.0, 50.0), (60.0, 50.0)]);
+        far.look_around(0, &mut seen);
+        assert!(seen.iter().any(|s| s.beacon == BEACON), "a robot 10 units away is not next to the beacon");
+    }
+
+    #[test]
+    fn sightings_are_in_the_robot_frame() {
+        let mut world = world_with(&scenario(), &[(40.0, 50.0), (90.0, 10.0)]);
+        world.robots[0].heading = Vec2::new(0.0, 1.0); // facing +y: the beacon is to the right
+        let mut seen = Vec::new();
+        world.look_around(0, &mut seen);
+        let offset = seen.iter().find(|s| s.beacon == BEACON).unwrap().offset;
+        assert!((offset - Vec2::new(0.0, -10.0)).length() < 1e-12, "offset {offset:?}");
+    }
+
+    #[test]
+    fn an_unreliable_mote_does_not_answer() {
+        let mut silent = scenario();
+        silent.probabilities.p_unreliable = 1.0;
+        let mut world = world_with(&silent, &[(40.0, 50.0), (90.0, 10.0)]);
+        let reply = world.handle(0, Request::Read(BEACON));
+        assert_eq!(reply, Answer::Reply(Reply::Reading(Err(LinkError::NoReply))));
+        let mut reliable = world_with(&scenario(), &[(40.0, 50.0), (90.0, 10.0)]);
+        assert!(matches!(reliable.handle(0, Request::Read(BEACON)), Answer::Reply(Reply::Reading(Ok(_)))));
+    }
+
+    #[test]
+    fn a_target_out_of_sight_is_waited_for_then_given_up() {
+        let mut world = world_with(&scenario(), &[(30.0, 50.0), (90.0, 10.0)]);
+        start(&mut world, 0, Request::TravelTo(BEACON));
+        world.beacons.take_from_field(BEACON, Place::Removed);
+        steps(&mut world, 19);
+        assert!(matches!(world.robots[0].program, Program::Travel(TravelState { waiting: Some(_), .. })));
+        steps(&mut world, 1); // sight check at 10, then a wait of 10
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::LostSight)));
+    }
+
+    #[test]
+    fn a_bump_gives_up_with_p_give_up() {
+        let mut quitter = scenario();
+        quitter.probabilities.p_give_up = 1.0;
+        let mut world = world_with(&quitter, &[(45.0, 50.0), (46.2, 50.0)]);
+        start(&mut world, 0, Request::TravelTo(BEACON));
+        steps(&mut world, 3);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::GaveUp)));
+    }
+
+    #[test]
+    fn a_bump_without_giving_up_goes_around_and_arrives() {
+        let mut stubborn = scenario();
+        stubborn.probabilities.p_give_up = 0.0;
+        let mut world = world_with(&stubborn, &[(45.0, 50.0), (47.0, 50.0)]);
+        start(&mut world, 0, Request::TravelTo(BEACON));
+        steps(&mut world, 200);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::Arrived)));
+        assert!(world.robots[0].position.distance(Vec2::new(50.0, 50.0)) <= 2.0 + 1e-6);
+    }
+
+    #[test]
+    fn a_walk_is_blocked_by_a_wall_or_a_robot_at_the_spot() {
+        let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
+        start(&mut world, 0, Request::WalkTo(Vec2::new(-45.0, 0.0))); // through the left wall
+        steps(&mut world, 400);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Blocked)));
+
+        let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
+        start(&mut world, 0, Request::WalkTo(Vec2::new(20.0, 0.0))); // onto robot 1
+        steps(&mut world, 200);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Blocked)));
+
+        let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
+        start(&mut world, 0, Request::WalkTo(Vec2::new(0.0, 15.0))); // 15 to the left: clear
+        steps(&mut world, 200);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Arrived)));
+        assert!((world.robots[0].position - Vec2::new(40.0, 65.0)).length() < 1e-9);
+    }
+
+    #[test]
+    fn a_panic_spiral_stops_at_the_first_deployed_beacon_or_gives_up() {
+        let mut world = world_with(&scenario(), &[(50.0, 26.0), (90.0, 10.0)]); // 24 from the beacon
+        world.robots[0].program = Program::Spiral(SpiralState::new(None));
+        steps(&mut world, 1000);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Flag(true)));
+        assert!(world.robots[0].position.distance(Vec2::new(50.0, 50.0)) <= 20.0, "stopped within range of the beacon");
+
+        let mut nothing = scenario();
+        nothing.world.panic_max_steps = 50;
+        let mut world = world_with(&nothing, &[(50.0, 22.0), (90.0, 10.0)]);
+        world.robots[0].program = Program::Spiral(SpiralState::new(None));
+        steps(&mut world, 50);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Flag(false)));
+    }
+}
