@@ -154,7 +154,9 @@ def test_short_defaults_run_conserves_beacons(tmp_path: Path) -> None:
 @pytest.mark.core
 def test_failed_run_leaves_no_output_file(tmp_path: Path) -> None:
     # 10,000 robots released together cannot all stand in a 100 x 100 field.
-    process = beaconforage("run", DEFAULTS, "--robots", "10000", "--out", tmp_path / "a.csv")
+    process = beaconforage(
+        "run", DEFAULTS, "--robots", "10000", "--set", "release=together", "--out", tmp_path / "a.csv"
+    )
     assert process.returncode == 2
     assert len(process.stderr.splitlines()) == 1, process.stderr
     assert process.stderr.startswith("error: ")
@@ -167,7 +169,7 @@ def test_failed_run_leaves_no_output_file(tmp_path: Path) -> None:
 def test_failed_run_keeps_an_existing_output_file(tmp_path: Path) -> None:
     out = tmp_path / "a.csv"
     out.write_text("earlier results\n")
-    process = beaconforage("run", DEFAULTS, "--robots", "10000", "--out", out)
+    process = beaconforage("run", DEFAULTS, "--robots", "10000", "--set", "release=together", "--out", out)
     assert process.returncode == 2
     result = sorted(path.name for path in tmp_path.iterdir()), out.read_text()
     expected = (["a.csv"], "earlier results\n")

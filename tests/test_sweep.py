@@ -14,7 +14,8 @@ import pytest
 
 from beaconforage.experiment import load_experiment, replicate_seed
 from beaconforage.scenario import ScenarioError
-from beaconforage.sweep import SweepError, load_results, run_sweep
+from beaconforage.results import load_results
+from beaconforage.sweep import SweepError, run_sweep
 from conftest import SCENARIOS, beaconforage
 
 EXPERIMENTS = SCENARIOS / "experiments"

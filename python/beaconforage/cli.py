@@ -29,6 +29,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from beaconforage.experiment import experiment_path, load_experiment
 from beaconforage.run import output_format, run
 from beaconforage.scenario import Override, ScenarioError, load_scenario
+from beaconforage.results import ResultsError
 from beaconforage.sweep import SweepError
 
 try:  # typer vendors click from 0.2x on; older releases raise click's own exceptions
@@ -218,7 +219,7 @@ def _user_errors() -> Iterator[None]:
     """Turn the errors a user can cause into `error: ...` and exit status 2."""
     try:
         yield
-    except (ScenarioError, SweepError, ValueError, OSError) as error:
+    except (ScenarioError, SweepError, ResultsError, ValueError, OSError) as error:
         _fail(str(error) or type(error).__name__)
     except ModuleNotFoundError as error:
         if error.name != "beaconforage._core":

@@ -151,7 +151,7 @@ class RobotSpec(_Table):
     forward_speed: float = Field(0.2, gt=0)
     rotation_speed: float = Field(1.0, gt=0)
     max_beacons_held: int = Field(1, ge=1, le=_U32_MAX)
-    release: Literal["together", "staggered"] = "together"
+    release: Literal["together", "staggered"] = "staggered"  # D46
     start_spacing: float = Field(2.0, ge=1)
 
 

@@ -30,11 +30,10 @@ import pyarrow.parquet as pq
 
 from beaconforage.experiment import Experiment, replicate_seed
 from beaconforage.files import parquet_bytes, write_atomically
+from beaconforage.results import MANIFEST, RUNS, load_results
 
-__all__ = ["RunTask", "SweepError", "load_results", "pending_tasks", "run_sweep", "run_task"]
+__all__ = ["RunTask", "SweepError", "pending_tasks", "run_sweep", "run_task"]
 
-MANIFEST = "experiment.json"
-RUNS = "runs"
 
 
 class SweepError(Exception):
@@ -273,23 +272,3 @@ def run_sweep(
         if progress is not None:
             progress(done, total)
     return load_results(out)[1]
-
-
-def load_results(out: str | Path) -> tuple[dict[str, Any], pd.DataFrame]:
-    """The manifest and every stored run of a results directory, sorted by treatment,
-    replicate and step.
-
-    Raises:
-        SweepError: If `out` holds no sweep results.
-    """
-    out = Path(out)
-    path = out / MANIFEST
-    if not path.is_file():
-        raise SweepError(f"{out}: no {MANIFEST} here, so no sweep results (run `beaconforage sweep` first)")
-    manifest = json.loads(path.read_text(encoding="utf-8"))
-    files = sorted((out / RUNS).glob("t*-r*.parquet"))
-    if not files:
-        return manifest, pd.DataFrame()
-    frame = pd.concat([pq.read_table(file).to_pandas() for file in files], ignore_index=True)
-    frame = frame.sort_values(["treatment", "replicate", "step"], kind="stable").reset_index(drop=True)
-    return manifest, frame

@@ -1,0 +1,809 @@
+"""What the paper reports (SPEC.md section 6), as data, each finding with a check.
+
+`PAPER` has one entry per experiment name (`validation`, `occlusion`, `removal`,
+`reliability`, `strip-removal`). Each entry lists the paper's findings in its own words;
+each finding has a `check` that takes our statistics (`beaconforage.stats.analyse`) and
+returns a `Verdict`: whether we agree (True, False, or None when our results cannot decide
+it, e.g. a treatment is missing) and what we found, in words. The thresholds that turn a
+phrase like "close to total" into a test are written in each finding's `test`.
+
+Example:
+    >>> from beaconforage.paper import PAPER
+    >>> PAPER["occlusion"].findings[0].claim
+    '0%, 10% and 30% occlusion are not statistically significantly different from each other.'
+    >>> # verdicts = PAPER["occlusion"].check(analyse(manifest, frame))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import pandas as pd
+from scipy import stats as _scipy
+
+from beaconforage.stats import Comparison, ExperimentStats, compare
+
+__all__ = [
+    "CALIBRATION_STEPS",
+    "EVENT_STEP",
+    "PAPER",
+    "Finding",
+    "PaperExperiment",
+    "TABLE_1",
+    "Verdict",
+    "calibration",
+    "event_step",
+    "first_food",
+    "StripRecoveries",
+    "StripRecovery",
+    "strip_recovery",
+]
+
+CALIBRATION_STEPS = 800
+"""The paper's steps for twelve loop iterations in the validation field (section 5.1)."""
+
+EVENT_STEP = 12_800
+"""D19: the strip removal happens at hour 4, step 12,800, unless the results say otherwise."""
+
+_CALIBRATION_TOLERANCE = 0.2  # "approximately 800": within 20%
+_PARALYZED = 0.1  # "paralyzed": under 10% of the best swarm's food
+_CLOSE_TO_TOTAL = 0.8  # recovery "close to total": back to 80% of the pre-removal level
+_RECOVERED = 0.9  # a strip has "recovered" once its mean is back at 90% of that level
+_LINEAR_R2 = 0.9  # "almost perfectly linearly": R^2 of a straight line at least 0.9
+_FINAL_HOUR_WINDOWS = 4  # the last hour, four 15-minute windows
+_FINAL_TUKEY = "Tukey HSD on the runs' final-hour means"
+
+
+class Verdict(NamedTuple):
+    """Our side of one finding.
+
+    Attributes:
+        agrees: True or False, or None when our results cannot decide the finding.
+        ours: What we found, in words, with the numbers behind it.
+    """
+
+    agrees: bool | None
+    ours: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Finding:
+    """One thing the paper reports, and how we test it.
+
+    Attributes:
+        claim: The paper's finding, in (close to) its words.
+        test: The test we apply, with its thresholds.
+        check: Our statistics -> `Verdict`.
+    """
+
+    claim: str
+    test: str
+    check: Callable[[ExperimentStats], Verdict]
+
+    def verdict(self, stats: ExperimentStats) -> Verdict:
+        """`check(stats)`, undecided instead of failing when a treatment is missing."""
+        try:
+            return self.check(stats)
+        except (KeyError, ValueError) as error:  # _Undecidable, or a treatment missing
+            reason = error.args[0] if error.args else error
+            return Verdict(None, f"cannot decide: {reason}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperExperiment:
+    """One experiment of the paper and its reported findings.
+
+    Attributes:
+        name: The experiment name our experiment files use.
+        figure: Where the paper shows it.
+        section: The paper's section.
+        words: The paper's summary of its result, quoted.
+        findings: The findings, each with its check.
+        note: What the comparison cannot cover, if anything.
+    """
+
+    name: str
+    figure: str
+    section: str
+    words: str
+    findings: tuple[Finding, ...]
+    note: str = ""
+
+    def check(self, stats: ExperimentStats) -> list[tuple[Finding, Verdict]]:
+        """Every finding with our verdict on it."""
+        return [(finding, finding.verdict(stats)) for finding in self.findings]
+
+
+class _Undecidable(ValueError):
+    """Our results cannot decide a finding; the message says why."""
+
+
+# --- helpers -------------------------------------------------------------------------
+
+
+def _p(p: float) -> str:
+    """`= 0.032`, `< 0.001`, `undefined`."""
+    if math.isnan(p):
+        return "undefined"
+    return "< 0.001" if p < 0.001 else f"= {p:.2g}"
+
+
+def _pct(value: float) -> str:
+    return f"{value * 100:g}%"
+
+
+def _mean_text(comparison: Comparison, label: str) -> str:
+    return f"{comparison.mean(label):.3g}"
+
+
+def _labels(stats: ExperimentStats, values: Sequence[float]) -> list[str]:
+    """The treatments of a one-factor experiment with these factor values, in order."""
+    return [stats.label_of(value) for value in values]
+
+
+def _pair_text(comparison: Comparison, first: str, second: str) -> str:
+    test = comparison.tukey.test(first, second)
+    mark = "significant" if test.significant else "not significant"
+    return f"{first} vs {second}: p_adj {_p(test.p_adjusted)}, {mark}"
+
+
+def _order_text(order: Sequence[str], means: Mapping[str, float], name: Callable[[str], str]) -> str:
+    return " < ".join(f"{name(label)} ({means[label]:.3g})" for label in order)
+
+
+# --- calibration ---------------------------------------------------------------------
+
+
+def calibration(stats: ExperimentStats) -> dict[str, float]:
+    """Steps per twelve loop iterations, per treatment, at the last measurement.
+
+    Per run 12 * step * robots_released / loop_iterations (the loop iterations a robot
+    does in the field, on average; robots released late count as in the field from step
+    0, so this overstates the steps for large staggered swarms), then the mean over runs.
+    Runs with no loop iteration are left out.
+
+    Raises:
+        KeyError: If the results lack `robots_released` or `loop_iterations`.
+    """
+    for column in ("robots_released", "loop_iterations"):
+        if column not in stats.frame.columns:
+            raise KeyError(f"the results have no column {column!r}")
+    rows = stats.frame[(stats.frame["step"] == stats.step) & (stats.frame["loop_iterations"] > 0)]
+    per_run = 12.0 * rows["step"] * rows["robots_released"] / rows["loop_iterations"]
+    means = per_run.groupby(rows["label"], sort=False).mean()
+    return {label: float(means[label]) for label in stats.levels if label in means.index}
+
+
+def _check_calibration(stats: ExperimentStats) -> Verdict:
+    values = calibration(stats)
+    if not values:
+        raise _Undecidable("no run with loop iterations")
+    small = {label: value for label, value in values.items() if stats.levels[label][0] <= 8}
+    if not small:
+        raise _Undecidable("no swarm of 1 to 8 robots (the physical robots' sizes) in the results")
+    low, high = CALIBRATION_STEPS * (1 - _CALIBRATION_TOLERANCE), CALIBRATION_STEPS * (1 + _CALIBRATION_TOLERANCE)
+    inside = all(low <= value <= high for value in small.values())
+    shown = ", ".join(f"{label}: {value:.0f}" for label, value in values.items())
+    return Verdict(inside, f"steps per twelve loop iterations: {shown}")
+
+
+# --- validation ----------------------------------------------------------------------
+
+_UP_TO_16 = (1, 2, 4, 8, 16)
+_UP_TO_64 = (1, 2, 4, 8, 16, 32, 64)
+
+
+def _validation_up_to_64(stats: ExperimentStats) -> Comparison:
+    """The paper's own test: 1 to 64 robots (128 is "not shown")."""
+    present = [n for n in _UP_TO_64 if _has(stats, n)]
+    if len(present) < 2:
+        raise _Undecidable("fewer than two of the swarm sizes 1 to 64 in the results")
+    return stats.compare(_labels(stats, present))
+
+
+def _has(stats: ExperimentStats, *values: float) -> bool:
+    try:
+        stats.label_of(*values)
+    except KeyError:
+        return False
+    return True
+
+
+def _check_more_robots(stats: ExperimentStats) -> Verdict:
+    means = [stats.overall.mean(label) for label in _labels(stats, _UP_TO_16)]
+    increasing = all(b > a for a, b in zip(means, means[1:]))
+    ratios = [b / a if a > 0 else math.inf for a, b in zip(means, means[1:])]
+    sublinear = all(ratio < 2 for ratio in ratios)
+    shown = ", ".join(f"{n}: {m:.3g}" for n, m in zip(_UP_TO_16, means))
+    gains = ", ".join(f"x{r:.2f}" for r in ratios)
+    return Verdict(
+        increasing and sublinear,
+        f"means {shown}; {'rising' if increasing else 'not rising'} at every doubling; "
+        f"gain per doubling {gains} ({'all' if sublinear else 'not all'} under x2)",
+    )
+
+
+def _check_32_fewer(stats: ExperimentStats) -> Verdict:
+    comparison = _validation_up_to_64(stats)
+    sixteen, thirty_two = _labels(stats, (16, 32))
+    fewer = comparison.mean(thirty_two) < comparison.mean(sixteen)
+    return Verdict(
+        fewer,
+        f"32 robots {_mean_text(comparison, thirty_two)} vs 16 robots {_mean_text(comparison, sixteen)} "
+        f"({_pair_text(comparison, sixteen, thirty_two)})",
+    )
+
+
+def _check_64_fewer(stats: ExperimentStats) -> Verdict:
+    comparison = _validation_up_to_64(stats)
+    thirty_two, sixty_four = _labels(stats, (32, 64))
+    test = comparison.tukey.test(thirty_two, sixty_four)
+    fewer = comparison.mean(sixty_four) < comparison.mean(thirty_two)
+    return Verdict(
+        fewer and test.significant,
+        f"64 robots {_mean_text(comparison, sixty_four)} vs 32 robots {_mean_text(comparison, thirty_two)} "
+        f"({_pair_text(comparison, thirty_two, sixty_four)})",
+    )
+
+
+def _check_all_differ(stats: ExperimentStats) -> Verdict:
+    comparison = _validation_up_to_64(stats)
+    alike = [t for t in comparison.tukey.tests if not t.significant]
+    sizes = ", ".join(comparison.labels)
+    if not alike:
+        return Verdict(True, f"all {len(comparison.tukey.tests)} pairs of {sizes} differ significantly")
+    shown = "; ".join(f"{t.first} vs {t.second} (p_adj {_p(t.p_adjusted)})" for t in alike)
+    return Verdict(False, f"{len(alike)} of {len(comparison.tukey.tests)} pairs do not differ significantly: {shown}")
+
+
+def _check_paralyzed(stats: ExperimentStats) -> Verdict:
+    if not _has(stats, 128):
+        raise _Undecidable("no 128-robot treatment in the results")
+    means = stats.overall.means()
+    food = means[stats.label_of(128)]
+    best = max(means.values())
+    if best <= 0:
+        raise _Undecidable("no swarm size delivered any food")
+    text = f"128 robots {food:.3g} pellets, {food / best:.0%} of the best swarm's {best:.3g}"
+    return Verdict(food <= _PARALYZED * best, text)
+
+
+def first_food(stats: ExperimentStats) -> dict[str, float]:
+    """Per treatment, the mean over runs of the first measurement time with food
+    delivered; a run that never delivers counts as one measurement after the last."""
+    frame = stats.frame
+    fed = frame[frame["pellets_delivered"] > 0].groupby(["label", "replicate"])["step"].min()
+    runs = frame[["label", "replicate"]].drop_duplicates()
+    every = int(stats.manifest.get("measure_every") or 800)
+    never = stats.steps()[-1] + every
+    firsts = [fed.get((row.label, row.replicate), never) for row in runs.itertuples()]
+    means = pd.Series(firsts, index=runs["label"].to_numpy(), dtype=float).groupby(level=0, sort=False).mean()
+    return {label: float(means[label]) for label in stats.levels if label in means.index}
+
+
+def _check_slow_start(stats: ExperimentStats) -> Verdict:
+    firsts = first_food(stats)
+    labels = _labels(stats, (16, 32, 64))
+    times = [firsts[label] for label in labels]
+    slower = times[0] < times[1] < times[2]
+    shown = ", ".join(f"{n} robots step {t:,.0f}" for n, t in zip((16, 32, 64), times))
+    return Verdict(slower, f"mean first measurement with food delivered: {shown}")
+
+
+# --- occlusion -----------------------------------------------------------------------
+
+_OCCLUSION = (0.0, 0.1, 0.3, 0.7, 0.9, 1.0)
+_LOW_OCCLUSION = (0.0, 0.1, 0.3)
+
+
+def _check_low_occlusion_alike(stats: ExperimentStats) -> Verdict:
+    labels = _labels(stats, _LOW_OCCLUSION)
+    tests = [stats.overall.tukey.test(a, b) for a, b in itertools.combinations(labels, 2)]
+    alike = all(not t.significant for t in tests)
+    shown = "; ".join(_pair_text(stats.overall, t.first, t.second) for t in tests)
+    return Verdict(alike, shown)
+
+
+def _check_other_occlusion_differ(stats: ExperimentStats) -> Verdict:
+    low = set(_labels(stats, _LOW_OCCLUSION))
+    labels = _labels(stats, _OCCLUSION)
+    others = [(a, b) for a, b in itertools.combinations(labels, 2) if not (a in low and b in low)]
+    alike = [(a, b) for a, b in others if not stats.overall.tukey.differ(a, b)]
+    if not alike:
+        return Verdict(True, f"all {len(others)} other pairs differ significantly")
+    shown = "; ".join(_pair_text(stats.overall, a, b) for a, b in alike)
+    return Verdict(False, f"{len(alike)} of {len(others)} other pairs do not: {shown}")
+
+
+def _check_occlusion_falls(stats: ExperimentStats) -> Verdict:
+    labels = _labels(stats, _OCCLUSION)
+    means = stats.overall.means()
+    falling = all(means[b] < means[a] for a, b in zip(labels[2:], labels[3:]))
+    small_loss = means[labels[2]] / means[labels[0]] if means[labels[0]] > 0 else math.nan
+    shown = ", ".join(f"{_pct(v)}: {means[label]:.3g}" for v, label in zip(_OCCLUSION, labels))
+    return Verdict(
+        falling,
+        f"means {shown}; 30% keeps {small_loss:.0%} of 0%; "
+        f"{'falling' if falling else 'not falling'} at every step from 30% on",
+    )
+
+
+# --- removal and optimization (Table 1) ----------------------------------------------
+
+_REMOVAL = (0.0, 0.25, 0.5)
+TABLE_1: dict[float, tuple[float, float, float]] = {
+    0.0: (0.0, 0.25, 0.5),
+    0.1: (0.5, 0.25, 0.0),
+    0.3: (0.5, 0.25, 0.0),
+    0.7: (0.5, 0.0, 0.25),
+    0.9: (0.0, 0.25, 0.5),
+    1.0: (0.0, 0.25, 0.5),
+}
+"""Table 1: P_occlude -> P_remove = P_optimize settings sorted worst to best."""
+
+
+def _within(stats: ExperimentStats, occlusion: float) -> Comparison:
+    for level, comparison in stats.within.items():
+        if math.isclose(level, occlusion, abs_tol=1e-9):
+            return comparison
+    raise _Undecidable(f"no removal settings at {_pct(occlusion)} occlusion in the results")
+
+
+def _removal_label(stats: ExperimentStats, occlusion: float, removal: float) -> str:
+    return stats.label_of(occlusion, removal)
+
+
+def _ordering_check(occlusion: float) -> Callable[[ExperimentStats], Verdict]:
+    expected = TABLE_1[occlusion]
+
+    def check(stats: ExperimentStats) -> Verdict:
+        comparison = _within(stats, occlusion)
+        label = {r: _removal_label(stats, occlusion, r) for r in _REMOVAL}
+        removal = {text: r for r, text in label.items()}
+        ours = tuple(removal[text] for text in comparison.groups.order)
+        means = comparison.means()
+        groups = " ".join(
+            "{" + ", ".join(_pct(removal[text]) for text in group) + "}" for group in comparison.groups.groups
+        )
+        text = (
+            f"{_order_text(comparison.groups.order, means, lambda text: _pct(removal[text]))}; "
+            f"not told apart: {groups}; {comparison.anova.describe()}"
+        )
+        if ours == expected:
+            return Verdict(True, text)
+        # Pairs the paper puts one way round and our means the other.
+        swapped = [
+            (worse, better) for worse, better in itertools.combinations(expected, 2)
+            if means[label[worse]] > means[label[better]]
+        ]
+        significant = [(a, b) for a, b in swapped if comparison.tukey.differ(label[a], label[b])]
+        shown = ", ".join(f"{_pct(a)} above {_pct(b)}" for a, b in (significant or swapped))
+        if significant:
+            return Verdict(False, f"{text}; significantly the other way round: {shown}")
+        return Verdict(None, f"{text}; the order differs ({shown}) but not significantly")
+
+    return check
+
+
+def _check_removal_helps_without_occlusion(stats: ExperimentStats) -> Verdict:
+    comparison = _within(stats, 0.0)
+    base, quarter, half = (_removal_label(stats, 0.0, r) for r in _REMOVAL)
+    better = all(
+        comparison.mean(x) > comparison.mean(base) and comparison.tukey.differ(base, x) for x in (quarter, half)
+    )
+    parts = []
+    for name, x in (("25%", quarter), ("50%", half)):
+        test = comparison.tukey.test(base, x)
+        parts.append(
+            f"{name} {comparison.mean(x):.3g} vs 0% {comparison.mean(base):.3g} "
+            f"(p_adj {_p(test.p_adjusted)}, {'significant' if test.significant else 'not significant'})"
+        )
+    return Verdict(better, "; ".join(parts))
+
+
+def _check_removal_helps_when_occluded(stats: ExperimentStats) -> Verdict:
+    parts, agree = [], True
+    for occlusion in (0.9, 1.0):
+        comparison = _within(stats, occlusion)
+        labels = [_removal_label(stats, occlusion, r) for r in _REMOVAL]
+        means = [comparison.mean(label) for label in labels]
+        rising = means[0] < means[1] < means[2]
+        test = comparison.tukey.test(labels[0], labels[2])
+        agree = agree and rising and test.significant
+        parts.append(
+            f"{_pct(occlusion)} occlusion: means {', '.join(f'{m:.3g}' for m in means)} for removal 0, 25, 50% "
+            f"({'rising' if rising else 'not rising'}), 0% vs 50% p_adj {_p(test.p_adjusted)} "
+            f"({'significant' if test.significant else 'not significant'})"
+        )
+    return Verdict(agree, "; ".join(parts))
+
+
+# --- reliability ---------------------------------------------------------------------
+
+
+def _check_95_alike(stats: ExperimentStats) -> Verdict:
+    full, ninety_five = stats.label_of(0.0), stats.label_of(0.05)
+    test = stats.overall.tukey.test(full, ninety_five)
+    return Verdict(not test.significant, _pair_text(stats.overall, full, ninety_five))
+
+
+def _check_other_reliability_differ(stats: ExperimentStats) -> Verdict:
+    labels = list(stats.levels)
+    if len(labels) < 3:
+        raise _Undecidable("fewer than three reliability levels in the results")
+    pair = {stats.label_of(0.0), stats.label_of(0.05)}
+    others = [(a, b) for a, b in itertools.combinations(labels, 2) if {a, b} != pair]
+    alike = [(a, b) for a, b in others if not stats.overall.tukey.differ(a, b)]
+    if not alike:
+        return Verdict(True, f"all {len(others)} other pairs differ significantly")
+    shown = "; ".join(_pair_text(stats.overall, a, b) for a, b in alike)
+    return Verdict(False, f"{len(alike)} of {len(others)} other pairs do not: {shown}")
+
+
+def _check_linear(stats: ExperimentStats) -> Verdict:
+    labels = list(stats.levels)
+    if len(labels) < 3:
+        raise _Undecidable("fewer than three reliability levels: a line through two points says nothing")
+    reliability = np.array([1.0 - stats.levels[label][0] for label in labels])
+    means = np.array([stats.overall.mean(label) for label in labels])
+    fit = _scipy.linregress(reliability, means)
+    per_run = stats.samples()
+    x = np.concatenate([np.full(len(per_run[label]), 1.0 - stats.levels[label][0]) for label in labels])
+    y = np.concatenate([per_run[label] for label in labels])
+    run_fit = _scipy.linregress(x, y)
+    agrees = bool(fit.slope > 0 and fit.rvalue**2 >= _LINEAR_R2)
+    return Verdict(
+        agrees,
+        f"treatment means on reliability: slope {fit.slope / 100:.3g} pellets per percentage point, "
+        f"R^2 = {fit.rvalue**2:.3f}; over single runs R^2 = {run_fit.rvalue**2:.3f}",
+    )
+
+
+# --- strip removal -------------------------------------------------------------------
+
+
+def event_step(manifest: Mapping[str, Any]) -> tuple[int, str]:
+    """The strip-removal step and where it came from.
+
+    Looked for, in order: a top-level `event_step` in experiment.json; the first
+    `strip_removal` event of a treatment's resolved `scenario` (if the manifest carries
+    it); the description's "step 12,800"; else D19's 12,800.
+    """
+    if "event_step" in manifest:
+        return int(manifest["event_step"]), "experiment.json event_step"
+    for treatment in manifest.get("treatments", []):
+        for event in (treatment.get("scenario") or {}).get("events", []):
+            if event.get("kind") == "strip_removal" and "step" in event:
+                return int(event["step"]), "the treatments' scenarios in experiment.json"
+    match = re.search(r"\bstep\s+(\d[\d,_]*)", str(manifest.get("description", "")))
+    if match:
+        return int(re.sub(r"[,_]", "", match.group(1))), "the experiment's description"
+    return EVENT_STEP, "D19 (not in experiment.json)"
+
+
+@dataclasses.dataclass(frozen=True)
+class StripRecovery:
+    """How one strip width recovered.
+
+    Attributes:
+        label: The treatment.
+        width: The strip's width.
+        before_own: This treatment's mean metric in the window just before the removal.
+        after: Mean over runs of each run's mean over the final hour's windows.
+        lowest: Lowest treatment mean after the removal.
+        recovered_at: First measurement after the removal with the treatment mean back
+            at 90% of the baseline; None if never.
+        final_runs: Each run's mean over the final hour's windows (for Tukey's test).
+    """
+
+    label: str
+    width: float
+    before_own: float
+    after: float
+    lowest: float
+    recovered_at: int | None
+    final_runs: np.ndarray = dataclasses.field(repr=False, compare=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class StripRecoveries:
+    """The strip-removal experiment's recovery figures.
+
+    Attributes:
+        step: The removal step.
+        source: Where `step` came from (`event_step`).
+        before_step: The measurement just before (or at) the removal.
+        baseline: The mean metric over every run of every width at `before_step`:
+            until the removal all treatments run the same scenario, so their pooled
+            mean is the best estimate of the level the removal interrupts.
+        final_steps: The final hour's measurement times.
+        strips: One per width, in treatment order.
+    """
+
+    step: int
+    source: str
+    before_step: int
+    baseline: float
+    final_steps: tuple[int, ...]
+    strips: tuple[StripRecovery, ...]
+
+    def ratio(self, strip: StripRecovery) -> float:
+        """The final hour's level as a share of the baseline."""
+        return strip.after / self.baseline if self.baseline > 0 else math.nan
+
+    def removed(self) -> list[StripRecovery]:
+        """The widths above 0, narrowest first."""
+        return sorted((s for s in self.strips if s.width > 0), key=lambda s: s.width)
+
+
+def strip_recovery(stats: ExperimentStats) -> StripRecoveries:
+    """Level before the removal, final-hour level, dip and time back at 90%, per width.
+
+    Raises:
+        ValueError: If there are no measurements on both sides of the removal.
+    """
+    step, source = event_step(stats.manifest)
+    steps = stats.steps()
+    before_steps = [s for s in steps if s <= step]
+    after_steps = [s for s in steps if s > step]
+    if not before_steps or not after_steps:
+        raise _Undecidable(f"no measurements on both sides of the removal at step {step:,} ({source})")
+    before_step = before_steps[-1]
+    final = tuple(after_steps[-_FINAL_HOUR_WINDOWS:])
+    frame = stats.frame
+    metric = stats.metric
+    baseline = float(frame.loc[frame["step"] == before_step, metric].mean())
+    means = frame.groupby(["label", "step"])[metric].mean()
+    per_run_final = frame[frame["step"].isin(final)].groupby(["label", "replicate"])[metric].mean()
+    strips = []
+    for label, (width,) in stats.levels.items():
+        series = [float(means[(label, s)]) for s in after_steps]
+        runs = per_run_final.loc[label].to_numpy(dtype=float)
+        back = next((s for s, m in zip(after_steps, series) if m >= _RECOVERED * baseline), None)
+        before_own = float(means[(label, before_step)])
+        strips.append(StripRecovery(label, width, before_own, float(runs.mean()), min(series), back, runs))
+    return StripRecoveries(step, source, before_step, baseline, final, tuple(strips))
+
+
+def _removed_strips(stats: ExperimentStats) -> tuple[StripRecoveries, list[StripRecovery]]:
+    recoveries = strip_recovery(stats)
+    removed = recoveries.removed()
+    if len(removed) < 2:
+        raise _Undecidable("fewer than two strip widths above 0 in the results")
+    if recoveries.baseline <= 0:
+        raise _Undecidable(f"no food delivered just before the removal at step {recoveries.step:,}")
+    return recoveries, removed
+
+
+def _check_close_to_total(stats: ExperimentStats) -> Verdict:
+    recoveries, removed = _removed_strips(stats)
+    close = all(recoveries.ratio(s) >= _CLOSE_TO_TOTAL for s in removed)
+    text = (
+        f"final hour as a share of the level before the removal at step {recoveries.step:,} "
+        f"({recoveries.baseline:.3g}, all widths pooled; step from {recoveries.source}), by width: "
+        + ", ".join(f"{s.width:g}: {recoveries.ratio(s):.0%}" for s in removed)
+    )
+    control = next((s for s in recoveries.strips if s.width == 0), None)
+    if control is not None and control.after > 0:
+        shares = ", ".join(f"{s.width:g}: {s.after / control.after:.0%}" for s in removed)
+        text += f"; as a share of the control's final hour: {shares}"
+    return Verdict(close, text)
+
+
+def _check_slower_wider(stats: ExperimentStats) -> Verdict:
+    recoveries, removed = _removed_strips(stats)
+    times = [math.inf if s.recovered_at is None else s.recovered_at for s in removed]
+    slower = all(b >= a for a, b in zip(times, times[1:]))
+    shown = ", ".join(
+        f"{s.width:g}: " + ("never" if s.recovered_at is None else f"step {s.recovered_at:,}") for s in removed
+    )
+    return Verdict(slower, f"mean back at 90% of the level before the removal, by width: {shown}")
+
+
+def _check_lower_wider(stats: ExperimentStats) -> Verdict:
+    recoveries, removed = _removed_strips(stats)
+    text = "final hour's level by width: " + ", ".join(f"{s.width:g}: {s.after:.3g}" for s in removed)
+    swapped = [(narrow, wide) for narrow, wide in itertools.combinations(removed, 2) if wide.after > narrow.after]
+    if not swapped:
+        return Verdict(True, f"{text}; never higher for a wider strip")
+    tukey = compare({s.label: s.final_runs for s in removed}, stats.alpha).tukey
+    significant = [(a, b) for a, b in swapped if tukey.differ(a.label, b.label)]
+    shown = ", ".join(f"{b.width:g} above {a.width:g}" for a, b in (significant or swapped))
+    if significant:
+        return Verdict(False, f"{text}; a wider strip significantly higher: {shown} ({_FINAL_TUKEY})")
+    return Verdict(None, f"{text}; higher for a wider strip ({shown}) but not significantly ({_FINAL_TUKEY})")
+
+
+# --- the table -----------------------------------------------------------------------
+
+PAPER: dict[str, PaperExperiment] = {
+    "validation": PaperExperiment(
+        name="validation",
+        figure="Figure 3",
+        section="5.1",
+        words=(
+            "The speedup was nearly the same as for the (1-8) physical robots, and continued until "
+            "16 robots. At this point crowding began to take its toll, causing performance to drop "
+            "with 32 robots, then significantly drop with 64 (these also had increasingly slow "
+            "start-up times). With 128 robots (not shown), the swarm was paralyzed. [...] All "
+            "differences are statistically significant."
+        ),
+        findings=(
+            Finding(
+                "More robots, more food, sub-linearly, up to 16 robots.",
+                "means at 60 min rise at every doubling from 1 to 16 robots, each by less than x2",
+                _check_more_robots,
+            ),
+            Finding(
+                "Performance drops with 32 robots.",
+                "mean(32) < mean(16) at 60 min; Tukey 16 vs 32 (among 1-64 robots) reported",
+                _check_32_fewer,
+            ),
+            Finding(
+                "Performance drops significantly with 64 robots.",
+                "mean(64) < mean(32) and Tukey 32 vs 64 significant (among 1-64 robots)",
+                _check_64_fewer,
+            ),
+            Finding(
+                "All differences (1 to 64 robots) are statistically significant.",
+                "every Tukey pair among 1, 2, 4, 8, 16, 32, 64 robots significant at 60 min",
+                _check_all_differ,
+            ),
+            Finding(
+                "32 and 64 robots have increasingly slow start-up times.",
+                "mean over runs of the first measurement with food delivered rises from 16 to 32 to 64 "
+                "robots (a run without food counts as one measurement after the end)",
+                _check_slow_start,
+            ),
+            Finding(
+                "With 128 robots the swarm is paralyzed.",
+                f"mean(128) at most {_PARALYZED:.0%} of the best swarm size's mean",
+                _check_paralyzed,
+            ),
+            Finding(
+                "Twelve loop iterations take about 800 steps (15 minutes of robot time).",
+                "12 x step x robots_released / loop_iterations at 60 min, mean over runs, within "
+                f"{_CALIBRATION_TOLERANCE:.0%} of 800 for 1 to 8 robots (the paper names no swarm size)",
+                _check_calibration,
+            ),
+        ),
+        note=(
+            "The paper's slow start of 8 robots is an observation on the physical robots (Figure 2), "
+            "not on the simulation, and is not checked."
+        ),
+    ),
+    "occlusion": PaperExperiment(
+        name="occlusion",
+        figure="Figure 4",
+        section="6.1",
+        words=(
+            "An ANOVA of the sample at hour 12 indicates that the 0%, 10%, and 30% occlusion amounts "
+            "are not statistically significantly different: but all other amounts are. [...] small "
+            "amounts of occlusion are not particularly detrimental: but the effect quickly grows with "
+            "more occlusion."
+        ),
+        findings=(
+            Finding(
+                "0%, 10% and 30% occlusion are not statistically significantly different from each other.",
+                "Tukey pairs among P_occlude 0, 0.1, 0.3 all not significant at hour 12",
+                _check_low_occlusion_alike,
+            ),
+            Finding(
+                "All other pairs of occlusion levels are significantly different.",
+                "every other Tukey pair of the six levels significant at hour 12",
+                _check_other_occlusion_differ,
+            ),
+            Finding(
+                "Small amounts of occlusion are not particularly detrimental, but the effect quickly grows.",
+                "means at hour 12 fall at every step 30% -> 70% -> 90% -> 100%",
+                _check_occlusion_falls,
+            ),
+        ),
+    ),
+    "removal": PaperExperiment(
+        name="removal",
+        figure="Figure 5, Table 1",
+        section="6.1",
+        words=(
+            "With 0% occlusion, turning on removal and optimization at either level significantly "
+            "increased its performance over the basic experiment. [...] As occlusion increased (10% "
+            "and 30%), increasing removal and optimization worsened performance. [...] at high "
+            "levels of occlusion (90% and 100%), increasing removal and optimization once again "
+            "significantly improved performance."
+        ),
+        findings=(
+            *(
+                Finding(
+                    f"Table 1, {_pct(occlusion)} occlusion, worst to best: "
+                    + " < ".join(_pct(r) for r in order) + " removal and optimization.",
+                    f"our means at hour 12 in the same order; if not, disagree only where Tukey HSD (among the "
+                    f"three settings at {_pct(occlusion)} occlusion) finds a swapped pair significant, else undecided",
+                    _ordering_check(occlusion),
+                )
+                for occlusion, order in TABLE_1.items()
+            ),
+            Finding(
+                "At 0% occlusion removal and optimization at either level significantly improve performance.",
+                "Tukey 0% vs 25% and 0% vs 50% removal significant and higher, at 0% occlusion",
+                _check_removal_helps_without_occlusion,
+            ),
+            Finding(
+                "At 90% and 100% occlusion more removal and optimization significantly improves performance.",
+                "means rise 0% < 25% < 50% removal and Tukey 0% vs 50% significant, at both levels",
+                _check_removal_helps_when_occluded,
+            ),
+        ),
+        note=(
+            "Table 1's overbars (which settings do not differ) did not survive the paper's text "
+            "extraction, so only the orderings and the significance claims of the text are checked. "
+            "We test each occlusion level on its own (ANOVA and Tukey HSD among its three settings); "
+            "the paper does not say whether its Tukey test ran per row or over all 18 treatments."
+        ),
+    ),
+    "reliability": PaperExperiment(
+        name="reliability",
+        figure="Figure 6",
+        section="6.2",
+        words=(
+            "The differences between 100% and 95% reliability are not statistically significant, but "
+            "all other differences are. The percentage of reliability almost perfectly linearly "
+            "correlates with performance."
+        ),
+        findings=(
+            Finding(
+                "100% and 95% reliability are not significantly different.",
+                "Tukey P_unreliable 0 vs 0.05 not significant at hour 12",
+                _check_95_alike,
+            ),
+            Finding(
+                "All other pairs of reliability levels are significantly different.",
+                "every other Tukey pair significant at hour 12",
+                _check_other_reliability_differ,
+            ),
+            Finding(
+                "Performance is almost perfectly linear in reliability.",
+                "least-squares line of treatment means on reliability (1 - P_unreliable): "
+                f"slope > 0, R^2 >= {_LINEAR_R2}",
+                _check_linear,
+            ),
+        ),
+        note="The paper does not list its reliability levels; ours are D18's (100, 95, 90, 75, 50%).",
+    ),
+    "strip-removal": PaperExperiment(
+        name="strip-removal",
+        figure="Figure 7",
+        section="6.3",
+        words=(
+            "the robots were clearly capable of recovering from catastrophic beacon failure. "
+            "Recovery was not total, but it was close. As expected, the rate and degree of recovery "
+            "was largely related to the number of beacons removed."
+        ),
+        findings=(
+            Finding(
+                "Recovery is close to total (but not total).",
+                f"for every width > 0 the final hour's mean is at least {_CLOSE_TO_TOTAL:.0%} of the "
+                "window just before the removal (all widths pooled: they are the same runs until then)",
+                _check_close_to_total,
+            ),
+            Finding(
+                "The wider the strip, the slower the recovery.",
+                f"first measurement with the mean back at {_RECOVERED:.0%} of the pre-removal level "
+                "is no earlier for a wider strip (never counts as latest; 800-step resolution)",
+                _check_slower_wider,
+            ),
+            Finding(
+                "The wider the strip, the lower the recovery.",
+                "final hour's mean never higher for a wider strip (widths > 0); if it is, disagree only "
+                "where Tukey HSD on the runs' final-hour means finds that significant, else undecided",
+                _check_lower_wider,
+            ),
+        ),
+        note="The removal happens at step 12,800 (D19) unless the results say otherwise.",
+    ),
+}

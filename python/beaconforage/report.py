@@ -1,0 +1,533 @@
+"""The report of one or more sweeps: figures, ANOVA, Tukey groups, and the paper beside us.
+
+`build_report` reads results directories (docs/results-format.md), tests the experiment's
+metric at the last measurement (one-way ANOVA and Tukey HSD at p = 0.05, as the paper
+does), draws the paper's figure, and writes `report.md` and `report.html` with one
+section per experiment: what was run, the figure, the ANOVA line, the homogeneous groups
+(Table 1 for the removal experiment), and a "paper vs ours" table whose every row names
+the test behind it. `report.html` is self-contained (figures inline as SVG); `report.md`
+shows the PNG files written beside it. Every file is written atomically and depends on the
+results alone (no dates), so the same results give the same report.
+
+Example:
+    >>> from beaconforage.report import build_report
+    >>> build_report("results/occlusion")  # doctest: +SKIP
+    PosixPath('results/occlusion/report')
+    >>> build_report(["results/validation", "results/occlusion"], "results/report")  # doctest: +SKIP
+    PosixPath('results/report')
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import html
+import math
+import re
+from collections.abc import Mapping, Sequence
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from beaconforage import figures, paper
+from beaconforage.files import write_atomically
+from beaconforage.results import ResultsError, load_results
+from beaconforage.stats import ALPHA, Comparison, ExperimentStats, analyse
+
+__all__ = ["FIGURE_OMISSIONS", "build_report"]
+
+FIGURE_OMISSIONS: dict[str, dict[str, tuple[float, ...]]] = {"removal": {"p_occlude": (0.1,)}}
+"""Treatments the paper's figures leave out: Figure 5 omits 10% occlusion "for clarity"
+(Table 1 keeps it)."""
+
+_STEPS_PER_HOUR = figures.STEPS_PER_HOUR
+
+
+def build_report(
+    results_dirs: str | Path | Sequence[str | Path],
+    out_dir: str | Path | None = None,
+    *,
+    alpha: float = ALPHA,
+    paper_omissions: bool = True,
+) -> Path:
+    """Write `report.md`, `report.html` and the figures (PNG and SVG) of some sweeps.
+
+    Args:
+        results_dirs: One results directory, or several (one per experiment) for one
+            combined report with a section each, in the order given.
+        out_dir: Where the report goes (created if needed). Default, for one directory:
+            its `report/`; with several directories it must be given.
+        alpha: Significance level of the ANOVA and Tukey tests.
+        paper_omissions: Leave out of the figures what the paper's figures leave out
+            (`FIGURE_OMISSIONS`); the statistics always use every treatment.
+
+    Returns:
+        The report directory.
+
+    Raises:
+        ResultsError: If a directory has no experiment.json or no finished run, or
+            several directories are given without `out_dir`; one line naming it.
+    """
+    directories = [Path(results_dirs)] if isinstance(results_dirs, (str, Path)) else [Path(d) for d in results_dirs]
+    if not directories:
+        raise ResultsError("no results directory given")
+    if out_dir is None:
+        if len(directories) > 1:
+            raise ResultsError("a report of several results directories needs an output directory")
+        out_dir = directories[0] / "report"
+    out = Path(out_dir)
+    loaded = []
+    for directory in directories:
+        manifest, frame = load_results(directory)
+        if frame.empty:
+            raise ResultsError(f"{directory}: no finished runs in {directory / 'runs'} yet")
+        loaded.append((directory, manifest, frame))
+    out.mkdir(parents=True, exist_ok=True)
+
+    sections: list[_Section] = []
+    stems: set[str] = set()
+    for directory, manifest, frame in loaded:
+        stem = _unique(re.sub(r"[^A-Za-z0-9_-]+", "-", str(manifest.get("name", "experiment"))), stems)
+        sections.append(_experiment_section(directory, manifest, frame, out, stem, alpha, paper_omissions))
+    document = _document(sections, directories)
+    write_atomically(out / "report.md", _markdown(document).encode("utf-8"))
+    write_atomically(out / "report.html", _html(document).encode("utf-8"))
+    return out
+
+
+# --- the document --------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Heading:
+    level: int
+    text: str
+
+
+@dataclasses.dataclass(frozen=True)
+class _Text:
+    text: str  # `code` is the only markup
+
+
+@dataclasses.dataclass(frozen=True)
+class _Table:
+    headers: list[str]
+    rows: list[list[str]]
+    # Per row, (first, last) column spans to draw an overbar above (Table 1's groups).
+    bars: list[list[tuple[int, int]]] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Image:
+    png: str  # file name beside the report
+    svg: bytes
+    alt: str
+    caption: str
+
+
+_Block = _Heading | _Text | _Table | _Image
+
+
+@dataclasses.dataclass(frozen=True)
+class _Section:
+    name: str
+    blocks: list[_Block]
+    tally: dict[str, int]  # agree / disagree / undecided counts
+
+
+def _document(sections: list[_Section], directories: list[Path]) -> list[_Block]:
+    try:
+        package = version("beaconforage")
+    except PackageNotFoundError:  # a source tree that was never installed
+        package = "unknown"
+    blocks: list[_Block] = [
+        _Heading(1, "beaconforage: our results beside the paper's"),
+        _Text(
+            "The experiments of \"Swarm Robot Foraging with Wireless Sensor Motes\" (AAMAS 2015), "
+            f"re-run in simulation and tested as the paper tests them: one-way ANOVA and Tukey's HSD "
+            f"at the last measurement. Report by beaconforage {package} from "
+            + ", ".join(f"`{d}`" for d in directories) + "."
+        ),
+    ]
+    if len(sections) > 1:
+        rows = [[s.name, str(s.tally["yes"]), str(s.tally["no"]), str(s.tally["undecided"])] for s in sections]
+        blocks += [_Heading(2, "Summary"), _Table(["experiment", "agree", "disagree", "undecided"], rows)]
+    for section in sections:
+        blocks += section.blocks
+    return blocks
+
+
+def _experiment_section(
+    directory: Path,
+    manifest: Mapping[str, Any],
+    frame: pd.DataFrame,
+    out: Path,
+    stem: str,
+    alpha: float,
+    paper_omissions: bool,
+) -> _Section:
+    name = str(manifest.get("name", "experiment"))
+    figure_name = manifest.get("figure")
+    blocks: list[_Block] = [_Heading(2, f"{name} ({figure_name})" if figure_name else name)]
+    if manifest.get("description"):
+        blocks.append(_Text(str(manifest["description"])))
+    blocks += _what_was_run(directory, manifest, frame)
+
+    strip_step = paper.event_step(manifest) if name == "strip-removal" else None
+    omit = FIGURE_OMISSIONS.get(name, {}) if paper_omissions else {}
+    figure = figures.plot_experiment(frame, manifest, omit=omit, event_step=strip_step[0] if strip_step else None)
+    png_path, svg_path = figures.save_figure(figure, out / stem)
+    caption = (
+        "Mean over runs per treatment, with the t-based 95% confidence interval of the mean "
+        "as a band (mean +- t(0.975, n - 1) sd / sqrt(n))."
+    )
+    if omit:
+        left_out = "; ".join(f"{factor} = {', '.join(f'{v:g}' for v in values)}" for factor, values in omit.items())
+        caption += f" Left out as in the paper's figure: {left_out} (the statistics include them)."
+    alt = f"{name}: {manifest.get('metric')} against time"
+    blocks.append(_Image(png_path.name, svg_path.read_bytes(), alt, caption))
+
+    tally = {"yes": 0, "no": 0, "undecided": 0}
+    try:
+        stats = analyse(manifest, frame, alpha)
+    except ValueError as error:
+        blocks.append(_Text(f"No statistics: {error}."))
+        return _Section(name, blocks, tally)
+
+    blocks.append(_Heading(3, "Statistics"))
+    blocks.append(_Text(_anova_line(stats, stats.overall, f"{len(stats.overall.summaries)} treatments")))
+    if stats.within:
+        blocks += _table_1(stats)
+    else:
+        blocks += _groups(stats)
+    if name == "validation":
+        blocks += _calibration(stats)
+    if name == "strip-removal":
+        blocks += _recovery(stats)
+    blocks += _paper_vs_ours(stats, tally)
+    return _Section(name, blocks, tally)
+
+
+def _what_was_run(directory: Path, manifest: Mapping[str, Any], frame: pd.DataFrame) -> list[_Block]:
+    runs = frame.groupby("label")["replicate"].nunique()
+    planned = int(manifest.get("runs", 0))
+    treatments = sorted(manifest.get("treatments", []), key=lambda t: t["index"])
+    found = [int(runs.get(t["label"], 0)) for t in treatments]
+    steps = int(manifest.get("steps", frame["step"].max()))
+    every = int(manifest.get("measure_every", 0))
+    rows = [
+        ["results", f"`{directory}`"],
+        ["metric", f"`{manifest.get('metric')}`"],
+        *[
+            [f"factor `{f['name']}`", f"{f.get('label') or f['name']} = " + ", ".join(f"{v:g}" for v in f["values"])
+             + (f" (sets {', '.join(f'`{k}`' for k in f.get('keys', []))})" if f.get("keys") else "")]
+            for f in manifest.get("factors", [])
+        ],
+        ["treatments", str(len(treatments))],
+        ["runs per treatment", f"{planned} planned; {_span(found)} found"],
+        ["steps", f"{steps:,} ({_when(steps)}), measured every {every:,} steps" if every else f"{steps:,}"],
+        ["experiment hash", f"`{str(manifest.get('hash', ''))[:16]}`"],
+        ["simulator version", str(manifest.get("version", "unknown"))],
+    ]
+    blocks: list[_Block] = [_Heading(3, "What was run"), _Table(["", ""], rows)]
+    missing = [t["label"] for t, n in zip(treatments, found) if n < planned]
+    if missing:
+        blocks.append(_Text(
+            f"Incomplete sweep: {len(missing)} of {len(treatments)} treatments have fewer than the "
+            f"{planned} planned runs (first: {missing[0]}). The statistics use the runs found."
+        ))
+    return blocks
+
+
+def _anova_line(stats: ExperimentStats, comparison: Comparison, what: str) -> str:
+    runs = sum(s.n for s in comparison.summaries)
+    verdict = (
+        f"the treatment means differ (p < {stats.alpha:g})" if comparison.anova.significant
+        else f"no significant difference at p = {stats.alpha:g}"
+    )
+    return (
+        f"One-way ANOVA of `{stats.metric}` at step {stats.step:,} ({_when(stats.step)}), "
+        f"{what}, {runs} runs: {comparison.anova.describe()}: {verdict}."
+    )
+
+
+def _groups(stats: ExperimentStats) -> list[_Block]:
+    comparison = stats.overall
+    letters = comparison.groups.letters()
+    rows = []
+    for rank, label in enumerate(comparison.groups.order, 1):
+        s = comparison.summary(label)
+        interval = _interval(s.ci_low, s.ci_high)
+        rows.append([str(rank), label, str(s.n), f"{s.mean:.3g}", _number(s.sd), interval, letters[label]])
+    groups = "; ".join("{" + ", ".join(group) + "}" for group in comparison.groups.groups)
+    pairs = [
+        [t.first, t.second, f"{t.mean_difference:+.3g}", _p(t.p_adjusted), _interval(t.low, t.high),
+         "yes" if t.significant else "no"]
+        for t in comparison.tukey.tests
+    ]
+    return [
+        _Heading(3, "Tukey groups"),
+        _Text(
+            f"Treatments sorted worst to best by mean at step {stats.step:,}; those sharing a letter "
+            f"do not differ significantly (Tukey HSD, family-wise alpha {stats.alpha:g}). "
+            f"Homogeneous groups: {groups}."
+        ),
+        _Table(["rank", "treatment", "runs", "mean", "sd", "95% CI", "group"], rows),
+        _Heading(4, "Every pair (Tukey HSD)"),
+        _Table(["treatment", "vs", "difference", "p adj", "95% simultaneous CI", "significant"], pairs),
+    ]
+
+
+def _level(factor_name: str, value: float) -> str:
+    return f"{value * 100:g}%" if factor_name.startswith("p_") else f"{value:g}"
+
+
+def _table_1(stats: ExperimentStats) -> list[_Block]:
+    rows_factor, columns_factor = stats.factors
+    rows, bars, lines = [], [], []
+    for level, comparison in stats.within.items():
+        letters = comparison.groups.letters()
+        cells = []
+        for label in comparison.groups.order:
+            value = stats.levels[label][1]
+            cells.append(f"{_level(columns_factor.name, value)} ({comparison.mean(label):.3g}) {letters[label]}")
+        expected = next((order for key, order in paper.TABLE_1.items() if math.isclose(key, level, abs_tol=1e-9)), None)
+        ours = tuple(stats.levels[label][1] for label in comparison.groups.order)
+        if expected is None:
+            paper_text = "not in the paper"
+        else:
+            same = all(math.isclose(a, b, abs_tol=1e-9) for a, b in zip(ours, expected)) and len(ours) == len(expected)
+            order = " < ".join(_level(columns_factor.name, v) for v in expected)
+            paper_text = f"{order} (ours: {'same' if same else 'another'} order)"
+        rows.append([_level(rows_factor.name, level), *cells, paper_text])
+        position = {label: i for i, label in enumerate(comparison.groups.order)}
+        bars.append([(1 + position[g[0]], 1 + position[g[-1]]) for g in comparison.groups.groups if len(g) > 1])
+        what = f"the {len(comparison.summaries)} settings at this level"
+        lines.append([_level(rows_factor.name, level), _anova_line(stats, comparison, what)])
+    settings = max(len(r) for r in rows) - 2
+    rows = [r[:-1] + [""] * (settings + 2 - len(r)) + r[-1:] for r in rows]
+    middle = [""] * max(settings - 2, 0)
+    headers = [rows_factor.label, "worst", *middle, "best"][: settings + 1] + ["paper (worst to best)"]
+    return [
+        _Heading(3, "Table 1: settings sorted by performance at each level"),
+        _Text(
+            f"Each row: the {columns_factor.label} settings at one {rows_factor.label} level, sorted by "
+            f"mean `{stats.metric}` at step {stats.step:,} (in brackets), worst to best. Settings sharing "
+            "a letter do not differ significantly (Tukey HSD among the settings of that row; the "
+            "paper's overbars, drawn as bars in the HTML report)."
+        ),
+        _Table(headers, rows, bars),
+        _Heading(4, "ANOVA per level"),
+        _Table([rows_factor.label, "test"], lines),
+    ]
+
+
+def _calibration(stats: ExperimentStats) -> list[_Block]:
+    try:
+        values = paper.calibration(stats)
+    except KeyError as error:
+        return [_Heading(3, "Calibration"), _Text(f"Not computed: {error.args[0]}.")]
+    rows = [[label, f"{value:.0f}", str(paper.CALIBRATION_STEPS)] for label, value in values.items()]
+    return [
+        _Heading(3, "Calibration: steps per twelve loop iterations"),
+        _Text(
+            f"Per run 12 x step x robots_released / loop_iterations at step {stats.step:,}, mean over "
+            "runs. The paper measured about 800 steps (15 minutes of robot time). Robots released late "
+            "count from step 0, so large staggered swarms read high."
+        ),
+        _Table(["treatment", "ours", "paper"], rows),
+    ]
+
+
+def _recovery(stats: ExperimentStats) -> list[_Block]:
+    try:
+        recoveries = paper.strip_recovery(stats)
+    except (ValueError, KeyError) as error:
+        return [_Heading(3, "Recovery from the strip removal"), _Text(f"Not computed: {error}.")]
+    rows = [
+        [s.label, f"{s.before_own:.3g}", f"{s.lowest:.3g}", f"{s.after:.3g}", _share(recoveries.ratio(s)),
+         "never" if s.recovered_at is None else f"{s.recovered_at:,} ({_when(s.recovered_at)})"]
+        for s in recoveries.strips
+    ]
+    final = recoveries.final_steps
+    return [
+        _Heading(3, "Recovery from the strip removal"),
+        _Text(
+            f"The strips are removed at step {recoveries.step:,} (from {recoveries.source}). Before: the "
+            f"window ending at step {recoveries.before_step:,}; the level the removal interrupts is its "
+            f"mean over every run of every width, {recoveries.baseline:.3g} (the treatments are the same "
+            f"scenario until then). Lowest: the lowest treatment mean after the removal. Final: the mean "
+            f"over the windows ending at steps {final[0]:,} to {final[-1]:,}. Back at 90%: the first "
+            "measurement with the treatment mean at 90% of the level before."
+        ),
+        _Table(["treatment", "before", "lowest", "final", "final / level before", "back at 90%"], rows),
+    ]
+
+
+def _share(value: float) -> str:
+    return "-" if math.isnan(value) else f"{value:.0%}"
+
+
+def _paper_vs_ours(stats: ExperimentStats, tally: dict[str, int]) -> list[_Block]:
+    entry = paper.PAPER.get(stats.name)
+    if entry is None:
+        return [_Heading(3, "Paper vs ours"), _Text(f"The paper reports nothing under the name `{stats.name}`.")]
+    rows = []
+    agreed, disagreed, undecided = [], [], []
+    for finding, verdict in entry.check(stats):
+        mark = {True: "yes", False: "no", None: "undecided"}[verdict.agrees]
+        tally[mark] += 1
+        {"yes": agreed, "no": disagreed, "undecided": undecided}[mark].append(finding.claim)
+        rows.append([finding.claim, verdict.ours, mark, finding.test])
+    summary = [f"We agree with the paper on {len(agreed)} of {len(rows)} findings."]
+    if disagreed:
+        summary.append("We disagree on: " + " ".join(disagreed))
+    if undecided:
+        summary.append("Our results cannot decide: " + " ".join(undecided))
+    blocks: list[_Block] = [
+        _Heading(3, "Paper vs ours"),
+        _Text(f"The paper (section {entry.section}, {entry.figure}): \"{entry.words}\""),
+        _Table(["paper", "ours", "agree", "test"], rows),
+        _Text(" ".join(summary)),
+    ]
+    if entry.note:
+        blocks.append(_Text(entry.note))
+    return blocks
+
+
+# --- rendering -----------------------------------------------------------------------
+
+
+def _markdown(blocks: list[_Block]) -> str:
+    parts = []
+    for block in blocks:
+        if isinstance(block, _Heading):
+            parts.append("#" * block.level + " " + block.text)
+        elif isinstance(block, _Text):
+            parts.append(block.text)
+        elif isinstance(block, _Table):
+            lines = ["| " + " | ".join(_cell(h) for h in block.headers) + " |", "|" + " --- |" * len(block.headers)]
+            lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in block.rows]
+            parts.append("\n".join(lines))
+        else:
+            parts.append(f"![{block.alt}]({block.png})\n\n{block.caption}")
+    return "\n\n".join(parts) + "\n"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+_CSS = """
+body { font-family: system-ui, sans-serif; max-width: 64rem; margin: 2rem auto; padding: 0 1rem;
+       line-height: 1.45; color: #222; }
+table { border-collapse: collapse; margin: 0.8rem 0; font-size: 0.9rem; }
+th, td { border-bottom: 1px solid #ddd; padding: 0.25rem 0.6rem; text-align: left; vertical-align: top; }
+tr.bar td { border: none; padding: 0 0.6rem; height: 0.35rem; }
+tr.bar td.on { border-top: 2px solid #333; }
+figure { margin: 1rem 0; }
+figure img { max-width: 100%; }
+figcaption { font-size: 0.85rem; color: #555; }
+code { background: #f4f4f4; padding: 0 0.2rem; }
+"""
+
+
+def _html(blocks: list[_Block]) -> str:
+    title = next((b.text for b in blocks if isinstance(b, _Heading)), "report")
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+    ]
+    for block in blocks:
+        if isinstance(block, _Heading):
+            parts.append(f"<h{block.level}>{_inline(block.text)}</h{block.level}>")
+        elif isinstance(block, _Text):
+            parts.append(f"<p>{_inline(block.text)}</p>")
+        elif isinstance(block, _Table):
+            parts.append(_html_table(block))
+        else:
+            data = base64.b64encode(block.svg).decode("ascii")
+            parts.append(
+                f'<figure><img alt="{html.escape(block.alt)}" src="data:image/svg+xml;base64,{data}">'
+                f"<figcaption>{_inline(block.caption)}</figcaption></figure>"
+            )
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def _html_table(table: _Table) -> str:
+    rows = ["<table>", "<tr>" + "".join(f"<th>{_inline(h)}</th>" for h in table.headers) + "</tr>"]
+    for index, row in enumerate(table.rows):
+        for line in _bar_lines(table.bars[index] if table.bars else []):
+            cells, column = [], 0
+            for first, last in line:
+                if first > column:
+                    cells.append(f'<td colspan="{first - column}"></td>')
+                cells.append(f'<td class="on" colspan="{last - first + 1}"></td>')
+                column = last + 1
+            if column < len(row):
+                cells.append(f'<td colspan="{len(row) - column}"></td>')
+            rows.append('<tr class="bar">' + "".join(cells) + "</tr>")
+        rows.append("<tr>" + "".join(f"<td>{_inline(cell)}</td>" for cell in row) + "</tr>")
+    rows.append("</table>")
+    return "\n".join(rows)
+
+
+def _bar_lines(spans: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
+    """Overlapping bars on separate lines, each line's bars left to right."""
+    lines: list[list[tuple[int, int]]] = []
+    for span in sorted(spans):
+        for line in lines:
+            if line[-1][1] < span[0]:
+                line.append(span)
+                break
+        else:
+            lines.append([span])
+    return lines
+
+
+def _inline(text: str) -> str:
+    escaped = html.escape(text)
+    return re.sub(r"`([^`]+)`", r"<code>\1</code>", escaped)
+
+
+# --- formatting ----------------------------------------------------------------------
+
+
+def _when(step: int) -> str:
+    """`hour 12`, `60 min`, `hour 4.5`: the paper's units (800 steps = 15 minutes)."""
+    minutes = step * 60 / _STEPS_PER_HOUR
+    if minutes <= 60:
+        return f"{minutes:g} min"
+    return f"hour {minutes / 60:g}"
+
+
+def _span(values: list[int]) -> str:
+    low, high = min(values, default=0), max(values, default=0)
+    return f"{low}" if low == high else f"{low} to {high}"
+
+
+def _number(value: float) -> str:
+    return "-" if math.isnan(value) else f"{value:.3g}"
+
+
+def _interval(low: float, high: float) -> str:
+    return "-" if math.isnan(low) or math.isnan(high) else f"{low:.3g} to {high:.3g}"
+
+
+def _p(value: float) -> str:
+    if math.isnan(value):
+        return "-"
+    return "< 0.001" if value < 0.001 else f"{value:.3f}"
+
+
+def _unique(stem: str, taken: set[str]) -> str:
+    candidate, count = stem or "experiment", 1
+    while candidate in taken:
+        count += 1
+        candidate = f"{stem}-{count}"
+    taken.add(candidate)
+    return candidate

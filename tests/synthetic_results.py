@@ -1,0 +1,102 @@
+"""Hand-made sweep results in the layout of docs/results-format.md, for the report tests."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+MEASUREMENT_COLUMNS = [
+    "step", "pellets_delivered", "pellets_window", "beacons_deployed", "beacons_inactive_in_field",
+    "beacons_in_field", "beacons_carried", "beacons_in_dispenser", "beacons_removed", "robots_released",
+    "robots_foraging", "robots_ferrying", "loop_iterations",
+]
+
+# (treatment values by factor name, replicate, step) -> pellets in that window
+Window = Callable[[dict[str, float], int, int], int]
+
+
+def write_results(
+    directory: Path,
+    name: str,
+    factors: Sequence[tuple[str, str, Sequence[float]]],
+    window: Window,
+    runs: int = 3,
+    steps: int = 3200,
+    measure_every: int = 800,
+    metric: str = "pellets_window",
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write experiment.json and one Parquet file per run; return `directory`.
+
+    Args:
+        factors: (name, label, values) per factor; treatments are their cross product,
+            the last factor varying fastest.
+        window: Pellets delivered in the window ending at a step.
+        extra: More top-level manifest fields.
+    """
+    treatments = []
+    for index, levels in enumerate(itertools.product(*(values for _, _, values in factors))):
+        values = {factor_name: float(level) for (factor_name, _, _), level in zip(factors, levels)}
+        label = ", ".join(f"{factor_label}={level:g}" for (_, factor_label, _), level in zip(factors, levels))
+        treatments.append({"index": index, "label": label, "values": values, "scenario_hash": f"hash{index}"})
+    manifest = {
+        "name": name,
+        "description": f"A synthetic {name} experiment.",
+        "figure": "Figure 0",
+        "metric": metric,
+        "runs": runs,
+        "steps": steps,
+        "measure_every": measure_every,
+        "hash": "0" * 64,
+        "version": "0.1.0",
+        "factors": [
+            {"name": factor_name, "label": label, "keys": [f"probabilities.{factor_name}"], "values": list(values)}
+            for factor_name, label, values in factors
+        ],
+        "treatments": treatments,
+        **(extra or {}),
+    }
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "experiment.json").write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+    (directory / "runs").mkdir(exist_ok=True)
+    for treatment in treatments:
+        for replicate in range(runs):
+            _write_run(directory, name, treatment, replicate, window, steps, measure_every)
+    return directory
+
+
+def _write_run(
+    directory: Path, name: str, treatment: dict[str, Any], replicate: int, window: Window, steps: int, every: int
+) -> None:
+    measured = list(range(every, steps + 1, every))
+    windows = [window(treatment["values"], replicate, step) for step in measured]
+    delivered = list(itertools.accumulate(windows))
+    rows = len(measured)
+    measurements = {column: [0] * rows for column in MEASUREMENT_COLUMNS}
+    measurements.update(
+        step=measured,
+        pellets_window=windows,
+        pellets_delivered=delivered,
+        robots_released=[8] * rows,
+        loop_iterations=[12 * step * 8 // 800 for step in measured],  # 800 steps per 12 iterations
+    )
+    columns: dict[str, Any] = {
+        "experiment": pa.array([name] * rows, pa.string()),
+        "treatment": pa.array([treatment["index"]] * rows, pa.int64()),
+        "label": pa.array([treatment["label"]] * rows, pa.string()),
+        **{factor: pa.array([value] * rows, pa.float64()) for factor, value in treatment["values"].items()},
+        "replicate": pa.array([replicate] * rows, pa.int64()),
+        "seed": pa.array([1000 * treatment["index"] + replicate] * rows, pa.int64()),
+        **{column: pa.array(measurements[column], pa.int64()) for column in MEASUREMENT_COLUMNS},
+        "scenario_hash": pa.array([treatment["scenario_hash"]] * rows, pa.string()),
+        "version": pa.array(["0.1.0"] * rows, pa.string()),
+        "wall_time": pa.array([0.5] * rows, pa.float64()),
+    }
+    path = directory / "runs" / f"t{treatment['index']:03d}-r{replicate:04d}.parquet"
+    pq.write_table(pa.table(columns), path)

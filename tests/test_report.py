@@ -1,0 +1,156 @@
+"""The report of a results directory: loading, figures, report.md and report.html."""
+
+from __future__ import annotations
+
+import base64
+import re
+import xml.etree.ElementTree as ElementTree
+from pathlib import Path
+
+import pytest
+from synthetic_results import write_results
+
+from beaconforage.figures import figure_bytes, plot_experiment, time_ticks
+from beaconforage.report import build_report
+from beaconforage.results import ResultsError, load_results
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+OCCLUSION_MEANS = {0.0: 30, 0.3: 20, 1.0: 5}
+
+
+def occlusion_window(values: dict[str, float], replicate: int, step: int) -> int:
+    full = OCCLUSION_MEANS[values["p_occlude"]] + replicate - 1
+    return full if step > 800 else full // 2
+
+
+def removal_window(values: dict[str, float], replicate: int, step: int) -> int:
+    # 0% occlusion: 10 < 20 < 30, all apart; 90%: 0% and 25% alike (10, 11), 50% far above.
+    means = {0.0: {0.0: 10, 0.25: 20, 0.5: 30}, 0.9: {0.0: 10, 0.25: 11, 0.5: 30}}
+    return means[values["p_occlude"]][values["p_remove_optimize"]] + replicate - 1
+
+
+@pytest.fixture
+def occlusion_dir(tmp_path: Path) -> Path:
+    factors = [("p_occlude", "P_occlude", [0.0, 0.3, 1.0])]
+    return write_results(tmp_path / "occlusion", "occlusion", factors, occlusion_window)
+
+
+@pytest.fixture
+def removal_dir(tmp_path: Path) -> Path:
+    factors = [("p_occlude", "P_occlude", [0.0, 0.9]), ("p_remove_optimize", "P_remove=P_optimize", [0.0, 0.25, 0.5])]
+    return write_results(tmp_path / "removal", "removal", factors, removal_window)
+
+
+def test_load_results_reads_every_run(occlusion_dir: Path):
+    manifest, frame = load_results(occlusion_dir)
+    expected = (3 * 3 * 4, "occlusion", [0, 1, 2], [800, 1600, 2400, 3200])
+    assert (len(frame), manifest["name"], frame["treatment"].tolist()[::12], frame["step"].tolist()[:4]) == expected
+    assert frame.groupby("label")["replicate"].nunique().to_dict() == {
+        "P_occlude=0": 3, "P_occlude=0.3": 3, "P_occlude=1": 3
+    }
+
+
+def test_load_results_skips_files_being_written(occlusion_dir: Path):
+    (occlusion_dir / "runs" / ".t000-r0003.parquet").write_bytes(b"half a file")
+    _, frame = load_results(occlusion_dir)
+    assert len(frame) == 36
+
+
+def test_a_directory_without_experiment_json_is_refused_in_one_line(tmp_path: Path):
+    (tmp_path / "runs").mkdir()
+    with pytest.raises(ResultsError) as caught:
+        build_report(tmp_path)
+    expected = f"{tmp_path}: no experiment.json here, so not a sweep's results directory"
+    assert str(caught.value) == expected
+
+
+def test_a_sweep_with_no_finished_run_is_refused(tmp_path: Path):
+    directory = write_results(tmp_path / "empty", "occlusion", [("p_occlude", "P_occlude", [0.0, 1.0])],
+                              occlusion_window, runs=0)
+    with pytest.raises(ResultsError, match="no finished runs"):
+        build_report(directory)
+
+
+def test_several_directories_need_an_output_directory(occlusion_dir: Path, removal_dir: Path):
+    with pytest.raises(ResultsError, match="needs an output directory"):
+        build_report([occlusion_dir, removal_dir])
+
+
+def test_report_goes_into_the_results_report_directory_with_its_figures(occlusion_dir: Path):
+    out = build_report(occlusion_dir)
+    names = sorted(path.name for path in out.iterdir())
+    assert (out, names) == (occlusion_dir / "report", ["occlusion.png", "occlusion.svg", "report.html", "report.md"])
+    png = (out / "occlusion.png").read_bytes()
+    assert png.startswith(PNG_SIGNATURE) and len(png) > 1024, f"not a PNG of some size: {len(png)} bytes"
+    svg = ElementTree.fromstring((out / "occlusion.svg").read_bytes())
+    assert svg.tag == "{http://www.w3.org/2000/svg}svg"
+
+
+def test_report_html_needs_no_other_file(occlusion_dir: Path):
+    out = build_report(occlusion_dir)
+    page = (out / "report.html").read_text(encoding="utf-8")
+    sources = re.findall(r'src="([^"]*)"', page)
+    assert sources and all(source.startswith("data:image/svg+xml;base64,") for source in sources)
+    inline = base64.b64decode(sources[0].split(",", 1)[1])
+    assert inline == (out / "occlusion.svg").read_bytes()
+
+
+def test_report_md_has_each_part_of_a_section(occlusion_dir: Path):
+    text = (build_report(occlusion_dir) / "report.md").read_text(encoding="utf-8")
+    for part in ("## occlusion (Figure 0)", "### What was run",
+                 "![occlusion: pellets_window against time](occlusion.png)",
+                 "One-way ANOVA of `pellets_window` at step 3,200 (60 min), 3 treatments, 9 runs: F(2, 6) =",
+                 "### Tukey groups", "### Paper vs ours", "| paper | ours | agree | test |"):
+        assert part in text, f"missing from report.md: {part}"
+    expected_row = "| 1 | P_occlude=1 | 3 | 5 | 1 | 2.52 to 7.48 | a |"
+    assert expected_row in text
+
+
+def test_paper_finding_that_needs_a_missing_treatment_is_undecided(occlusion_dir: Path):
+    text = (build_report(occlusion_dir) / "report.md").read_text(encoding="utf-8")
+    row = next(line for line in text.splitlines() if line.startswith("| 0%, 10% and 30% occlusion"))
+    assert "| undecided |" in row and "no treatment with p_occlude=0.1 in the results" in row
+
+
+def test_the_same_results_give_the_same_report_bytes(occlusion_dir: Path, tmp_path: Path):
+    first, second = build_report(occlusion_dir, tmp_path / "a"), build_report(occlusion_dir, tmp_path / "b")
+    for name in ("occlusion.svg", "report.md", "report.html"):
+        assert (first / name).read_bytes() == (second / name).read_bytes(), f"{name} differs between two builds"
+
+
+def test_removal_report_has_table_1_with_overbars(removal_dir: Path):
+    out = build_report(removal_dir)
+    text = (out / "report.md").read_text(encoding="utf-8")
+    expected_rows = [
+        "| 0% | 0% (10) a | 25% (20) b | 50% (30) c | 0% < 25% < 50% (ours: same order) |",
+        "| 90% | 0% (10) a | 25% (11) a | 50% (30) b | 0% < 25% < 50% (ours: same order) |",
+    ]
+    for row in expected_rows:
+        assert row in text, f"Table 1 row missing: {row}"
+    page = (out / "report.html").read_text(encoding="utf-8")
+    bar = '<tr class="bar"><td colspan="1"></td><td class="on" colspan="2"></td><td colspan="2"></td></tr>'
+    assert page.count('<tr class="bar">') == 1 and bar in page, "one overbar: 0% and 25% at 90% occlusion"
+
+
+def test_combined_report_has_one_section_per_experiment(occlusion_dir: Path, removal_dir: Path, tmp_path: Path):
+    out = build_report([occlusion_dir, removal_dir], tmp_path / "all")
+    text = (out / "report.md").read_text(encoding="utf-8")
+    headings = [line for line in text.splitlines() if line.startswith("## ")]
+    assert headings == ["## Summary", "## occlusion (Figure 0)", "## removal (Figure 0)"]
+    assert sorted(p.name for p in out.glob("*.png")) == ["occlusion.png", "removal.png"]
+
+
+def test_figure_5_layout_leaves_out_an_occlusion_level_and_styles_by_removal(removal_dir: Path):
+    manifest, frame = load_results(removal_dir)
+    figure = plot_experiment(frame, manifest, omit={"p_occlude": [0.9]})
+    lines = [line for line in figure.axes[0].get_lines() if line.get_xdata().size > 1]
+    styles = sorted({line.get_linestyle() for line in lines})
+    assert (len(lines), styles) == (3, ["-", "--", ":"])
+    svg = figure_bytes(figure, "svg")
+    assert svg == figure_bytes(plot_experiment(frame, manifest, omit={"p_occlude": [0.9]}), "svg")
+
+
+def test_time_ticks_label_hours_for_twelve_hours():
+    positions, labels = time_ticks(38400)
+    assert positions == [0, 6400, 12800, 19200, 25600, 32000, 38400]
+    assert labels[2] == "12800\n(4 hours)"
