@@ -502,32 +502,3 @@ mod rules {
     }
 }
 
-#[test]
-#[ignore]
-fn zz_debug_occlusion_zero() {
-    let mut s = defaults();
-    s.probabilities.p_occlude = 0.0;
-    let mut sim = Simulation::new(&s, 1).unwrap();
-    sim.advance(1000);
-    let mut started = vec![None; 100];
-    let mut outcomes = std::collections::BTreeMap::new();
-    for _ in 0..4000 {
-        sim.step();
-        for (i, r) in sim.world().robots.iter().enumerate() {
-            match r.program {
-                Program::Walk { target, .. } => { if started[i].is_none() { started[i] = Some((sim.step_count(), r.position, target)); } }
-                Program::Finished(crate::port::Reply::Walk(w)) => {
-                    if let Some((t0, p0, target)) = started[i].take() {
-                        let d = r.position.distance(p0);
-                        let outside = target.x < 0.5 || target.y < 0.5 || target.x > 99.5 || target.y > 99.5;
-                        let key = format!("{:?} outside={outside}", w);
-                        let e = outcomes.entry(key).or_insert((0, 0u64, 0.0));
-                        e.0 += 1; e.1 += sim.step_count() - t0; e.2 += d;
-                    }
-                }
-                _ => {}
-            }
-        }
-    }
-    for (k, (n, steps, dist)) in outcomes { println!("{k}: {n} walks, mean {:.0} steps, mean {:.1} units", steps as f64 / n as f64, dist / n as f64); }
-}
