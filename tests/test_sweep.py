@@ -184,3 +184,23 @@ def test_dask_cluster_gives_exactly_the_table_of_one_local_worker(tmp_path: Path
             on_dask = run_sweep(experiment, tmp_path / "dask", client=client)
     pd.testing.assert_frame_equal(without_wall_time(on_dask), without_wall_time(local))
     assert len(local) == 2 * 3 * 2
+
+
+@pytest.mark.core
+def test_sweep_then_report_from_the_command_line(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path)
+    swept = beaconforage("sweep", path, "--out", tmp_path / "small", "--workers", "2")
+    assert swept.returncode == 0, swept.stderr
+    assert swept.stdout.startswith("small: 6 runs in ")
+    reported = beaconforage("report", tmp_path / "small")
+    assert reported.returncode == 0, reported.stderr
+    report = tmp_path / "small" / "report"
+    html = (report / "report.html").read_text()
+    assert "<svg" in html or "data:image/svg+xml" in html, "the figure is not inline"
+    assert "ANOVA" in (report / "report.md").read_text()
+
+
+def test_report_of_a_directory_without_results_is_one_clear_error(tmp_path: Path) -> None:
+    process = beaconforage("report", tmp_path)
+    assert process.returncode == 2
+    assert process.stderr == f"error: {tmp_path}: no experiment.json here, so not a sweep's results directory\n"
