@@ -204,3 +204,37 @@ def test_report_of_a_directory_without_results_is_one_clear_error(tmp_path: Path
     process = beaconforage("report", tmp_path)
     assert process.returncode == 2
     assert process.stderr == f"error: {tmp_path}: no experiment.json here, so not a sweep's results directory\n"
+
+
+def test_slurm_cluster_takes_dask_jobqueue_configuration() -> None:
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("dask_jobqueue")
+    from beaconforage.sweep import slurm_cluster
+
+    settings = {
+        "jobqueue.slurm.cores": 2,
+        "jobqueue.slurm.memory": "4GB",
+        "jobqueue.slurm.queue": "short",
+        # The test's scheduler listens on loopback only; a real one must reach the nodes.
+        "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None},
+    }
+    with dask.config.set(settings):
+        cluster = slurm_cluster()
+        try:
+            script = cluster.job_script()
+        finally:
+            cluster.close()
+    assert "#SBATCH -p short" in script
+    assert "#SBATCH --cpus-per-task=2" in script
+    assert "tcp://127.0.0.1:" in script, "workers would not find the scheduler"
+
+
+def test_slurm_without_configuration_is_one_clear_error() -> None:
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("dask_jobqueue")
+    from beaconforage.sweep import slurm_cluster
+
+    with dask.config.set({"jobqueue.slurm.cores": None, "jobqueue.slurm.memory": None,
+                          "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None}}):
+        with pytest.raises(SweepError, match="jobqueue.yaml"):
+            slurm_cluster()

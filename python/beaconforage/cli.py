@@ -101,6 +101,22 @@ def run_command(
     typer.echo(result.summary())
 
 
+# Options shared by `sweep` and `reproduce`.
+RunsOption = Annotated[
+    int | None, typer.Option("--runs", min=1, help="Replicates per treatment (the paper: 100).", show_default=False)
+]
+WorkersOption = Annotated[
+    int | None,
+    typer.Option(
+        "--workers", min=1, help="Local worker processes (default: all cores); SLURM jobs with --slurm.", show_default=False
+    ),
+]
+SchedulerOption = Annotated[
+    str | None,
+    typer.Option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler (tcp://host:port).", show_default=False),
+]
+
+
 @app.command("sweep")
 def sweep_command(
     experiment: Annotated[
@@ -111,17 +127,9 @@ def sweep_command(
             show_default=False,
         ),
     ],
-    runs: Annotated[
-        int | None, typer.Option("--runs", help="Replicates per treatment.", show_default=False)
-    ] = None,
-    workers: Annotated[
-        int | None,
-        typer.Option("--workers", min=1, help="Local worker processes (default: all cores); SLURM jobs with --slurm.", show_default=False),
-    ] = None,
-    scheduler: Annotated[
-        str | None,
-        typer.Option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler (tcp://host:port).", show_default=False),
-    ] = None,
+    runs: RunsOption = None,
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
     slurm: Annotated[
         bool, typer.Option("--slurm", help="Start a Dask cluster on SLURM with dask-jobqueue.")
     ] = False,
@@ -166,16 +174,9 @@ def report_command(
 
 @app.command("reproduce")
 def reproduce_command(
-    runs: Annotated[
-        int | None, typer.Option("--runs", min=1, help="Replicates per treatment (the paper: 100).", show_default=False)
-    ] = None,
-    workers: Annotated[
-        int | None, typer.Option("--workers", min=1, help="Local worker processes (default: all cores).", show_default=False)
-    ] = None,
-    scheduler: Annotated[
-        str | None,
-        typer.Option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler (tcp://host:port).", show_default=False),
-    ] = None,
+    runs: RunsOption = None,
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
     out: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("results"),
 ) -> None:
     """Every experiment of the paper, then one report of them all."""

@@ -310,15 +310,21 @@ def _check_low_occlusion_alike(stats: ExperimentStats) -> Verdict:
     return Verdict(alike, shown)
 
 
-def _check_other_occlusion_differ(stats: ExperimentStats) -> Verdict:
-    low = set(_labels(stats, _LOW_OCCLUSION))
-    labels = _labels(stats, _OCCLUSION)
-    others = [(a, b) for a, b in itertools.combinations(labels, 2) if not (a in low and b in low)]
+def _others_differ(stats: ExperimentStats, others: list[tuple[str, str]]) -> Verdict:
+    """Do all these pairs differ significantly (Tukey)?"""
     alike = [(a, b) for a, b in others if not stats.overall.tukey.differ(a, b)]
     if not alike:
         return Verdict(True, f"all {len(others)} other pairs differ significantly")
     shown = "; ".join(_pair_text(stats.overall, a, b) for a, b in alike)
     return Verdict(False, f"{len(alike)} of {len(others)} other pairs do not: {shown}")
+
+
+def _check_other_occlusion_differ(stats: ExperimentStats) -> Verdict:
+    low = set(_labels(stats, _LOW_OCCLUSION))
+    labels = _labels(stats, _OCCLUSION)
+    return _others_differ(
+        stats, [(a, b) for a, b in itertools.combinations(labels, 2) if not (a in low and b in low)]
+    )
 
 
 def _check_occlusion_falls(stats: ExperimentStats) -> Verdict:
@@ -438,12 +444,7 @@ def _check_other_reliability_differ(stats: ExperimentStats) -> Verdict:
     if len(labels) < 3:
         raise _Undecidable("fewer than three reliability levels in the results")
     pair = {stats.label_of(0.0), stats.label_of(0.05)}
-    others = [(a, b) for a, b in itertools.combinations(labels, 2) if {a, b} != pair]
-    alike = [(a, b) for a, b in others if not stats.overall.tukey.differ(a, b)]
-    if not alike:
-        return Verdict(True, f"all {len(others)} other pairs differ significantly")
-    shown = "; ".join(_pair_text(stats.overall, a, b) for a, b in alike)
-    return Verdict(False, f"{len(alike)} of {len(others)} other pairs do not: {shown}")
+    return _others_differ(stats, [(a, b) for a, b in itertools.combinations(labels, 2) if {a, b} != pair])
 
 
 def _check_linear(stats: ExperimentStats) -> Verdict:

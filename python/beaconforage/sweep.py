@@ -219,17 +219,34 @@ def dask_client(scheduler: str | None = None, slurm: bool = False, jobs: int | N
     from distributed import Client
 
     if slurm:
-        try:
-            from dask_jobqueue import SLURMCluster
-        except ImportError:
-            raise SweepError("--slurm needs dask-jobqueue: pip install dask-jobqueue") from None
-        cluster = SLURMCluster()
+        cluster = slurm_cluster()
         cluster.scale(jobs=jobs or 1)
         return Client(cluster)
     try:
         return Client(scheduler, timeout="10s")
     except (OSError, TimeoutError) as error:
         raise SweepError(f"--scheduler {scheduler}: cannot connect ({error})") from None
+
+
+def slurm_cluster() -> Any:
+    """A dask-jobqueue SLURM cluster, configured as dask-jobqueue always is: the `jobqueue:
+    slurm:` section of `~/.config/dask/jobqueue.yaml` (queue, cores, memory, walltime,
+    account) or DASK_JOBQUEUE__SLURM__* variables. No job is submitted yet.
+
+    Raises:
+        SweepError: If dask-jobqueue is missing or its configuration incomplete.
+    """
+    try:
+        from dask_jobqueue import SLURMCluster
+    except ImportError:
+        raise SweepError("--slurm needs dask-jobqueue: pip install dask-jobqueue") from None
+    try:
+        return SLURMCluster()
+    except ValueError as error:
+        raise SweepError(
+            f"--slurm: {error} (set cores and memory under jobqueue: slurm: in "
+            "~/.config/dask/jobqueue.yaml)"
+        ) from None
 
 
 def run_sweep(
