@@ -50,6 +50,9 @@ def _scaled(robots: int, steps: int) -> Workload:
         "food.x": str(0.9 * side),
         "food.y": str(0.9 * side),
         "steps": str(steps),
+        # Every robot in the field from step 0: a staggered release would leave most of a
+        # large swarm waiting in the nest, and waiting robots cost nothing.
+        "robots.release": "together",
     }
     return Workload(f"scaling, {robots} robots", "defaults.toml", overrides)
 
