@@ -55,3 +55,21 @@ class Simulation:
 
     def measurements(self) -> dict[str, list[int]]:
         """The measurement rows taken so far, as columns in `MEASUREMENT_COLUMNS` order."""
+
+    def layout(self) -> dict[str, Any]:
+        """The stage a view draws on: `width`, `height`, `robot_radius`, `beacon_range`,
+        `interaction_distance`, `nest` and `food` as (x, y, radius), and the names of
+        the `programs` and `places` codes used in snapshots."""
+
+    def snapshot(self) -> dict[str, Any]:
+        """The world now, for views: `step`, `pellets_delivered`, and `robots` and
+        `beacons`, each a dict from field name to a list with one entry per robot or
+        beacon (beacon lists are indexed by beacon id; 0 is the nest, 1 the food).
+
+        Robot fields: `x`, `y`, `heading` (radians), `released`, `ferrying`, `food`,
+        `beacons_carried`, `c`, `p`, `n` (beacon ids, -1 for none), `program` (an index
+        into `layout()["programs"]`). Beacon fields: `id`, `kind` (0 nest, 1 food, 2
+        regular), `x`, `y`, `place` (an index into `layout()["places"]`), `deployed`,
+        `lock` (robot index, -1 for none), `disused`, `foraging`, `ferrying`,
+        `wandering`. Taking a snapshot changes nothing in the run.
+        """

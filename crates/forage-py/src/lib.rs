@@ -5,6 +5,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use forage_sim::snapshot::{PLACES, PROGRAMS};
 use forage_sim::{Scenario, COLUMNS};
 
 /// One run of a scenario with a seed.
@@ -42,6 +43,59 @@ impl Simulation {
     #[getter]
     fn finished(&self) -> bool {
         self.inner.finished()
+    }
+
+    /// The stage a view draws on: field size, robot radius, beacon range, the landmarks.
+    fn layout<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let l = self.inner.world().layout();
+        let layout = PyDict::new(py);
+        layout.set_item("width", l.width)?;
+        layout.set_item("height", l.height)?;
+        layout.set_item("robot_radius", l.robot_radius)?;
+        layout.set_item("beacon_range", l.beacon_range)?;
+        layout.set_item("interaction_distance", l.interaction_distance)?;
+        layout.set_item("nest", l.nest)?;
+        layout.set_item("food", l.food)?;
+        layout.set_item("programs", PROGRAMS.to_vec())?;
+        layout.set_item("places", PLACES.to_vec())?;
+        Ok(layout)
+    }
+
+    /// The world now, column by column: `robots` and `beacons` map a field to a list.
+    fn snapshot<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.world().snapshot();
+        let robots = PyDict::new(py);
+        let r = &s.robots;
+        robots.set_item("x", r.iter().map(|v| v.x).collect::<Vec<_>>())?;
+        robots.set_item("y", r.iter().map(|v| v.y).collect::<Vec<_>>())?;
+        robots.set_item("heading", r.iter().map(|v| v.heading).collect::<Vec<_>>())?;
+        robots.set_item("released", r.iter().map(|v| v.released).collect::<Vec<_>>())?;
+        robots.set_item("ferrying", r.iter().map(|v| v.ferrying).collect::<Vec<_>>())?;
+        robots.set_item("food", r.iter().map(|v| v.food).collect::<Vec<_>>())?;
+        robots.set_item("beacons_carried", r.iter().map(|v| v.beacons_carried).collect::<Vec<_>>())?;
+        robots.set_item("c", r.iter().map(|v| v.c).collect::<Vec<_>>())?;
+        robots.set_item("p", r.iter().map(|v| v.p).collect::<Vec<_>>())?;
+        robots.set_item("n", r.iter().map(|v| v.n).collect::<Vec<_>>())?;
+        robots.set_item("program", r.iter().map(|v| v.program).collect::<Vec<_>>())?;
+        let beacons = PyDict::new(py);
+        let b = &s.beacons;
+        beacons.set_item("id", b.iter().map(|v| v.id).collect::<Vec<_>>())?;
+        beacons.set_item("kind", b.iter().map(|v| v.kind).collect::<Vec<_>>())?;
+        beacons.set_item("x", b.iter().map(|v| v.x).collect::<Vec<_>>())?;
+        beacons.set_item("y", b.iter().map(|v| v.y).collect::<Vec<_>>())?;
+        beacons.set_item("place", b.iter().map(|v| v.place).collect::<Vec<_>>())?;
+        beacons.set_item("deployed", b.iter().map(|v| v.deployed).collect::<Vec<_>>())?;
+        beacons.set_item("lock", b.iter().map(|v| v.lock).collect::<Vec<_>>())?;
+        beacons.set_item("disused", b.iter().map(|v| v.disused).collect::<Vec<_>>())?;
+        beacons.set_item("foraging", b.iter().map(|v| v.foraging).collect::<Vec<_>>())?;
+        beacons.set_item("ferrying", b.iter().map(|v| v.ferrying).collect::<Vec<_>>())?;
+        beacons.set_item("wandering", b.iter().map(|v| v.wandering).collect::<Vec<_>>())?;
+        let snapshot = PyDict::new(py);
+        snapshot.set_item("step", s.step)?;
+        snapshot.set_item("pellets_delivered", s.pellets_delivered)?;
+        snapshot.set_item("robots", robots)?;
+        snapshot.set_item("beacons", beacons)?;
+        Ok(snapshot)
     }
 
     /// The measurement series as columns, in `MEASUREMENT_COLUMNS` order.

@@ -14,11 +14,13 @@ pub mod port;
 pub mod scenario;
 pub mod sensing;
 pub mod simulation;
+pub mod snapshot;
 pub mod world;
 
 pub use measure::{Measurement, COLUMNS};
 pub use scenario::Scenario;
 pub use simulation::Simulation;
+pub use snapshot::{Layout, Snapshot};
 pub use world::{SetupError, World};
 
 #[cfg(test)]

@@ -502,3 +502,24 @@ mod rules {
     }
 }
 
+
+#[test]
+fn taking_snapshots_does_not_change_the_run() {
+    let mut scenario = validation();
+    scenario.steps = 1600;
+    let mut watched = Simulation::new(&scenario, 4).unwrap();
+    let mut unwatched = Simulation::new(&scenario, 4).unwrap();
+    let mut frames = 0;
+    while !watched.finished() {
+        watched.step();
+        let snapshot = watched.world().snapshot();
+        frames += snapshot.robots.iter().filter(|r| r.released).count();
+    }
+    unwatched.run_to_end();
+    assert!(frames > 0);
+    assert_eq!(watched.measurements(), unwatched.measurements(), "watching changed the run");
+    let snapshot = watched.world().snapshot();
+    assert_eq!(snapshot.beacons.len(), 28);
+    assert_eq!(snapshot.beacons[0].kind, 0, "beacon 0 is the nest");
+    assert!(snapshot.beacons[2..].iter().all(|b| b.place == 0 && b.deployed), "all 26 placed beacons stay deployed");
+}

@@ -1,0 +1,162 @@
+//! Snapshots: what a view (the browser viewer, a recording, a rendered frame) needs of the
+//! world at one step, as plain numbers. Taking one reads the world and changes nothing, so
+//! a run is the same watched or not (DESIGN 1.2).
+
+use forage_core::{BeaconKind, Mode, Status};
+
+use crate::motion::Program;
+use crate::world::{Place, World, FOOD, NEST};
+
+/// The parts of a run that never change: the stage a view draws on.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Layout {
+    pub width: f64,
+    pub height: f64,
+    pub robot_radius: f64,
+    pub beacon_range: f64,
+    pub interaction_distance: f64,
+    /// (x, y, radius) of the nest and of the food.
+    pub nest: (f64, f64, f64),
+    pub food: (f64, f64, f64),
+}
+
+/// A robot as a view sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RobotView {
+    pub x: f64,
+    pub y: f64,
+    /// Radians from the x axis.
+    pub heading: f64,
+    pub released: bool,
+    pub ferrying: bool,
+    pub food: bool,
+    pub beacons_carried: u32,
+    /// Current, previous and next beacon ids, -1 for none.
+    pub c: i64,
+    pub p: i64,
+    pub n: i64,
+    /// What the body is doing: see [`PROGRAMS`].
+    pub program: u8,
+}
+
+/// Names of [`RobotView::program`] values, in order.
+pub const PROGRAMS: [&str; 6] = ["starting", "surveying", "travelling", "walking", "spiralling", "deciding"];
+
+/// Names of [`BeaconView::place`] values, in order.
+pub const PLACES: [&str; 4] = ["field", "carried", "dispenser", "removed"];
+
+/// A beacon as a view sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BeaconView {
+    pub id: u32,
+    /// 0 nest, 1 food, 2 regular.
+    pub kind: u8,
+    pub x: f64,
+    pub y: f64,
+    /// See [`PLACES`].
+    pub place: u8,
+    pub deployed: bool,
+    /// Lock holder (robot index), -1 for none.
+    pub lock: i64,
+    pub disused: bool,
+    pub foraging: f64,
+    pub ferrying: f64,
+    pub wandering: f64,
+}
+
+/// The world at one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Snapshot {
+    pub step: u64,
+    pub pellets_delivered: u64,
+    pub robots: Vec<RobotView>,
+    pub beacons: Vec<BeaconView>,
+}
+
+fn id_or_none(id: Option<forage_core::BeaconId>) -> i64 {
+    id.map_or(-1, |b| i64::from(b.0))
+}
+
+impl World {
+    /// The stage.
+    pub fn layout(&self) -> Layout {
+        let c = &self.constants;
+        let disk = |id| {
+            let b = self.beacons.get(id);
+            (b.position.x, b.position.y, b.radius)
+        };
+        Layout {
+            width: c.width,
+            height: c.height,
+            robot_radius: c.robot_radius,
+            beacon_range: c.beacon_range,
+            interaction_distance: c.interaction_distance,
+            nest: disk(NEST),
+            food: disk(FOOD),
+        }
+    }
+
+    /// Everything a view draws, now.
+    pub fn snapshot(&self) -> Snapshot {
+        let robots = self
+            .robots
+            .iter()
+            .map(|r| RobotView {
+                x: r.position.x,
+                y: r.position.y,
+                heading: r.heading.angle(),
+                released: r.released,
+                ferrying: r.telemetry.mode == Mode::Ferrying,
+                food: r.food,
+                beacons_carried: r.beacons_carried,
+                c: id_or_none(r.telemetry.c),
+                p: id_or_none(r.telemetry.p),
+                n: id_or_none(r.telemetry.n),
+                program: match r.program {
+                    Program::Idle => 0,
+                    Program::Look { .. } => 1,
+                    Program::Travel(_) => 2,
+                    Program::Walk { .. } => 3,
+                    Program::Spiral(_) => 4,
+                    Program::Looked | Program::Finished(_) => 5,
+                },
+            })
+            .collect();
+        let beacons = self
+            .beacons
+            .list
+            .iter()
+            .enumerate()
+            .map(|(id, b)| {
+                let reading = b.memory.read(self.step, &self.constants.beacon);
+                let (x, y) = match b.place {
+                    Place::Carried(robot) => (self.robots[robot as usize].position.x, self.robots[robot as usize].position.y),
+                    _ => (b.position.x, b.position.y),
+                };
+                BeaconView {
+                    id: id as u32,
+                    kind: match b.kind {
+                        BeaconKind::Nest => 0,
+                        BeaconKind::Food => 1,
+                        BeaconKind::Regular => 2,
+                    },
+                    x,
+                    y,
+                    place: match b.place {
+                        Place::Field => 0,
+                        Place::Carried(_) => 1,
+                        Place::Dispenser => 2,
+                        Place::Removed => 3,
+                    },
+                    deployed: reading.status == Status::Deployed,
+                    lock: reading.lock.map_or(-1, |holder| i64::from(holder.0)),
+                    disused: reading.disused,
+                    foraging: reading.pheromones.foraging,
+                    ferrying: reading.pheromones.ferrying,
+                    wandering: reading.pheromones.wandering,
+                }
+            })
+            .collect();
+        Snapshot { step: self.step, pellets_delivered: self.pellets_delivered, robots, beacons }
+    }
+}
