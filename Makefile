@@ -11,7 +11,11 @@ RUST_SOURCES := Cargo.toml $(wildcard Cargo.lock) $(shell find crates -name "*.r
 # rustup installs cargo there; a non-login shell may not have it on PATH.
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
-.PHONY: .venv build demo test clean
+# The browser tests drive Debian's Chromium through Playwright (never `playwright install`,
+# whose browser downloads are not available everywhere).
+CHROMIUM := /usr/bin/chromium
+
+.PHONY: .venv build demo test clean chromium
 
 .venv: $(VENV)/.installed
 
@@ -31,8 +35,14 @@ $(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
 demo: build
 	$(VENV)/bin/beaconforage run scenarios/validation.toml --robots 8 --seed 1
 
-# BEACONFORAGE_REQUIRE_CORE: tests that need the extension fail instead of skipping.
-test: build
+chromium: $(CHROMIUM)
+
+$(CHROMIUM):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
+
+# BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium) fail instead of skipping.
+test: build chromium
 	cargo test --release -p forage-core -p forage-sim
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 

@@ -52,3 +52,59 @@ def beaconforage(*args: str | Path, cwd: Path = REPO) -> subprocess.CompletedPro
         timeout=600,
         check=False,
     )
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+# Debian's Chromium, headless, with nothing that reaches out to the network by itself.
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def browser_missing() -> str | None:
+    """Why the browser tests cannot run here, or None."""
+    if not CHROMIUM.exists():
+        return f"{CHROMIUM} is missing (`make chromium` installs Debian's chromium)"
+    try:
+        importlib.import_module("playwright.sync_api")
+    except ImportError as error:
+        return f"the playwright package is missing (`make build` installs it): {error}"
+    return None
+
+
+class Viewer:
+    """A `beaconforage view` process on 127.0.0.1 with a free port; `url` is its page."""
+
+    def __init__(self, *args: str | Path) -> None:
+        script = Path(sys.executable).with_name("beaconforage")
+        command = [str(script)] if script.exists() else [sys.executable, "-c", "from beaconforage.cli import main; main()"]
+        self.process = subprocess.Popen(
+            [*command, "view", *map(str, args), "--host", "127.0.0.1", "--port", "0", "--no-browser"],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert self.process.stdout is not None
+        line = self.process.stdout.readline()  # the server prints its URL once it listens
+        if "http://" not in line:
+            self.process.kill()
+            _, errors = self.process.communicate(timeout=10)
+            raise AssertionError(f"the viewer did not start: {line!r} {errors}")
+        self.url = line.split(" at ", 1)[1].split()[0]
+
+    def stop(self) -> None:
+        self.process.terminate()
+        try:
+            self.process.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.communicate()

@@ -1,7 +1,12 @@
 """The `beaconforage` command.
 
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
-                              [--out FILE.csv|FILE.parquet]
+                              [--out FILE.csv|FILE.parquet] [--record FILE [--record-every K]]
+    beaconforage view SCENARIO [--seed S] [--set KEY=VALUE ...] [--host H] [--port P]
+                               [--speed STEPS] [--no-browser]
+    beaconforage view --replay FILE [--host H] [--port P] [--speed STEPS] [--no-browser]
+    beaconforage render SCENARIO|FILE --out run.mp4|run.gif|frame.png [--every K] [--step N]
+                                      [--seed S] [--set KEY=VALUE ...] [--pheromone NAME ...]
     beaconforage sweep EXPERIMENT [--runs N] [--workers N] [--scheduler ADDRESS] [--slurm]
                                   [--out DIR]
     beaconforage report DIR... [--out DIR]
@@ -9,8 +14,8 @@
     beaconforage bench [--repeat N] [--quick]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
-output extension, a scenario the simulator cannot set up) prints one line `error: ...`
-on stderr and exits with status 2.
+output extension, a scenario the simulator cannot set up, a file that is no recording)
+prints one line `error: ...` on stderr and exits with status 2.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from beaconforage.experiment import experiment_path, load_experiment
 from beaconforage.run import output_format, run
 from beaconforage.scenario import Override, ScenarioError, load_scenario
+from beaconforage.record import RecordingError
 from beaconforage.results import ResultsError
 from beaconforage.sweep import SweepError
 
@@ -77,28 +83,200 @@ def run_command(
             "--out", help="Write the measurements to FILE.csv or FILE.parquet.", show_default=False
         ),
     ] = None,
+    record: Annotated[
+        Path | None,
+        typer.Option(
+            "--record",
+            metavar="FILE",
+            help="Save the run's snapshots to FILE, for `view --replay` and `render`.",
+            show_default=False,
+        ),
+    ] = None,
+    record_every: Annotated[
+        int, typer.Option("--record-every", metavar="K", min=1, help="Steps between recorded snapshots.")
+    ] = 10,
 ) -> None:
     """Run one scenario with one seed; print a one-line summary."""
+    from beaconforage.record import Recorder
+
     with _user_errors():
-        overrides = [Override.parse(text) for text in settings or []]
-        # The dedicated options apply last, so they win over a --set of the same key.
-        if robots is not None:
-            overrides.append(Override("robots.count", str(robots), f"--robots {robots}"))
-        if steps is not None:
-            overrides.append(Override("steps", str(steps), f"--steps {steps}"))
-        loaded = load_scenario(scenario, overrides)
+        loaded = load_scenario(scenario, _overrides(settings, robots, steps))
         if out is not None:
             output_format(out)  # refuse a bad extension before a long run, not after
-            if not out.parent.is_dir():
-                raise ValueError(f"{out}: directory {out.parent} does not exist")
+            _check_directory(out)
+        if record is not None:
+            _check_directory(record)
+        recorder = Recorder(loaded, seed, record_every) if record is not None else None
         with _progress_bar(loaded.name, loaded.steps) as progress:
             try:
-                result = run(loaded, seed, progress)
+                result = run(loaded, seed, progress, recorder)
             except ValueError as error:  # the core refused the set-up: name the file too
                 raise ScenarioError(str(scenario), str(error)) from None
         if out is not None:
             result.save(out)
+        if recorder is not None and record is not None:
+            recorder.save(record)
     typer.echo(result.summary())
+
+
+def _overrides(settings: list[str] | None, robots: int | None = None, steps: int | None = None) -> list[Override]:
+    """`--set` overrides, then `--robots` and `--steps`, which so win over a `--set`."""
+    overrides = [Override.parse(text) for text in settings or []]
+    if robots is not None:
+        overrides.append(Override("robots.count", str(robots), f"--robots {robots}"))
+    if steps is not None:
+        overrides.append(Override("steps", str(steps), f"--steps {steps}"))
+    return overrides
+
+
+def _check_directory(path: Path) -> None:
+    if not path.parent.is_dir():
+        raise ValueError(f"{path}: directory {path.parent} does not exist")
+
+
+def _check_seed(seed: int) -> None:
+    if not 0 <= seed <= 2**64 - 1:
+        raise ValueError(f"--seed {seed}: out of range (0 to 2**64 - 1)")
+
+
+SeedOption = Annotated[int, typer.Option("--seed", help="Random seed (0 to 2**64 - 1).")]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        metavar="KEY=VALUE",
+        help="Override any key (dotted, or a bare name like p_occlude); repeatable.",
+        show_default=False,
+    ),
+]
+
+
+@app.command("view")
+def view_command(
+    scenario: Annotated[
+        Path | None,
+        typer.Argument(metavar="SCENARIO", help="A scenario TOML file to run live.", show_default=False),
+    ] = None,
+    replay: Annotated[
+        Path | None,
+        typer.Option("--replay", metavar="FILE", help="Play back a recording (`run --record`).", show_default=False),
+    ] = None,
+    seed: SeedOption = 1,
+    settings: SetOption = None,
+    host: Annotated[str, typer.Option("--host", help="Address to listen on (the default: this machine only).")] = "127.0.0.1",
+    port: Annotated[int, typer.Option("--port", min=0, max=65535, help="Port; 0 picks a free one.")] = 0,
+    speed: Annotated[
+        int, typer.Option("--speed", min=1, help="Steps per second when a page opens (3,200 steps are an hour).")
+    ] = 100,
+    no_browser: Annotated[bool, typer.Option("--no-browser", help="Do not open a browser; just print the URL.")] = False,
+) -> None:
+    """Watch a run live in the browser, or play a recording back."""
+    from beaconforage.record import read_recording
+    from beaconforage.viewer.server import SPEEDS, LiveSource, ReplaySource, serve
+
+    with _user_errors():
+        if (scenario is None) == (replay is None):
+            raise ValueError("give either a SCENARIO to run or --replay FILE, not both or neither")
+        _check_seed(seed)
+        if speed > max(SPEEDS):
+            raise ValueError(f"--speed {speed}: must be at most {max(SPEEDS)} steps per second")
+        if replay is not None:
+            if settings:
+                raise ValueError("--set changes a scenario: it cannot change a recording (--replay)")
+            source: LiveSource | ReplaySource = ReplaySource(read_recording(replay))
+        else:
+            assert scenario is not None
+            source = LiveSource.start(scenario, _overrides(settings), seed)
+
+        def ready(url: str) -> None:
+            typer.echo(f"beaconforage viewer at {url} (Ctrl-C stops it)")
+            sys.stdout.flush()
+            if not no_browser and _has_browser():
+                import webbrowser
+
+                webbrowser.open(url)
+
+        try:
+            serve(source, host, port, speed, ready)
+        except KeyboardInterrupt:
+            typer.echo("viewer stopped", err=True)
+
+
+def _has_browser() -> bool:
+    """Whether a graphical browser can be opened: not on a Linux box without a display,
+    where `webbrowser` would start a text browser in this terminal."""
+    import os
+
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+@app.command("render")
+def render_command(
+    source: Annotated[
+        Path,
+        typer.Argument(metavar="SCENARIO|FILE", help="A scenario TOML file, or a recording.", show_default=False),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="run.mp4, run.gif (every K steps) or frame.png (one frame).", show_default=False)
+    ],
+    every: Annotated[
+        int | None,
+        typer.Option(
+            "--every", metavar="K", min=1,
+            help="Steps between video frames (default: 100 for a scenario, every recorded frame for a recording).",
+            show_default=False,
+        ),
+    ] = None,
+    step: Annotated[
+        int | None,
+        typer.Option("--step", min=0, help="For a .png: the frame at this step (default: the last).", show_default=False),
+    ] = None,
+    seed: SeedOption = 1,
+    settings: SetOption = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", help="Override steps (a scenario only).", show_default=False)
+    ] = None,
+    pheromones: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--pheromone", metavar="NAME", help="Draw a heat layer: foraging, ferrying or wandering; repeatable.",
+            show_default=False,
+        ),
+    ] = None,
+    fps: Annotated[int, typer.Option("--fps", min=1, max=120, help="Frames per second of a video.")] = 20,
+    width: Annotated[int, typer.Option("--width", min=160, max=4096, help="Picture width in pixels.")] = 800,
+) -> None:
+    """Draw a run or a recording without a browser: a PNG frame, a GIF or an MP4."""
+    from beaconforage.record import is_recording, read_recording
+    from beaconforage.render import PHEROMONES, output_kind, render_recording, render_scenario
+
+    with _user_errors():
+        # Mistakes in the options fail before any work.
+        kind = output_kind(out)
+        _check_directory(out)
+        _check_seed(seed)
+        if step is not None and kind != "png":
+            raise ValueError(f"--step {step} picks one picture: use it with a .png --out")
+        for name in pheromones or []:
+            if name not in PHEROMONES:
+                raise ValueError(f"--pheromone {name}: unknown pheromone (use {', '.join(PHEROMONES)})")
+        options = {"pheromones": pheromones or [], "fps": fps, "width": width}
+        if is_recording(source):
+            if settings or steps is not None:
+                raise ValueError(f"{source} is a recording: --set and --steps change scenarios only")
+            count = render_recording(read_recording(source), out, every, step, **options)
+        else:
+            loaded = load_scenario(source, _overrides(settings, steps=steps))
+            if step is not None and step > loaded.steps:
+                raise ValueError(f"--step {step}: after the last step ({loaded.steps})")
+            with _progress_bar(loaded.name, loaded.steps) as progress:
+                try:
+                    count = render_scenario(loaded, seed, out, every or 100, step, progress, **options)
+                except ValueError as error:  # the core refused the set-up: name the file too
+                    raise ScenarioError(str(source), str(error)) from None
+    typer.echo(f"{out}: {count} frame{'s' if count != 1 else ''}")
 
 
 # Options shared by `sweep` and `reproduce`.
@@ -220,7 +398,7 @@ def _user_errors() -> Iterator[None]:
     """Turn the errors a user can cause into `error: ...` and exit status 2."""
     try:
         yield
-    except (ScenarioError, SweepError, ResultsError, ValueError, OSError) as error:
+    except (ScenarioError, SweepError, ResultsError, RecordingError, ValueError, OSError) as error:
         _fail(str(error) or type(error).__name__)
     except ModuleNotFoundError as error:
         if error.name != "beaconforage._core":

@@ -14,11 +14,15 @@ import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 from beaconforage.files import parquet_bytes, write_atomically
 from beaconforage.scenario import Scenario
+
+if TYPE_CHECKING:
+    from beaconforage.record import Recorder
 
 __all__ = ["OUTPUT_FORMATS", "RunResult", "output_format", "run"]
 
@@ -93,6 +97,7 @@ def run(
     scenario: Scenario,
     seed: int,
     progress: Callable[[int, int], None] | None = None,
+    recorder: Recorder | None = None,
 ) -> RunResult:
     """Simulate `scenario` with `seed`; the result depends on nothing else.
 
@@ -101,6 +106,9 @@ def run(
         seed: Any integer from 0 to 2**64 - 1.
         progress: Called as `progress(steps_done, steps_total)` after each chunk of
             about 1% of the run.
+        recorder: Takes a frame every `recorder.every` steps, at step 0 and at the last
+            step (`beaconforage.record`); it only reads the run, so the measurements are
+            the same with or without it.
 
     Returns:
         The measurements and timings.
@@ -118,8 +126,14 @@ def run(
     chunk = max(1, total // 100)  # about 1%: progress and Ctrl-C stay responsive
     started = time.perf_counter()
     simulation = _core.Simulation(scenario.to_core(), seed)
+    if recorder is not None:
+        recorder.observe(simulation)
     while not simulation.finished:
-        simulation.advance(chunk)
+        if recorder is None:
+            simulation.advance(chunk)
+        else:
+            simulation.advance(min(chunk, recorder.steps_to_next(simulation.step)))
+            recorder.observe(simulation)
         if progress is not None:
             progress(simulation.step, total)
     wall_time = time.perf_counter() - started

@@ -1,0 +1,259 @@
+"""Recordings: a run's frames every K steps in one compact file, and reading them back.
+
+A recording is a zip file that `numpy.load` opens: `header.json` (format, version, seed,
+every, the resolved scenario and the layout), `step.npy` and `pellets_delivered.npy` (one
+entry per frame), and one array per column, `robots/NAME.npy` (frames x robots) and
+`beacons/NAME.npy` (frames x beacons), with the dtypes of `beaconforage.snapshots`. Entries
+are deflated and carry no timestamps, so the same run gives the same bytes.
+
+Example:
+    >>> from beaconforage import load_scenario, run
+    >>> from beaconforage.record import Recorder, read_recording
+    >>> scenario = load_scenario("scenarios/validation.toml")
+    >>> recorder = Recorder(scenario, seed=1, every=10)
+    >>> result = run(scenario, 1, recorder=recorder)  # doctest: +SKIP
+    >>> recorder.save("validation.bfrec")  # doctest: +SKIP
+    >>> recording = read_recording("validation.bfrec")  # doctest: +SKIP
+    >>> recording.frame(len(recording) - 1).pellets_delivered  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import zipfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from beaconforage.files import write_atomically
+from beaconforage.snapshots import BEACON_FIELDS, ROBOT_FIELDS, Frame, layout_message
+
+if TYPE_CHECKING:
+    from beaconforage._core import Simulation
+    from beaconforage.scenario import Scenario
+
+__all__ = ["FORMAT", "VERSION", "Recorder", "Recording", "RecordingError", "is_recording", "read_recording"]
+
+FORMAT = "beaconforage-recording"
+"""The `format` value in every recording's header."""
+
+VERSION = 1
+"""The recording format version this code writes and reads."""
+
+_HEADER = "header.json"
+_EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: no wall clock in the bytes
+
+
+class RecordingError(ValueError):
+    """A file that is not a recording this version can read; the message is one line."""
+
+
+class Recorder:
+    """Collects a run's frames every `every` steps (and the last) for `save`.
+
+    Pass it to `beaconforage.run(..., recorder=...)`, or call `observe` after each
+    `advance` of your own loop (`steps_to_next` says how far to advance).
+
+    Args:
+        scenario: The scenario being run, stored in the header.
+        seed: Its seed, likewise.
+        every: Steps between frames (at least 1).
+    """
+
+    def __init__(self, scenario: Scenario, seed: int, every: int) -> None:
+        if every < 1:
+            raise ValueError(f"--record-every {every}: must be at least 1")
+        self.scenario = scenario
+        self.seed = seed
+        self.every = every
+        self.frames: list[Frame] = []
+        self.layout: dict[str, Any] | None = None
+
+    def steps_to_next(self, step: int) -> int:
+        """Steps from `step` to the next frame due."""
+        return self.every - step % self.every
+
+    def observe(self, simulation: Simulation) -> None:
+        """Take a frame if one is due now (every `every` steps, and at the last step)."""
+        step = simulation.step
+        due = step % self.every == 0 or simulation.finished
+        if not due or (self.frames and self.frames[-1].step == step):
+            return
+        if self.layout is None:
+            self.layout = layout_message(simulation.layout())
+        self.frames.append(Frame.from_snapshot(simulation.snapshot()))
+
+    def to_bytes(self) -> bytes:
+        """The recording file's contents."""
+        if not self.frames or self.layout is None:
+            raise ValueError("nothing recorded: observe() was never called")
+        header = {
+            "format": FORMAT,
+            "version": VERSION,
+            "seed": self.seed,
+            "every": self.every,
+            "frames": len(self.frames),
+            "scenario": self.scenario.to_core(),
+            "layout": self.layout,
+        }
+        arrays: dict[str, np.ndarray] = {
+            "step": np.array([frame.step for frame in self.frames], dtype=np.int64),
+            "pellets_delivered": np.array(
+                [frame.pellets_delivered for frame in self.frames], dtype=np.int64
+            ),
+        }
+        for group, fields in (("robots", ROBOT_FIELDS), ("beacons", BEACON_FIELDS)):
+            for name in fields:
+                columns = [getattr(frame, group)[name] for frame in self.frames]
+                if len({len(column) for column in columns}) != 1:
+                    raise ValueError(f"the number of {group} changed during the run")
+                arrays[f"{group}/{name}"] = np.stack(columns)
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w") as archive:
+            _write_entry(archive, _HEADER, json.dumps(header, sort_keys=True).encode())
+            for name, array in arrays.items():
+                data = io.BytesIO()
+                np.lib.format.write_array(data, array, allow_pickle=False)
+                _write_entry(archive, f"{name}.npy", data.getvalue())
+        return buffer.getvalue()
+
+    def save(self, path: str | Path) -> None:
+        """Write the recording to `path` atomically (never a partial file).
+
+        Raises:
+            OSError: If the file cannot be written.
+        """
+        write_atomically(path, self.to_bytes())
+
+
+def _write_entry(archive: zipfile.ZipFile, name: str, data: bytes) -> None:
+    info = zipfile.ZipInfo(name, date_time=_EPOCH)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = 0o644 << 16
+    archive.writestr(info, data)
+
+
+@dataclasses.dataclass(frozen=True)
+class Recording:
+    """A recording read back: its header and every frame's columns.
+
+    Attributes:
+        path: Where it was read from.
+        seed: The run's seed.
+        every: Steps between frames.
+        scenario: The resolved scenario as a plain dict (`Scenario.to_core()`).
+        layout: The field and landmarks (`Simulation.layout()`, JSON-ready).
+        steps: The step of each frame.
+        pellets_delivered: Pellets delivered at each frame.
+        robots: Arrays of shape (frames, robots), by `ROBOT_FIELDS` name.
+        beacons: Arrays of shape (frames, beacons), by `BEACON_FIELDS` name.
+    """
+
+    path: Path
+    seed: int
+    every: int
+    scenario: dict[str, Any]
+    layout: dict[str, Any]
+    steps: np.ndarray
+    pellets_delivered: np.ndarray
+    robots: dict[str, np.ndarray]
+    beacons: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def frame(self, index: int) -> Frame:
+        """Frame number `index` (0 is the first)."""
+        return Frame(
+            step=int(self.steps[index]),
+            pellets_delivered=int(self.pellets_delivered[index]),
+            robots={name: values[index] for name, values in self.robots.items()},
+            beacons={name: values[index] for name, values in self.beacons.items()},
+        )
+
+    def index_at(self, step: int) -> int:
+        """The last frame taken at or before `step` (the first frame for earlier steps)."""
+        return max(0, int(np.searchsorted(self.steps, step, side="right")) - 1)
+
+
+def is_recording(path: str | Path) -> bool:
+    """Whether `path` looks like a recording (a zip file with a recording header)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return _HEADER in archive.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording written by `Recorder.save` (`beaconforage run --record`).
+
+    Raises:
+        RecordingError: If the file cannot be read or is not a recording of this version.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = set(archive.namelist())
+            if _HEADER not in names:
+                raise RecordingError(f"{path}: not a beaconforage recording (no {_HEADER})")
+            header = json.loads(archive.read(_HEADER))
+            _check_header(path, header)
+            arrays = {
+                name.removesuffix(".npy"): np.lib.format.read_array(
+                    io.BytesIO(archive.read(name)), allow_pickle=False
+                )
+                for name in names
+                if name.endswith(".npy")
+            }
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: cannot read: No such file or directory") from None
+    except OSError as error:
+        raise RecordingError(f"{path}: cannot read: {error.strerror or error}") from None
+    except zipfile.BadZipFile:
+        raise RecordingError(f"{path}: not a beaconforage recording (not a zip file)") from None
+    except (ValueError, KeyError, EOFError, zipfile.LargeZipFile) as error:
+        if isinstance(error, RecordingError):
+            raise
+        raise RecordingError(f"{path}: damaged recording: {error}") from None
+    frames = int(header["frames"])
+    if frames < 1:
+        raise RecordingError(f"{path}: damaged recording: it has no frames")
+    expected = ["step", "pellets_delivered"] + [f"robots/{n}" for n in ROBOT_FIELDS] + [
+        f"beacons/{n}" for n in BEACON_FIELDS
+    ]
+    for name in expected:
+        if name not in arrays:
+            raise RecordingError(f"{path}: damaged recording: {name}.npy is missing")
+        if len(arrays[name]) != frames:
+            raise RecordingError(
+                f"{path}: damaged recording: {name}.npy has {len(arrays[name])} frames, "
+                f"the header says {frames}"
+            )
+    return Recording(
+        path=path,
+        seed=int(header["seed"]),
+        every=int(header["every"]),
+        scenario=header["scenario"],
+        layout=header["layout"],
+        steps=arrays["step"],
+        pellets_delivered=arrays["pellets_delivered"],
+        robots={name: arrays[f"robots/{name}"] for name in ROBOT_FIELDS},
+        beacons={name: arrays[f"beacons/{name}"] for name in BEACON_FIELDS},
+    )
+
+
+def _check_header(path: Path, header: Any) -> None:
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise RecordingError(f"{path}: not a beaconforage recording (header format is not {FORMAT!r})")
+    version = header.get("version")
+    if not isinstance(version, int) or version > VERSION:
+        raise RecordingError(
+            f"{path}: recording format version {version} is newer than this beaconforage reads ({VERSION})"
+        )
+    for key in ("seed", "every", "frames", "scenario", "layout"):
+        if key not in header:
+            raise RecordingError(f"{path}: damaged recording: header has no {key!r}")

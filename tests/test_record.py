@@ -1,0 +1,116 @@
+"""Recordings: `run --record`, the file format and reading it back."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from beaconforage import load_scenario, run
+from beaconforage.record import FORMAT, Recorder, RecordingError, is_recording, read_recording
+from beaconforage.snapshots import BEACON_FIELDS, ROBOT_FIELDS, STEPS_PER_HOUR, Frame
+from conftest import SCENARIOS, beaconforage
+
+VALIDATION = SCENARIOS / "validation.toml"
+
+
+def test_steps_per_hour_is_the_figures_time_scale() -> None:
+    from beaconforage.figures import STEPS_PER_HOUR as FIGURES_STEPS_PER_HOUR
+
+    assert STEPS_PER_HOUR == FIGURES_STEPS_PER_HOUR
+
+
+@pytest.mark.core
+def test_recording_round_trip_gives_back_the_snapshots(tmp_path: Path) -> None:
+    import beaconforage._core as core
+
+    scenario = load_scenario(VALIDATION, {"steps": "205"})
+    recorder = Recorder(scenario, seed=4, every=50)
+    result = run(scenario, 4, recorder=recorder)
+    recorder.save(tmp_path / "run.bfrec")
+    recording = read_recording(tmp_path / "run.bfrec")
+
+    assert recording.steps.tolist() == [0, 50, 100, 150, 200, 205]
+    assert recording.seed == 4 and recording.every == 50
+    assert recording.scenario == scenario.to_core()
+    assert recording.pellets_delivered[-1] == result.measurements.pellets_delivered.iloc[-1]
+    # Each frame is what an independent run of the same scenario and seed shows then.
+    simulation = core.Simulation(scenario.to_core(), 4)
+    assert recording.layout == json.loads(json.dumps(simulation.layout()))
+    for index, step in enumerate(recording.steps.tolist()):
+        simulation.advance(step - simulation.step)
+        expected = Frame.from_snapshot(simulation.snapshot())
+        result_frame = recording.frame(index)
+        assert result_frame.step == step
+        for group, fields in (("robots", ROBOT_FIELDS), ("beacons", BEACON_FIELDS)):
+            for name in fields:
+                np.testing.assert_array_equal(
+                    getattr(result_frame, group)[name], getattr(expected, group)[name], err_msg=f"{group}.{name} at {step}"
+                )
+
+
+@pytest.mark.core
+def test_recording_changes_nothing_in_the_run() -> None:
+    scenario = load_scenario(SCENARIOS / "defaults.toml", {"steps": "1500"})
+    watched = run(scenario, 2, recorder=Recorder(scenario, 2, every=7))
+    unwatched = run(scenario, 2)
+    assert watched.measurements.equals(unwatched.measurements)
+
+
+@pytest.mark.core
+def test_run_record_writes_identical_bytes_for_the_same_run(tmp_path: Path) -> None:
+    for name in ("a.bfrec", "b.bfrec"):
+        process = beaconforage(
+            "run", VALIDATION, "--steps", "300", "--record", tmp_path / name, "--record-every", "25"
+        )
+        assert process.returncode == 0, process.stderr
+    result = (tmp_path / "a.bfrec").read_bytes()
+    expected = (tmp_path / "b.bfrec").read_bytes()
+    assert result == expected
+    assert is_recording(tmp_path / "a.bfrec")
+    assert len(read_recording(tmp_path / "a.bfrec")) == 300 // 25 + 1
+    # numpy opens it as it is
+    with np.load(tmp_path / "a.bfrec") as arrays:
+        assert arrays["robots/x"].shape == (13, 8)
+
+
+def test_run_record_into_a_missing_directory_fails_before_running(tmp_path: Path) -> None:
+    process = beaconforage("run", VALIDATION, "--record", tmp_path / "no" / "run.bfrec")
+    assert process.returncode == 2
+    assert process.stderr == f"error: {tmp_path / 'no' / 'run.bfrec'}: directory {tmp_path / 'no'} does not exist\n"
+
+
+def _zip(path: Path, entries: dict[str, bytes]) -> Path:
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+    return path
+
+
+def test_reading_what_is_not_a_recording_says_why(tmp_path: Path) -> None:
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    cases = [
+        (tmp_path / "missing.bfrec", "cannot read: No such file or directory"),
+        (text, "not a beaconforage recording (not a zip file)"),
+        (_zip(tmp_path / "other.zip", {"a.txt": b"x"}), "not a beaconforage recording (no header.json)"),
+        (
+            _zip(tmp_path / "foreign.zip", {"header.json": b'{"format": "something-else"}'}),
+            "not a beaconforage recording (header format is not 'beaconforage-recording')",
+        ),
+        (
+            _zip(tmp_path / "newer.zip", {"header.json": json.dumps({"format": FORMAT, "version": 99}).encode()}),
+            "recording format version 99 is newer than this beaconforage reads (1)",
+        ),
+        (_zip(tmp_path / "broken.zip", {"header.json": b"{"}), "damaged recording"),
+    ]
+    for path, reason in cases:
+        with pytest.raises(RecordingError) as caught:
+            read_recording(path)
+        message = str(caught.value)
+        assert message.startswith(f"{path}: {reason}"), message
+        assert "\n" not in message
+        assert not is_recording(path) or path.name in ("foreign.zip", "newer.zip", "broken.zip")

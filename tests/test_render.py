@@ -1,0 +1,153 @@
+"""`beaconforage render` and the drawing it shares with the browser viewer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from beaconforage import load_scenario
+from beaconforage.record import Recorder
+from beaconforage.render import every_kth, heat_grid, network_edges, render_recording, render_scenario
+from beaconforage.snapshots import Frame
+from conftest import SCENARIOS, beaconforage
+
+DEFAULTS = SCENARIOS / "defaults.toml"
+VALIDATION = SCENARIOS / "validation.toml"
+
+MAGIC = {".png": b"\x89PNG\r\n\x1a\n", ".gif": b"GIF89a"}
+
+
+def _frame(xs: list[float], ys: list[float], deployed: list[bool], foraging: list[float]) -> Frame:
+    count = len(xs)
+    beacons = {
+        "kind": np.array([0, 1] + [2] * (count - 2), dtype=np.uint8),
+        "x": np.array(xs, dtype=np.float32),
+        "y": np.array(ys, dtype=np.float32),
+        "place": np.zeros(count, dtype=np.uint8),
+        "deployed": np.array(deployed),
+        "lock": np.full(count, -1, dtype=np.int32),
+        "disused": np.zeros(count, dtype=bool),
+        "foraging": np.array(foraging, dtype=np.float32),
+        "ferrying": np.zeros(count, dtype=np.float32),
+        "wandering": -np.array(foraging, dtype=np.float32),
+    }
+    return Frame(step=0, pellets_delivered=0, robots={}, beacons=beacons)
+
+
+LAYOUT = {"width": 100.0, "height": 50.0, "beacon_range": 20.0, "robot_radius": 0.5}
+
+
+def test_network_edges_join_deployed_beacons_within_range() -> None:
+    # nest (0), food (1), a deployed beacon 15 from the nest, one inactive, one far away.
+    frame = _frame([10, 90, 25, 20, 60], [10, 40, 10, 15, 30], [True, True, True, False, True], [0] * 5)
+    result = network_edges(LAYOUT, frame)
+    expected = [(0, 2)]
+    assert result == expected
+
+
+def test_heat_is_highest_at_the_strongest_beacon() -> None:
+    frame = _frame([10, 90, 50], [10, 40, 25], [True, True, True], [0.5, 2.0, 1.0])
+    grid = heat_grid(LAYOUT, frame, "foraging", cells=100)
+    assert grid.shape == (50, 100)
+    assert grid.max() == pytest.approx(1.0, abs=0.02)  # cell centres sit half a unit off
+    row, column = np.unravel_index(grid.argmax(), grid.shape)
+    assert column in (89, 90) and row in (39, 40)  # the food at x = 90, y = 40 (row 0 at y = 0)
+    assert np.array_equal(heat_grid(LAYOUT, frame, "wandering", cells=100), grid)  # magnitude
+    assert not heat_grid(LAYOUT, frame, "ferrying").any()
+
+
+def test_every_kth_keeps_multiples_and_the_last() -> None:
+    frames = [Frame(step, 0, {}, {}) for step in (0, 10, 20, 30, 40, 45)]
+    result = [frame.step for frame in every_kth(frames, 20)]
+    expected = [0, 20, 40, 45]
+    assert result == expected
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("suffix", [".png", ".gif", ".mp4"])
+def test_render_scenario_writes_a_picture(tmp_path: Path, suffix: str) -> None:
+    out = tmp_path / f"run{suffix}"
+    process = beaconforage("render", VALIDATION, "--steps", "400", "--every", "100", "--out", out, "--pheromone", "foraging")
+    assert process.returncode == 0, process.stderr
+    frames = 1 if suffix == ".png" else 5
+    assert process.stdout == f"{out}: {frames} frame{'s' if frames > 1 else ''}\n"
+    data = out.read_bytes()
+    assert len(data) > 1000
+    if suffix == ".mp4":
+        assert data[4:8] == b"ftyp"
+    else:
+        assert data.startswith(MAGIC[suffix])
+
+
+@pytest.mark.core
+def test_render_recording_png_gif_and_mp4(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from beaconforage.record import read_recording
+    from beaconforage import run
+
+    scenario = load_scenario(DEFAULTS, {"steps": "600"})
+    recorder = Recorder(scenario, 1, every=50)
+    run(scenario, 1, recorder=recorder)
+    recorder.save(tmp_path / "run.bfrec")
+    recording = read_recording(tmp_path / "run.bfrec")
+    assert render_recording(recording, tmp_path / "last.png", width=480) == 1
+    assert render_recording(recording, tmp_path / "at-300.png", step=320, width=480) == 1
+    assert render_recording(recording, tmp_path / "run.gif", every=200, width=320) == 4
+    assert render_recording(recording, tmp_path / "run.mp4", width=320) == 13
+    with Image.open(tmp_path / "last.png") as image:
+        assert image.size[0] == 480
+        assert image.size[1] % 16 == 0
+    with Image.open(tmp_path / "run.gif") as image:
+        assert image.n_frames == 4
+    assert (tmp_path / "run.mp4").stat().st_size > 1000
+    # A later frame differs from an earlier one: robots moved.
+    assert (tmp_path / "last.png").read_bytes() != (tmp_path / "at-300.png").read_bytes()
+
+
+@pytest.mark.core
+def test_render_scenario_png_at_a_step_is_that_frame(tmp_path: Path) -> None:
+    scenario = load_scenario(VALIDATION)
+    render_scenario(scenario, 1, tmp_path / "a.png", step=200, width=320)
+    shorter = load_scenario(VALIDATION, {"steps": "200"})
+    render_scenario(shorter, 1, tmp_path / "b.png", width=320)
+    # Same pixels; the title names the scenario and seed only, so the files are equal.
+    result = (tmp_path / "a.png").read_bytes()
+    expected = (tmp_path / "b.png").read_bytes()
+    assert result == expected
+
+
+MISTAKES = [
+    (["render", VALIDATION, "--out", "run.avi"], "error: run.avi: unknown picture format '.avi' (use .png, .gif, .mp4)"),
+    (["render", VALIDATION, "--out", "run.mp4", "--step", "10"], "error: --step 10 picks one picture: use it with a .png --out"),
+    (["render", VALIDATION, "--out", "a.png", "--step", "999999"], "error: --step 999999: after the last step (3200)"),
+    (
+        ["render", VALIDATION, "--out", "a.png", "--pheromone", "smell"],
+        "error: --pheromone smell: unknown pheromone (use foraging, ferrying, wandering)",
+    ),
+    (["render", "scenarios/none.toml", "--out", "a.png"], "error: scenarios/none.toml: cannot read: No such file or directory"),
+    (["render", VALIDATION, "--out", "no/such/dir/a.png"], "error: no/such/dir/a.png: directory no/such/dir does not exist"),
+    (["render", VALIDATION, "--out", "a.png", "--set", "p_follow=2"], None),
+    (["view"], "error: give either a SCENARIO to run or --replay FILE, not both or neither"),
+    (["view", VALIDATION, "--replay", "x.bfrec"], "error: give either a SCENARIO to run or --replay FILE, not both or neither"),
+    (["view", "--replay", "no-such.bfrec"], "error: no-such.bfrec: cannot read: No such file or directory"),
+    (["view", "--replay", "README.md"], "error: README.md: not a beaconforage recording (not a zip file)"),
+    (["view", VALIDATION, "--set", "p_occlude=1.5"], "error: --set p_occlude=1.5: probabilities.p_occlude = 1.5: must be at most 1"),
+    (["view", VALIDATION, "--speed", "100000"], "error: --speed 100000: must be at most 10000 steps per second"),
+    (["view", VALIDATION, "--seed", "-3"], "error: --seed -3: out of range (0 to 2**64 - 1)"),
+    (["run", VALIDATION, "--record", "a.bfrec", "--record-every", "0"], None),
+]
+
+
+@pytest.mark.parametrize(("args", "expected"), MISTAKES, ids=[" ".join(map(str, a)) for a, _ in MISTAKES])
+def test_mistake_prints_one_error_line_and_exits_2(tmp_path: Path, args: list[str], expected: str | None) -> None:
+    process = beaconforage(*args)
+    assert process.returncode == 2, process.stderr
+    assert process.stdout == ""
+    lines = process.stderr.splitlines()
+    assert len(lines) == 1, process.stderr
+    assert lines[0].startswith("error: ")
+    if expected is not None:
+        assert lines[0] == expected

@@ -1,0 +1,172 @@
+"""The viewer's server as a page talks to it: the WebSocket protocol, in-process."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from aiohttp.test_utils import TestClient, TestServer
+
+from beaconforage import load_scenario
+from beaconforage.record import Recorder, read_recording
+from beaconforage.snapshots import Frame
+from conftest import SCENARIOS
+
+pytestmark = pytest.mark.core
+
+VALIDATION = SCENARIOS / "validation.toml"
+
+
+class Page:
+    """The server side of one open page, seen through its WebSocket."""
+
+    def __init__(self, socket: Any) -> None:
+        self.socket = socket
+
+    async def send(self, **message: Any) -> None:
+        await self.socket.send_json(message)
+
+    async def receive(self, kind: str, where: Callable[[dict[str, Any]], bool] = lambda _: True) -> dict[str, Any]:
+        """The next message of `kind` that satisfies `where` (others are skipped)."""
+        async with asyncio.timeout(10):
+            while True:
+                message = await self.socket.receive_json()
+                if message["type"] == kind and where(message):
+                    return message
+
+    async def paused_frame(self) -> dict[str, Any]:
+        """Pause, then the frame a step shows (after any frame already on its way)."""
+        await self.send(type="pause")
+        await self.receive("state", lambda state: not state["playing"])
+        await self.send(type="step")
+        return await self.receive("frame")
+
+
+def talk(source: Any, conversation: Callable[[Page], Awaitable[None]], speed: float = 1000) -> None:
+    from beaconforage.viewer.server import make_app
+
+    async def main() -> None:
+        async with TestClient(TestServer(make_app(source, speed), host="127.0.0.1")) as client:
+            socket = await client.ws_connect("/ws")
+            await conversation(Page(socket))
+            await socket.close()
+
+    asyncio.run(main())
+
+
+def live() -> Any:
+    from beaconforage.viewer.server import LiveSource
+
+    return LiveSource.start(VALIDATION, [], seed=1)
+
+
+def test_hello_then_frames_from_step_0() -> None:
+    async def conversation(page: Page) -> None:
+        hello = await page.receive("hello")
+        assert (hello["mode"], hello["name"], hello["seed"], hello["total_steps"]) == ("live", "validation", 1, 3200)
+        assert hello["layout"]["width"] == 65.0 and hello["layout"]["nest"] == [50.0, 95.0, 6.0]
+        assert hello["probabilities"] == load_scenario(VALIDATION).probabilities.model_dump()
+        assert "restarts the run" in hello["note"]
+        first = await page.receive("frame")
+        assert first["step"] == 0
+        later = await page.receive("frame", lambda frame: frame["step"] > 0)
+        assert len(later["robots"]["x"]) == 8
+
+    talk(live(), conversation)
+
+
+def test_a_step_while_paused_moves_exactly_one_step() -> None:
+    async def conversation(page: Page) -> None:
+        before = await page.paused_frame()
+        await page.send(type="step")
+        after = await page.receive("frame")
+        assert after["step"] == before["step"] + 1
+
+    talk(live(), conversation)
+
+
+def test_what_the_page_sees_is_the_headless_run() -> None:
+    import beaconforage._core as core
+
+    async def conversation(page: Page) -> None:
+        await page.receive("frame", lambda frame: frame["step"] >= 300)
+        seen = await page.paused_frame()
+        simulation = core.Simulation(load_scenario(VALIDATION).to_core(), 1)
+        simulation.advance(seen["step"])
+        expected = {"type": "frame", **Frame.from_snapshot(simulation.snapshot()).to_message()}
+        assert seen == expected
+
+    talk(live(), conversation)
+
+
+def test_probabilities_restart_the_run_through_the_scenario_checks() -> None:
+    async def conversation(page: Page) -> None:
+        await page.receive("frame")
+        await page.send(type="restart", seed=1, probabilities={"p_follow": "1.5"})
+        error = await page.receive("error")
+        assert error["message"] == "page: p_follow = 1.5: probabilities.p_follow = 1.5: must be at most 1"
+        await page.send(type="restart", seed=1, probabilities={"p_follow": "0.5", "p_acquire": "0"})
+        hello = await page.receive("hello")
+        assert (hello["seed"], hello["probabilities"]["p_follow"], hello["probabilities"]["p_acquire"]) == (1, 0.5, 0.0)
+        assert (await page.receive("frame"))["step"] == 0
+        await page.send(type="restart", seed=None)  # a new seed: the viewer's own counter
+        hello = await page.receive("hello")
+        assert (hello["seed"], hello["probabilities"]["p_follow"]) == (2, 0.5)
+        await page.send(type="restart", seed=1, probabilities={"p_nothing": "1"})
+        error = await page.receive("error")
+        assert error["message"].startswith("page: p_nothing: unknown probability")
+
+    talk(live(), conversation)
+
+
+def test_unknown_messages_get_an_error_not_a_closed_socket() -> None:
+    async def conversation(page: Page) -> None:
+        await page.send(type="explode")
+        assert (await page.receive("error"))["message"] == "unknown message 'explode'"
+        await page.send(type="speed", value=0)
+        assert "must be from 1" in (await page.receive("error"))["message"]
+        await page.send(type="speed", value=30)
+        assert (await page.receive("state", lambda state: state["speed"] == 30))["speed"] == 30
+
+    talk(live(), conversation)
+
+
+def test_replay_seeks_and_steps_through_the_recorded_frames(tmp_path: Path) -> None:
+    from beaconforage import run
+    from beaconforage.viewer.server import ReplaySource
+
+    scenario = load_scenario(VALIDATION, {"steps": "500"})
+    recorder = Recorder(scenario, 3, every=20)
+    run(scenario, 3, recorder=recorder)
+    recorder.save(tmp_path / "run.bfrec")
+    recording = read_recording(tmp_path / "run.bfrec")
+
+    async def conversation(page: Page) -> None:
+        hello = await page.receive("hello")
+        assert (hello["mode"], hello["seed"], hello["every"], hello["total_steps"]) == ("replay", 3, 20, 500)
+        assert hello["series"]["steps"] == list(range(0, 501, 20))
+        await page.send(type="pause")
+        await page.send(type="seek", step=250)
+        frame = await page.receive("frame", lambda frame: frame["step"] == 240)
+        assert frame == {"type": "frame", **recording.frame(12).to_message()}
+        await page.send(type="step")
+        assert (await page.receive("frame"))["step"] == 260
+
+    talk(ReplaySource(recording), conversation, speed=10)
+
+
+def test_the_page_and_its_files_are_served() -> None:
+    from beaconforage.viewer.server import make_app
+
+    async def main() -> None:
+        async with TestClient(TestServer(make_app(live()), host="127.0.0.1")) as client:
+            page = await client.get("/")
+            assert page.status == 200 and "<canvas id=\"field\">" in await page.text()
+            for name in ("viewer.js", "viewer.css"):
+                response = await client.get(f"/static/{name}")
+                assert response.status == 200, name
+
+    asyncio.run(main())
