@@ -66,7 +66,6 @@ STYLE: dict[str, Any] = {
     "food": "#27ae60",
     "robot_foraging": "#2471a3",
     "robot_ferrying": "#e67e22",
-    "robot_waiting": "#a6a6a6",
     "robot_edge": "#1b1b1b",
     "heading_length": 1.8,  # the heading tick, in robot radii from the centre
     "beacon_deployed": "#34495e",
@@ -220,8 +219,8 @@ class FrameDrawing:
     def png(self) -> bytes:
         """The drawn picture as PNG bytes."""
         buffer = io.BytesIO()
-        with matplotlib.rc_context({"svg.hashsalt": "beaconforage"}):
-            self.figure.savefig(buffer, format="png", dpi=self.figure.dpi, metadata={"Software": None})
+        # No Software entry: the bytes depend on the picture only.
+        self.figure.savefig(buffer, format="png", dpi=self.figure.dpi, metadata={"Software": None})
         return buffer.getvalue()
 
     def _draw_heat(self, frame: Frame, pheromone: str) -> None:
@@ -272,17 +271,16 @@ class FrameDrawing:
             )
 
     def _draw_robots(self, frame: Frame) -> None:
-        robots = frame.robots
+        # Robots not yet released wait inside the nest: they are not drawn in the field.
+        robots = {name: values[frame.robots["released"]] for name, values in frame.robots.items()}
+        if not len(robots["x"]):
+            return
         radius = self.layout["robot_radius"]
         xs, ys = robots["x"].astype(np.float64), robots["y"].astype(np.float64)
         headings = robots["heading"].astype(np.float64)
         along = np.column_stack((np.cos(headings), np.sin(headings)))
         centres = np.column_stack((xs, ys))
-        colours = np.where(
-            robots["released"],
-            np.where(robots["ferrying"], STYLE["robot_ferrying"], STYLE["robot_foraging"]),
-            STYLE["robot_waiting"],
-        )
+        colours = np.where(robots["ferrying"], STYLE["robot_ferrying"], STYLE["robot_foraging"])
         bodies = [Circle((x, y), radius) for x, y in centres]
         self.axes.add_collection(
             PatchCollection(bodies, facecolors=colours, edgecolors=STYLE["robot_edge"], linewidths=0.5, zorder=5)

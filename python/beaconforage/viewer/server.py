@@ -55,6 +55,9 @@ _log = logging.getLogger(__name__)
 class Source(Protocol):
     """What a page watches: a live run or a recording."""
 
+    layout: dict[str, Any]
+    """The field and landmarks (`Simulation.layout()`, JSON-ready)."""
+
     def fresh(self) -> Source:
         """The same thing from its start, for another page."""
 
@@ -248,7 +251,7 @@ class _Page:
         hello = {
             "type": "hello",
             **self.source.hello(),
-            "layout": self.source.layout,  # type: ignore[attr-defined]
+            "layout": self.source.layout,
             "style": STYLE,
             "pheromones": list(PHEROMONES),
             "steps_per_hour": STEPS_PER_HOUR,

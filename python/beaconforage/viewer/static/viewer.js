@@ -127,7 +127,7 @@
       `<b>step ${frame.step}</b> of ${hello.total_steps} (${clock(frame.step, hello.steps_per_hour)})`,
       `<b>${frame.pellets}</b> pellets delivered`,
       `beacons: ${deployed} deployed, ${inactive} inactive in the field`,
-      `robots: ${foraging} foraging, ${ferrying} ferrying` + (waiting ? `, ${waiting} waiting` : ""),
+      `robots: ${foraging} foraging, ${ferrying} ferrying` + (waiting ? `, ${waiting} waiting in the nest` : ""),
     ];
     parts.push(state.finished ? "finished" : state.playing ? "playing" : "paused");
     $("status").innerHTML = parts.join("<br>");
@@ -406,11 +406,11 @@
     const r = layout.robot_radius * g.scale;
     const px = g.ratio;
     for (let i = 0; i < robots.x.length; i++) {
+      if (!robots.released[i]) continue; // waiting inside the nest, not yet in the field
       const x = g.x(robots.x[i]), y = g.y(robots.y[i]);
       const cos = Math.cos(robots.heading[i]), sin = Math.sin(robots.heading[i]);
       circle(ctx, x, y, r);
-      ctx.fillStyle = !robots.released[i] ? style.robot_waiting
-        : robots.ferrying[i] ? style.robot_ferrying : style.robot_foraging;
+      ctx.fillStyle = robots.ferrying[i] ? style.robot_ferrying : style.robot_foraging;
       ctx.fill();
       ctx.strokeStyle = style.robot_edge;
       ctx.lineWidth = 0.7 * px;
@@ -493,10 +493,11 @@
     ctx.fillText("0", left - 4 * px, bottom);
     ctx.textAlign = "center"; ctx.textBaseline = "top";
     const hours = lastStep / perHour;
-    const tick = hours <= 2 ? 0.25 : hours <= 6 ? 1 : 2;
+    const tick = [0.25, 0.5, 1, 2, 3, 4, 6, 12, 24].find((t) => hours / t <= 5) || Math.ceil(hours / 5);
     for (let h = 0; h <= hours + 1e-9; h += tick) {
       const tx = x(h * perHour);
-      ctx.fillText(h === 0 ? "0 h" : `${h} h`, tx, bottom + 4 * px);
+      ctx.textAlign = tx > right - 14 * px ? "right" : "center";
+      ctx.fillText(`${h} h`, Math.min(tx, right), bottom + 4 * px);
     }
     if (series.length) {
       ctx.strokeStyle = hello.style.robot_ferrying;
@@ -534,7 +535,9 @@
       }
     };
     const robots = frame.robots;
-    for (let i = 0; i < robots.x.length; i++) consider("robot", i, robots.x[i], robots.y[i], hello.layout.robot_radius);
+    for (let i = 0; i < robots.x.length; i++) {
+      if (robots.released[i]) consider("robot", i, robots.x[i], robots.y[i], hello.layout.robot_radius);
+    }
     const beacons = frame.beacons;
     for (let i = 0; i < beacons.x.length; i++) {
       if (!inField(beacons, i)) continue;
@@ -585,10 +588,13 @@
     if (viewer.hovered) {
       tooltip.innerHTML = describe(viewer.hovered);
       tooltip.hidden = false;
+      // Beside the pointer, flipped to the other side near the canvas' right or bottom edge.
       const box = field.getBoundingClientRect();
-      const left = event.clientX - box.left + 14;
-      tooltip.style.left = Math.min(left, box.width - tooltip.offsetWidth - 4) + "px";
-      tooltip.style.top = event.clientY - box.top + 14 + "px";
+      const x = event.clientX - box.left, y = event.clientY - box.top;
+      const left = x + 14 + tooltip.offsetWidth > box.width ? x - 14 - tooltip.offsetWidth : x + 14;
+      const top = y + 14 + tooltip.offsetHeight > box.height ? y - 14 - tooltip.offsetHeight : y + 14;
+      tooltip.style.left = Math.max(0, left) + "px";
+      tooltip.style.top = Math.max(0, top) + "px";
     } else {
       tooltip.hidden = true;
     }
@@ -618,7 +624,6 @@
     const entries = [
       ["robot", style.robot_foraging, "robot, foraging"],
       ["robot", style.robot_ferrying, "robot, ferrying"],
-      ["robot", style.robot_waiting, "robot, waiting"],
       ["food", style.food, "carries food"],
       ["square", style.beacon_deployed, "carries a beacon"],
       ["dot", style.beacon_deployed, "deployed beacon"],

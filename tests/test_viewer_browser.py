@@ -1,0 +1,177 @@
+"""The viewer in a real browser: Playwright drives Debian's Chromium against
+`beaconforage view` processes on 127.0.0.1."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from beaconforage import load_scenario, run
+from beaconforage.record import Recorder
+from conftest import CHROMIUM, CHROMIUM_ARGS, SCENARIOS, Viewer
+
+pytestmark = [pytest.mark.core, pytest.mark.browser]
+
+DEFAULTS = SCENARIOS / "defaults.toml"
+TIMEOUT_MS = 15_000
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright, tempfile.TemporaryDirectory(prefix="beaconforage-chromium-") as profile:
+        context = playwright.chromium.launch_persistent_context(
+            profile,
+            executable_path=str(CHROMIUM),
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 860},
+        )
+        context.set_default_timeout(TIMEOUT_MS)
+        yield context
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def viewer() -> Iterator[Viewer]:
+    process = Viewer(DEFAULTS, "--speed", "1000")
+    yield process
+    process.stop()
+
+
+@pytest.fixture()
+def page(browser: Any, viewer: Viewer) -> Iterator[Any]:
+    """The viewer's page, opened fresh (its own run); no console errors allowed."""
+    opened = browser.new_page()
+    problems: list[str] = []
+    opened.on("console", lambda message: problems.append(f"console {message.type}: {message.text}") if message.type in ("error", "warning") else None)
+    opened.on("pageerror", lambda error: problems.append(f"page error: {error}"))
+    opened.goto(viewer.url)
+    opened.wait_for_function("viewer.frame !== null && viewer.hello !== null")
+    yield opened
+    opened.close()
+    assert problems == [], "the browser console reported problems"
+
+
+def robot_positions(page: Any) -> list[list[float]]:
+    return page.evaluate("[viewer.frame.robots.x, viewer.frame.robots.y]")
+
+
+def test_robots_move_between_two_frames(page: Any) -> None:
+    page.wait_for_function("viewer.frame.step >= 200")
+    first_step = page.evaluate("viewer.frame.step")
+    first_positions = robot_positions(page)
+    first_picture = page.locator("#field").screenshot()
+    page.wait_for_function(f"viewer.frame.step >= {first_step + 300}")
+    second_positions = robot_positions(page)
+    second_picture = page.locator("#field").screenshot()
+    assert second_positions != first_positions, "no robot moved in 300 steps"
+    assert second_picture != first_picture, "the canvas did not change as the robots moved"
+    assert "pellets delivered" in page.inner_text("#status")
+    assert page.inner_text("#run-name").startswith("defaults · 100 robots · seed 1")
+
+
+def test_a_step_while_paused_advances_one_step(page: Any) -> None:
+    page.wait_for_function("viewer.frame.step > 0")
+    page.click("#play")  # pause
+    page.wait_for_function("!viewer.state.playing")
+    page.wait_for_timeout(200)  # frames already on their way arrive
+    before = page.evaluate("viewer.frame.step")
+    assert page.inner_text("#play") == "Play"
+    page.click("#step")
+    page.wait_for_function(f"viewer.frame.step === {before + 1}")
+    page.wait_for_timeout(300)
+    assert page.evaluate("viewer.frame.step") == before + 1, "paused, the run went on by itself"
+    assert f"step {before + 1} of 38400" in page.inner_text("#status")
+
+
+def test_a_changed_probability_restarts_the_run_with_it(page: Any) -> None:
+    # p_acquire = 0: no robot ever picks up a beacon, so none is ever deployed.
+    page.fill("#p-p_acquire", "0")
+    page.click("#apply")
+    page.wait_for_function("viewer.hello.probabilities.p_acquire === 0")
+    assert page.locator("#error").is_hidden()
+    assert "restarts the run" in page.inner_text("#restart-note")
+    page.wait_for_function("viewer.frame.step >= 1200")
+    carried, deployed = page.evaluate(
+        """() => {
+        const { robots, beacons } = viewer.frame;
+        const deployed = beacons.kind.filter((kind, i) => kind === 2 && beacons.place[i] === 0 && beacons.deployed[i]);
+        return [robots.beacons_carried.reduce((a, b) => a + b, 0), deployed.length];
+    }"""
+    )
+    assert (carried, deployed) == (0, 0)
+    assert "beacons: 0 deployed" in page.inner_text("#status")
+
+    page.fill("#p-p_follow", "1.5")
+    page.click("#apply")
+    page.wait_for_selector("#error:not([hidden])")
+    assert page.inner_text("#error") == "page: p_follow = 1.5: probabilities.p_follow = 1.5: must be at most 1"
+    assert page.evaluate("viewer.hello.probabilities.p_follow") == 0.9, "an invalid value changed the run"
+
+
+def test_new_seed_and_hovering_a_robot_shows_its_state(page: Any) -> None:
+    page.click("#new-seed")
+    page.wait_for_function("viewer.hello.seed === 2")
+    page.wait_for_function("viewer.frame.robots.released.filter(Boolean).length >= 3")
+    page.click("#play")  # pause, so the robot stays under the mouse
+    page.wait_for_function("!viewer.state.playing")
+    x, y = page.evaluate(
+        "(() => { const r = viewer.frame.robots; const i = r.released.indexOf(1); return viewer.clientPoint(r.x[i], r.y[i]); })()"
+    )
+    page.mouse.move(x, y)
+    page.wait_for_selector("#tooltip:not([hidden])")
+    text = page.inner_text("#tooltip")
+    assert text.startswith("Robot "), text
+    assert "c = " in text and "p = " in text and "n = " in text and "program: " in text
+    nest = page.evaluate("viewer.clientPoint(...viewer.hello.layout.nest.slice(0, 2))")
+    page.mouse.click(*nest)
+    assert page.inner_text("#inspector").startswith(("Beacon nest 0", "Robot ")), page.inner_text("#inspector")
+
+
+def test_heat_layers_switch_on_and_off(page: Any) -> None:
+    page.wait_for_function("viewer.frame.step >= 1500")
+    page.click("#play")
+    page.wait_for_function("!viewer.state.playing")
+    page.wait_for_timeout(200)
+    plain = page.locator("#field").screenshot()
+    page.check("#layer-wandering")
+    page.wait_for_timeout(200)
+    heated = page.locator("#field").screenshot()
+    page.uncheck("#layer-wandering")
+    page.wait_for_timeout(200)
+    assert heated != plain
+    assert page.locator("#field").screenshot() == plain
+
+
+def test_replay_plays_a_recording_with_a_time_slider(browser: Any, tmp_path: Path) -> None:
+    scenario = load_scenario(DEFAULTS, {"steps": "2000"})
+    recorder = Recorder(scenario, 5, every=50)
+    run(scenario, 5, recorder=recorder)
+    recorder.save(tmp_path / "run.bfrec")
+    replay = Viewer("--replay", tmp_path / "run.bfrec", "--speed", "10")
+    page = browser.new_page()
+    problems: list[str] = []
+    page.on("pageerror", lambda error: problems.append(str(error)))
+    page.on("console", lambda message: problems.append(message.text) if message.type == "error" else None)
+    try:
+        page.goto(replay.url)
+        page.wait_for_function("viewer.frame !== null")
+        assert page.locator("#timeline").is_visible()
+        assert page.locator("#new-seed").is_hidden()
+        assert page.locator("#apply").is_disabled()
+        page.evaluate("document.getElementById('timeline').value = 1234")
+        page.dispatch_event("#timeline", "input")
+        page.wait_for_function("viewer.frame.step === 1200")
+        page.click("#step")
+        page.wait_for_function("viewer.frame.step === 1250")
+        assert "step 1250 of 2000" in page.inner_text("#status")
+    finally:
+        page.close()
+        replay.stop()
+    assert problems == []
