@@ -17,6 +17,7 @@ probabilities; sent again after each restart), `frame`, `state` and `error`.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -331,6 +332,12 @@ class _Page:
         await self.send_state()
 
 
+def _report_crash(player: asyncio.Task[None]) -> None:
+    """A playing loop that died of a bug is logged, not lost with its task."""
+    if not player.cancelled() and (error := player.exception()) is not None:
+        _log.error("the viewer stopped playing a page", exc_info=error)
+
+
 def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
     """The aiohttp application: the page at `/`, its files under `/static/`, `/ws`.
 
@@ -346,6 +353,7 @@ def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
         page = _Page(source.fresh(), socket, speed)
         await page.send_hello()
         player = asyncio.create_task(page.play())
+        player.add_done_callback(_report_crash)
         try:
             async for message in socket:
                 if message.type != WSMsgType.TEXT:
@@ -356,10 +364,8 @@ def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
                     await page.send({"type": "error", "message": str(error) or type(error).__name__})
         finally:
             player.cancel()
-            try:
+            with contextlib.suppress(asyncio.CancelledError, Exception):  # a crash was logged
                 await player
-            except (asyncio.CancelledError, ConnectionError):
-                pass
         return socket
 
     app = web.Application()
