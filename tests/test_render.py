@@ -120,7 +120,7 @@ def test_render_scenario_png_at_a_step_is_that_frame(tmp_path: Path) -> None:
 
 
 MISTAKES = [
-    (["render", VALIDATION, "--out", "run.avi"], "error: run.avi: unknown picture format '.avi' (use .png, .gif, .mp4)"),
+    (["render", VALIDATION, "--out", "run.avi"], "error: run.avi: unknown picture format '.avi' (use .png or .gif or .mp4)"),
     (["render", VALIDATION, "--out", "run.mp4", "--step", "10"], "error: --step 10 picks one picture: use it with a .png --out"),
     (["render", VALIDATION, "--out", "a.png", "--step", "999999"], "error: --step 999999: after the last step (3200)"),
     (

@@ -10,7 +10,19 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["parquet_bytes", "write_atomically"]
+__all__ = ["format_by_extension", "parquet_bytes", "write_atomically"]
+
+
+def format_by_extension(path: str | Path, formats: dict[str, str], what: str) -> str:
+    """The format `formats` gives the extension of `path` (`{".csv": "csv", ...}`).
+
+    Raises:
+        ValueError: For any other extension, naming the file and the choices.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in formats:
+        raise ValueError(f"{path}: unknown {what} format '{suffix}' (use {' or '.join(formats)})")
+    return formats[suffix]
 
 
 def parquet_bytes(frame: pd.DataFrame) -> bytes:

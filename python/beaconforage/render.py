@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 
-from beaconforage.files import write_atomically
+from beaconforage.files import format_by_extension, write_atomically
 from beaconforage.snapshots import KIND_REGULAR, STEPS_PER_HOUR, Frame, layout_message
 
 if TYPE_CHECKING:
@@ -87,11 +87,7 @@ def output_kind(path: str | Path) -> str:
     Raises:
         ValueError: For any other extension.
     """
-    suffix = Path(path).suffix.lower()
-    if suffix not in OUTPUT_KINDS:
-        known = ", ".join(OUTPUT_KINDS)
-        raise ValueError(f"{path}: unknown picture format '{suffix}' (use {known})")
-    return OUTPUT_KINDS[suffix]
+    return format_by_extension(path, OUTPUT_KINDS, "picture")
 
 
 def beacon_radius(layout: dict[str, Any]) -> float:

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-from beaconforage.files import parquet_bytes, write_atomically
+from beaconforage.files import format_by_extension, parquet_bytes, write_atomically
 from beaconforage.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -86,11 +86,7 @@ def output_format(path: str | Path) -> str:
     Raises:
         ValueError: For any other extension.
     """
-    suffix = Path(path).suffix.lower()
-    if suffix not in OUTPUT_FORMATS:
-        known = " or ".join(OUTPUT_FORMATS)
-        raise ValueError(f"{path}: unknown output format '{suffix}' (use {known})")
-    return OUTPUT_FORMATS[suffix]
+    return format_by_extension(path, OUTPUT_FORMATS, "output")
 
 
 def run(
