@@ -108,3 +108,15 @@ class Viewer:
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.communicate()
+
+
+def assert_one_error_line(process: subprocess.CompletedProcess[str], expected: str | None = None) -> None:
+    """A user's mistake: exit status 2, nothing on stdout, one `error: ...` line on stderr
+    (exactly `expected` when given)."""
+    assert process.returncode == 2, process.stderr
+    assert process.stdout == ""
+    lines = process.stderr.splitlines()
+    assert len(lines) == 1, process.stderr
+    assert lines[0].startswith("error: ")
+    if expected is not None:
+        assert lines[0] == expected

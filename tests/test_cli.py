@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from beaconforage import load_scenario, run
-from conftest import SCENARIOS, beaconforage
+from conftest import SCENARIOS, assert_one_error_line, beaconforage
 
 DEFAULTS = SCENARIOS / "defaults.toml"
 VALIDATION = SCENARIOS / "validation.toml"
@@ -73,14 +73,7 @@ MISTAKES = [
     ("args", "expected"), MISTAKES, ids=[" ".join(map(str, a[1:])) for a, _ in MISTAKES]
 )
 def test_mistake_prints_one_error_line_and_exits_2(args: list[str], expected: str | None) -> None:
-    process = beaconforage(*args)
-    assert process.returncode == 2, process.stderr
-    assert process.stdout == ""
-    lines = process.stderr.splitlines()
-    assert len(lines) == 1, process.stderr
-    assert lines[0].startswith("error: ")
-    if expected is not None:
-        assert lines[0] == expected
+    assert_one_error_line(beaconforage(*args), expected)
 
 
 def test_toml_syntax_error_names_the_line(tmp_path: Path) -> None:

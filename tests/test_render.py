@@ -11,7 +11,7 @@ from beaconforage import load_scenario
 from beaconforage.record import Recorder
 from beaconforage.render import every_kth, heat_grid, network_edges, render_recording, render_scenario
 from beaconforage.snapshots import Frame
-from conftest import SCENARIOS, beaconforage
+from conftest import SCENARIOS, assert_one_error_line, beaconforage
 
 DEFAULTS = SCENARIOS / "defaults.toml"
 VALIDATION = SCENARIOS / "validation.toml"
@@ -143,11 +143,4 @@ MISTAKES = [
 
 @pytest.mark.parametrize(("args", "expected"), MISTAKES, ids=[" ".join(map(str, a)) for a, _ in MISTAKES])
 def test_mistake_prints_one_error_line_and_exits_2(tmp_path: Path, args: list[str], expected: str | None) -> None:
-    process = beaconforage(*args)
-    assert process.returncode == 2, process.stderr
-    assert process.stdout == ""
-    lines = process.stderr.splitlines()
-    assert len(lines) == 1, process.stderr
-    assert lines[0].startswith("error: ")
-    if expected is not None:
-        assert lines[0] == expected
+    assert_one_error_line(beaconforage(*args), expected)
