@@ -156,6 +156,11 @@ impl BeaconMemory {
         self.lock
     }
 
+    /// When the beacon was last used (UpdateLastUsed or deployed), by its own clock.
+    pub fn last_used(&self) -> Tick {
+        self.last_used
+    }
+
     /// Replace the pheromones, if the beacon is still at `expected_version`: a write
     /// computed from a stale read, or replayed, never applies.
     pub fn write_pheromones(

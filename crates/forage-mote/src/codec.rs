@@ -1,0 +1,627 @@
+//! Requests and responses <-> CoAP messages (RFC 7252) with CBOR payloads (RFC 8949).
+//!
+//! Every name and number here is fixed by `docs/protocol.md`: resources, the integer keys
+//! of the CBOR maps ([`key`]), option numbers and response codes. A firmware author works
+//! from that document; this module is one implementation of it.
+
+use coap_lite::{CoapOption, MessageClass, MessageType, Packet, RequestType, ResponseType};
+use forage_core::beacon::{BeaconKind, Pheromones, RobotId, Status, Tick};
+use minicbor::{Decode, Encode};
+
+/// Content-Format of every request and response body: `application/cbor`.
+pub const CONTENT_FORMAT_CBOR: u32 = 60;
+/// Content-Format of `/.well-known/core`: `application/link-format`.
+pub const CONTENT_FORMAT_LINK: u32 = 40;
+/// Option number reserved for the planned swarm-key HMAC (experimental range, critical:
+/// a beacon without the feature refuses such a request with 4.02 instead of ignoring it).
+pub const HMAC_OPTION: u16 = 65001;
+/// The resource type beacons advertise in `/.well-known/core`.
+pub const RESOURCE_TYPE: &str = "forage.beacon";
+/// The link-format description of a beacon's resources.
+pub const LINKS: &str = "</b>;rt=\"forage.beacon\";ct=60,</b/ph>;ct=60,</b/lock>;ct=60,</b/status>;ct=60,</b/touch>";
+
+/// The integer keys of the CBOR maps; one table for all payloads.
+pub mod key {
+    /// Beacon id (barcode), uint.
+    pub const ID: u8 = 0;
+    /// Beacon kind: 0 nest, 1 food, 2 regular.
+    pub const KIND: u8 = 1;
+    /// Status: 0 inactive, 1 deployed.
+    pub const STATUS: u8 = 2;
+    /// Foraging pheromone, float.
+    pub const FORAGING: u8 = 3;
+    /// Ferrying pheromone, float.
+    pub const FERRYING: u8 = 4;
+    /// Wandering pheromone, float.
+    pub const WANDERING: u8 = 5;
+    /// Version, uint.
+    pub const VERSION: u8 = 6;
+    /// Lock holder (robot id), uint; absent when free.
+    pub const HOLDER: u8 = 7;
+    /// Lease in ticks: requested, granted, or left.
+    pub const LEASE: u8 = 8;
+    /// Ticks since last use, uint.
+    pub const SINCE_LAST_USE: u8 = 9;
+    /// Disused flag, bool.
+    pub const DISUSED: u8 = 10;
+    /// Fencing token, uint.
+    pub const FENCE: u8 = 11;
+    /// Length of one beacon tick in milliseconds, uint.
+    pub const TICK_MS: u8 = 12;
+}
+
+/// CoAP message type of a request.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// Confirmable: answered in a piggybacked ACK, retransmitted by the client.
+    Confirmable,
+    /// Non-confirmable: answered in a NON response (the only kind for multicast).
+    NonConfirmable,
+}
+
+/// What a robot asks of a beacon.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Request {
+    /// `GET /.well-known/core`, optionally filtered by `?rt=`.
+    Discover {
+        /// The `rt` query value, if any.
+        resource_type: Option<String>,
+    },
+    /// `GET /b`: the whole state.
+    Read,
+    /// `PUT /b/ph` with If-Match: the paper's pheromone update as a compare-and-set.
+    WritePheromones {
+        /// The new pheromones.
+        pheromones: Pheromones,
+        /// The version they were computed from (the If-Match ETag).
+        expected_version: u64,
+    },
+    /// `POST /b/touch`: UpdateLastUsed.
+    Touch,
+    /// `POST /b/lock`: acquire or renew.
+    Lock {
+        /// Who asks.
+        holder: RobotId,
+        /// Requested lease in ticks.
+        lease: Tick,
+    },
+    /// `DELETE /b/lock`: release the acquisition with this token.
+    Unlock {
+        /// The token of the acquisition to release.
+        fence: u64,
+    },
+    /// `PUT /b/status`: deploy or retire.
+    SetStatus {
+        /// New status.
+        status: Status,
+        /// The current fencing token; required while the beacon is locked.
+        fence: Option<u64>,
+        /// Optional If-Match version.
+        expected_version: Option<u64>,
+    },
+}
+
+impl Request {
+    /// True for requests that change nothing (the only ones a beacon answers by multicast).
+    pub fn is_safe(&self) -> bool {
+        matches!(self, Request::Discover { .. } | Request::Read)
+    }
+}
+
+/// A request with its message-layer fields.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RequestMessage {
+    /// CON or NON.
+    pub kind: Kind,
+    /// Message id, for duplicate detection and the ACK.
+    pub message_id: u16,
+    /// Token (0-8 bytes), echoed in the response.
+    pub token: Vec<u8>,
+    /// The request itself.
+    pub request: Request,
+}
+
+/// Where a response goes at the message layer.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ReplyTo {
+    /// The request's message type.
+    pub kind: Kind,
+    /// The request's message id.
+    pub message_id: u16,
+    /// The request's token.
+    pub token: Vec<u8>,
+}
+
+/// Why bytes did not decode into a request.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DecodeError {
+    /// Not something to answer: garbage, another CoAP version, an ACK, RST or response.
+    Ignore,
+    /// A confirmable message the beacon cannot process (a ping or a stray response):
+    /// answer with a Reset carrying this message id (RFC 7252 section 4.2).
+    Reset(u16),
+    /// A well-formed CoAP request the beacon refuses with an error response.
+    Reject {
+        /// Where the error goes.
+        reply_to: ReplyTo,
+        /// A 4.xx code.
+        code: ResponseType,
+        /// Diagnostic payload (RFC 7252 section 5.5.2).
+        diagnostic: &'static str,
+    },
+}
+
+/// What a beacon's whole state looks like on the wire (`GET /b`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateView {
+    /// Beacon id.
+    pub id: u32,
+    /// Nest, food or regular.
+    pub kind: BeaconKind,
+    /// Deployed or inactive.
+    pub status: Status,
+    /// Pheromones, decayed to the time of the read.
+    pub pheromones: Pheromones,
+    /// Version.
+    pub version: u64,
+    /// Lock holder.
+    pub holder: Option<RobotId>,
+    /// Ticks left on the holder's lease (0 when free).
+    pub lease_left: Tick,
+    /// Ticks since last use.
+    pub since_last_use: Tick,
+    /// Not used for the disuse period.
+    pub disused: bool,
+    /// One tick in milliseconds.
+    pub tick_ms: u32,
+}
+
+/// What a beacon answers.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Response {
+    /// 2.05 Content, link format.
+    Links(String),
+    /// 2.05 Content, the whole state, with ETag.
+    State(StateView),
+    /// 2.04 Changed, with the ETag of the new version.
+    Changed {
+        /// Version after the change.
+        version: u64,
+    },
+    /// 2.01 Created (new acquisition) or 2.04 Changed (renewal), with ETag.
+    Granted {
+        /// True for a new acquisition.
+        new: bool,
+        /// Fencing token.
+        fence: u64,
+        /// Lease granted, in ticks from now.
+        lease: Tick,
+        /// Version after the change.
+        version: u64,
+    },
+    /// 2.02 Deleted: the lock is released (or was not held by this acquisition).
+    Released,
+    /// 4.09 Conflict: another holder's lease runs, or the fencing token is stale.
+    Held {
+        /// The current holder.
+        holder: Option<RobotId>,
+        /// Ticks left on its lease.
+        lease_left: Tick,
+    },
+    /// 4.12 Precondition Failed, with the ETag of the current version.
+    PreconditionFailed {
+        /// The beacon's version now.
+        version: u64,
+    },
+    /// Any other error, with a diagnostic text.
+    Error {
+        /// The code.
+        code: ResponseType,
+        /// Diagnostic payload.
+        diagnostic: &'static str,
+    },
+}
+
+impl Response {
+    /// True for 4.xx and 5.xx responses.
+    pub fn is_error(&self) -> bool {
+        matches!(self, Response::Held { .. } | Response::PreconditionFailed { .. } | Response::Error { .. })
+    }
+}
+
+#[derive(Encode, Decode, Default, Debug, PartialEq)]
+#[cbor(map)]
+struct Body {
+    #[n(0)]
+    id: Option<u32>,
+    #[n(1)]
+    kind: Option<u8>,
+    #[n(2)]
+    status: Option<u8>,
+    #[n(3)]
+    foraging: Option<f64>,
+    #[n(4)]
+    ferrying: Option<f64>,
+    #[n(5)]
+    wandering: Option<f64>,
+    #[n(6)]
+    version: Option<u64>,
+    #[n(7)]
+    holder: Option<u32>,
+    #[n(8)]
+    lease: Option<u64>,
+    #[n(9)]
+    since_last_use: Option<u64>,
+    #[n(10)]
+    disused: Option<bool>,
+    #[n(11)]
+    fence: Option<u64>,
+    #[n(12)]
+    tick_ms: Option<u32>,
+}
+
+/// The ETag (and If-Match value) of a version: 8 bytes, big-endian.
+pub fn etag(version: u64) -> Vec<u8> {
+    version.to_be_bytes().to_vec()
+}
+
+fn status_code(status: Status) -> u8 {
+    match status {
+        Status::Inactive => 0,
+        Status::Deployed => 1,
+    }
+}
+
+fn kind_code(kind: BeaconKind) -> u8 {
+    match kind {
+        BeaconKind::Nest => 0,
+        BeaconKind::Food => 1,
+        BeaconKind::Regular => 2,
+    }
+}
+
+fn cbor(body: &Body) -> Vec<u8> {
+    minicbor::to_vec(body).expect("encoding into a vector cannot fail")
+}
+
+/// Option numbers this beacon understands; any other critical (odd) option is refused.
+const KNOWN_CRITICAL: [u16; 6] = [1, 3, 7, 11, 12, 15];
+
+fn header(packet: &mut Packet, kind: MessageType, code: MessageClass, message_id: u16, token: &[u8]) {
+    packet.header.set_version(1);
+    packet.header.set_type(kind);
+    packet.header.code = code;
+    packet.header.message_id = message_id;
+    packet.set_token(token.to_vec());
+}
+
+fn uint_option(value: &[u8]) -> Option<u32> {
+    if value.len() > 4 {
+        return None;
+    }
+    Some(value.iter().fold(0u32, |acc, &byte| acc << 8 | u32::from(byte)))
+}
+
+fn uint_bytes(value: u32) -> Vec<u8> {
+    let bytes = value.to_be_bytes();
+    let skip = bytes.iter().take_while(|&&byte| byte == 0).count();
+    bytes[skip..].to_vec()
+}
+
+/// Encode a request as a client sends it.
+pub fn encode_request(message: &RequestMessage) -> Vec<u8> {
+    let mut packet = Packet::new();
+    let kind = match message.kind {
+        Kind::Confirmable => MessageType::Confirmable,
+        Kind::NonConfirmable => MessageType::NonConfirmable,
+    };
+    let (method, path, query, if_match, body): (_, &[&str], _, _, _) = match &message.request {
+        Request::Discover { resource_type } => {
+            (RequestType::Get, &[".well-known", "core"], resource_type.as_ref().map(|rt| format!("rt={rt}")), None, None)
+        }
+        Request::Read => (RequestType::Get, &["b"], None, None, None),
+        Request::WritePheromones { pheromones, expected_version } => {
+            let body = Body {
+                foraging: Some(pheromones.foraging),
+                ferrying: Some(pheromones.ferrying),
+                wandering: Some(pheromones.wandering),
+                ..Body::default()
+            };
+            (RequestType::Put, &["b", "ph"], None, Some(*expected_version), Some(body))
+        }
+        Request::Touch => (RequestType::Post, &["b", "touch"], None, None, None),
+        Request::Lock { holder, lease } => {
+            let body = Body { holder: Some(holder.0), lease: Some(*lease), ..Body::default() };
+            (RequestType::Post, &["b", "lock"], None, None, Some(body))
+        }
+        Request::Unlock { fence } => {
+            (RequestType::Delete, &["b", "lock"], None, None, Some(Body { fence: Some(*fence), ..Body::default() }))
+        }
+        Request::SetStatus { status, fence, expected_version } => {
+            let body = Body { status: Some(status_code(*status)), fence: *fence, ..Body::default() };
+            (RequestType::Put, &["b", "status"], None, *expected_version, Some(body))
+        }
+    };
+    header(&mut packet, kind, MessageClass::Request(method), message.message_id, &message.token);
+    if let Some(version) = if_match {
+        packet.add_option(CoapOption::IfMatch, etag(version));
+    }
+    for segment in path {
+        packet.add_option(CoapOption::UriPath, segment.as_bytes().to_vec());
+    }
+    if let Some(body) = body {
+        packet.add_option(CoapOption::ContentFormat, uint_bytes(CONTENT_FORMAT_CBOR));
+        packet.payload = cbor(&body);
+    }
+    if let Some(query) = query {
+        packet.add_option(CoapOption::UriQuery, query.into_bytes());
+    }
+    packet.to_bytes().expect("a request is far below the size limit")
+}
+
+/// Decode a datagram into a request, or say how to refuse it.
+pub fn decode_request(bytes: &[u8]) -> Result<RequestMessage, DecodeError> {
+    let packet = Packet::from_bytes(bytes).map_err(|_| DecodeError::Ignore)?;
+    if packet.header.get_version() != 1 {
+        return Err(DecodeError::Ignore);
+    }
+    let message_id = packet.header.message_id;
+    let kind = match packet.header.get_type() {
+        MessageType::Confirmable => Kind::Confirmable,
+        MessageType::NonConfirmable => Kind::NonConfirmable,
+        MessageType::Acknowledgement | MessageType::Reset => return Err(DecodeError::Ignore),
+    };
+    let not_processed = || match kind {
+        Kind::Confirmable => DecodeError::Reset(message_id),
+        Kind::NonConfirmable => DecodeError::Ignore,
+    };
+    let code = u8::from(packet.header.code);
+    let reply_to = ReplyTo { kind, message_id, token: packet.get_token().to_vec() };
+    let reject = |code, diagnostic| DecodeError::Reject { reply_to: reply_to.clone(), code, diagnostic };
+    let method = match packet.header.code {
+        MessageClass::Request(method) => method,
+        // An empty CON is a ping; a stray response cannot be processed: both get a Reset.
+        _ if code >> 5 != 0 || code == 0 => return Err(not_processed()),
+        _ => return Err(reject(ResponseType::MethodNotAllowed, "unknown method")),
+    };
+    if packet.options().any(|(&number, _)| number % 2 == 1 && !KNOWN_CRITICAL.contains(&number)) {
+        return Err(reject(ResponseType::BadOption, "unrecognized critical option"));
+    }
+    let path: Vec<&[u8]> = packet
+        .get_option(CoapOption::UriPath)
+        .map(|values| values.iter().map(Vec::as_slice).collect())
+        .unwrap_or_default();
+    let if_match = match packet.get_option(CoapOption::IfMatch) {
+        None => None,
+        Some(values) => match values.iter().collect::<Vec<_>>().as_slice() {
+            [value] if value.len() == 8 => Some(u64::from_be_bytes(value.as_slice().try_into().expect("8 bytes"))),
+            _ => return Err(reject(ResponseType::BadRequest, "If-Match must be one 8-byte ETag")),
+        },
+    };
+    let body = || -> Result<Body, DecodeError> {
+        if let Some(values) = packet.get_option(CoapOption::ContentFormat) {
+            let format = values.front().and_then(|value| uint_option(value));
+            if values.len() != 1 || format != Some(CONTENT_FORMAT_CBOR) {
+                return Err(reject(ResponseType::UnsupportedContentFormat, "payload must be application/cbor (60)"));
+            }
+        }
+        let mut decoder = minicbor::Decoder::new(&packet.payload);
+        let body: Body = decoder.decode().map_err(|_| reject(ResponseType::BadRequest, "payload is not the expected CBOR map"))?;
+        if decoder.position() != packet.payload.len() {
+            return Err(reject(ResponseType::BadRequest, "bytes after the CBOR map"));
+        }
+        Ok(body)
+    };
+    let missing = |what| reject(ResponseType::BadRequest, what);
+    let request = match (path.as_slice(), method) {
+        ([b".well-known", b"core"], RequestType::Get) => {
+            let query = packet.get_option(CoapOption::UriQuery).and_then(|values| values.front());
+            let resource_type = match query.map(|value| value.strip_prefix(b"rt=")) {
+                None => None,
+                Some(Some(rt)) => Some(String::from_utf8(rt.to_vec()).map_err(|_| missing("query is not UTF-8"))?),
+                Some(None) => return Err(missing("only the rt= query is supported")),
+            };
+            Request::Discover { resource_type }
+        }
+        ([b"b"], RequestType::Get) => Request::Read,
+        ([b"b", b"ph"], RequestType::Put) => {
+            let expected_version = if_match.ok_or_else(|| missing("If-Match with the version read is required"))?;
+            let body = body()?;
+            let (Some(foraging), Some(ferrying), Some(wandering)) = (body.foraging, body.ferrying, body.wandering) else {
+                return Err(missing("pheromones 3, 4 and 5 are required"));
+            };
+            Request::WritePheromones { pheromones: Pheromones { foraging, ferrying, wandering }, expected_version }
+        }
+        ([b"b", b"touch"], RequestType::Post) => Request::Touch,
+        ([b"b", b"lock"], RequestType::Post) => {
+            let body = body()?;
+            let (Some(holder), Some(lease)) = (body.holder, body.lease) else {
+                return Err(missing("holder 7 and lease 8 are required"));
+            };
+            Request::Lock { holder: RobotId(holder), lease }
+        }
+        ([b"b", b"lock"], RequestType::Delete) => {
+            let fence = body()?.fence.ok_or_else(|| missing("fence 11 is required"))?;
+            Request::Unlock { fence }
+        }
+        ([b"b", b"status"], RequestType::Put) => {
+            let body = body()?;
+            let status = match body.status {
+                Some(0) => Status::Inactive,
+                Some(1) => Status::Deployed,
+                _ => return Err(missing("status 2 must be 0 (inactive) or 1 (deployed)")),
+            };
+            Request::SetStatus { status, fence: body.fence, expected_version: if_match }
+        }
+        ([b".well-known", b"core"] | [b"b"] | [b"b", b"ph" | b"touch" | b"lock" | b"status"], _) => {
+            return Err(reject(ResponseType::MethodNotAllowed, "method not allowed on this resource"));
+        }
+        _ => return Err(reject(ResponseType::NotFound, "no such resource")),
+    };
+    Ok(RequestMessage { kind, message_id, token: reply_to.token.clone(), request })
+}
+
+/// Encode a response. A CON request is answered in a piggybacked ACK with its message id;
+/// a NON request with a NON response carrying `own_message_id`.
+pub fn encode_response(reply_to: &ReplyTo, own_message_id: u16, response: &Response) -> Vec<u8> {
+    let mut packet = Packet::new();
+    let (kind, message_id) = match reply_to.kind {
+        Kind::Confirmable => (MessageType::Acknowledgement, reply_to.message_id),
+        Kind::NonConfirmable => (MessageType::NonConfirmable, own_message_id),
+    };
+    let (code, tag, format, payload) = match response {
+        Response::Links(links) => (ResponseType::Content, None, Some(CONTENT_FORMAT_LINK), links.as_bytes().to_vec()),
+        Response::State(view) => {
+            let body = Body {
+                id: Some(view.id),
+                kind: Some(kind_code(view.kind)),
+                status: Some(status_code(view.status)),
+                foraging: Some(view.pheromones.foraging),
+                ferrying: Some(view.pheromones.ferrying),
+                wandering: Some(view.pheromones.wandering),
+                version: Some(view.version),
+                holder: view.holder.map(|holder| holder.0),
+                lease: view.holder.map(|_| view.lease_left),
+                since_last_use: Some(view.since_last_use),
+                disused: Some(view.disused),
+                fence: None,
+                tick_ms: Some(view.tick_ms),
+            };
+            (ResponseType::Content, Some(view.version), Some(CONTENT_FORMAT_CBOR), cbor(&body))
+        }
+        Response::Changed { version } => (ResponseType::Changed, Some(*version), None, Vec::new()),
+        Response::Granted { new, fence, lease, version } => {
+            let code = if *new { ResponseType::Created } else { ResponseType::Changed };
+            let body = Body { fence: Some(*fence), lease: Some(*lease), ..Body::default() };
+            (code, Some(*version), Some(CONTENT_FORMAT_CBOR), cbor(&body))
+        }
+        Response::Released => (ResponseType::Deleted, None, None, Vec::new()),
+        Response::Held { holder, lease_left } => {
+            let body = Body { holder: holder.map(|holder| holder.0), lease: Some(*lease_left), ..Body::default() };
+            (ResponseType::Conflict, None, Some(CONTENT_FORMAT_CBOR), cbor(&body))
+        }
+        Response::PreconditionFailed { version } => (ResponseType::PreconditionFailed, Some(*version), None, Vec::new()),
+        Response::Error { code, diagnostic } => (*code, None, None, diagnostic.as_bytes().to_vec()),
+    };
+    header(&mut packet, kind, MessageClass::Response(code), message_id, &reply_to.token);
+    if let Some(version) = tag {
+        packet.add_option(CoapOption::ETag, etag(version));
+    }
+    if let Some(format) = format {
+        packet.add_option(CoapOption::ContentFormat, uint_bytes(format));
+    }
+    packet.payload = payload;
+    packet.to_bytes().expect("a response is far below the size limit")
+}
+
+/// An empty Reset for `message_id` (RFC 7252 section 4.2).
+pub fn encode_reset(message_id: u16) -> Vec<u8> {
+    let mut packet = Packet::new();
+    header(&mut packet, MessageType::Reset, MessageClass::Empty, message_id, &[]);
+    packet.to_bytes().expect("an empty message always encodes")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn every_request() -> Vec<Request> {
+        vec![
+            Request::Discover { resource_type: None },
+            Request::Discover { resource_type: Some(RESOURCE_TYPE.into()) },
+            Request::Read,
+            Request::WritePheromones {
+                pheromones: Pheromones { foraging: 0.25, ferrying: 1e-300, wandering: -3.0 },
+                expected_version: u64::MAX,
+            },
+            Request::Touch,
+            Request::Lock { holder: RobotId(7), lease: 40 },
+            Request::Unlock { fence: 12 },
+            Request::SetStatus { status: Status::Deployed, fence: None, expected_version: None },
+            Request::SetStatus { status: Status::Inactive, fence: Some(3), expected_version: Some(9) },
+        ]
+    }
+
+    #[test]
+    fn every_request_type_round_trips_through_bytes() {
+        for (i, request) in every_request().into_iter().enumerate() {
+            for kind in [Kind::Confirmable, Kind::NonConfirmable] {
+                let message = RequestMessage { kind, message_id: 0xBEE0 + i as u16, token: vec![1, 2, i as u8], request: request.clone() };
+                let bytes = encode_request(&message);
+                assert_eq!(decode_request(&bytes), Ok(message), "request {i} did not survive encode/decode");
+            }
+        }
+    }
+
+    fn reply_to() -> ReplyTo {
+        ReplyTo { kind: Kind::Confirmable, message_id: 5, token: vec![9] }
+    }
+
+    fn raw(method: RequestType, path: &[&str], payload: &[u8]) -> Vec<u8> {
+        let mut packet = Packet::new();
+        header(&mut packet, MessageType::Confirmable, MessageClass::Request(method), 5, &[9]);
+        for segment in path {
+            packet.add_option(CoapOption::UriPath, segment.as_bytes().to_vec());
+        }
+        packet.payload = payload.to_vec();
+        packet.to_bytes().unwrap()
+    }
+
+    fn rejected(bytes: &[u8]) -> ResponseType {
+        match decode_request(bytes) {
+            Err(DecodeError::Reject { code, reply_to: to, .. }) => {
+                assert_eq!(to, reply_to(), "the error must go back to the request's exchange");
+                code
+            }
+            other => panic!("expected a rejection, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn bad_requests_get_the_protocol_error_codes() {
+        assert_eq!(rejected(&raw(RequestType::Get, &["nope"], &[])), ResponseType::NotFound);
+        assert_eq!(rejected(&raw(RequestType::Delete, &["b"], &[])), ResponseType::MethodNotAllowed);
+        assert_eq!(rejected(&raw(RequestType::Put, &["b", "ph"], &[0xa0])), ResponseType::BadRequest, "no If-Match");
+        assert_eq!(rejected(&raw(RequestType::Post, &["b", "lock"], &[0xff, 0x00])), ResponseType::BadRequest, "not CBOR");
+        assert_eq!(rejected(&raw(RequestType::Post, &["b", "lock"], &[0xa1, 0x07, 0x01])), ResponseType::BadRequest, "no lease");
+        let mut packet = Packet::from_bytes(&raw(RequestType::Get, &["b"], &[])).unwrap();
+        packet.add_option(CoapOption::Unknown(HMAC_OPTION), vec![0; 8]);
+        assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::BadOption, "HMAC is not implemented yet");
+        let mut packet = Packet::from_bytes(&raw(RequestType::Post, &["b", "lock"], &[0xa0])).unwrap();
+        packet.add_option(CoapOption::ContentFormat, uint_bytes(50));
+        assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::UnsupportedContentFormat);
+    }
+
+    #[test]
+    fn a_firmware_may_send_floats_of_any_width_and_unknown_keys() {
+        // {3: 1.5 as f16, 4: 0.5 as f32, 5: -1.0 as f64, 99: "x"}
+        let mut payload = vec![0xa4, 0x03, 0xf9, 0x3e, 0x00, 0x04, 0xfa, 0x3f, 0x00, 0x00, 0x00, 0x05, 0xfb];
+        payload.extend((-1.0f64).to_be_bytes());
+        payload.extend([0x18, 99, 0x61, b'x']);
+        let mut packet = Packet::from_bytes(&raw(RequestType::Put, &["b", "ph"], &payload)).unwrap();
+        packet.add_option(CoapOption::IfMatch, etag(4));
+        let decoded = decode_request(&packet.to_bytes().unwrap()).expect("a valid write");
+        let expected = Pheromones { foraging: 1.5, ferrying: 0.5, wandering: -1.0 };
+        assert_eq!(decoded.request, Request::WritePheromones { pheromones: expected, expected_version: 4 });
+    }
+
+    #[test]
+    fn pings_get_a_reset_and_responses_are_ignored() {
+        let mut packet = Packet::new();
+        header(&mut packet, MessageType::Confirmable, MessageClass::Empty, 77, &[]);
+        assert_eq!(decode_request(&packet.to_bytes().unwrap()), Err(DecodeError::Reset(77)));
+        let ack = encode_response(&reply_to(), 0, &Response::Released);
+        assert_eq!(decode_request(&ack), Err(DecodeError::Ignore));
+        assert_eq!(decode_request(&[0x40]), Err(DecodeError::Ignore), "a truncated header is garbage");
+    }
+
+    #[test]
+    fn a_con_request_is_answered_in_a_piggybacked_ack() {
+        let bytes = encode_response(&reply_to(), 1234, &Response::Changed { version: 3 });
+        let packet = Packet::from_bytes(&bytes).unwrap();
+        assert_eq!(packet.header.get_type(), MessageType::Acknowledgement);
+        assert_eq!(packet.header.message_id, 5, "an ACK carries the request's message id");
+        assert_eq!(packet.get_token(), &[9]);
+        assert_eq!(packet.get_first_option(CoapOption::ETag), Some(&etag(3)));
+    }
+}

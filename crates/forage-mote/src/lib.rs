@@ -1,0 +1,24 @@
+//! The beacon service of a sensor mote: one beacon's memory exposed as CoAP resources
+//! (RFC 7252) with CBOR payloads, as written down in `docs/protocol.md`.
+//!
+//! The core is a pure function of what it is given: [`Mote::handle`] takes the beacon's
+//! clock reading, the sender's address and the datagram's bytes, and returns the reply's
+//! bytes. It opens no socket, starts no thread and reads no clock or entropy; a host
+//! program (a UDP loop on a PC, or mote firmware) does those things around it.
+//!
+//! Beacon rules (lazy decay, disuse, lock, versioned writes) are not written here: they
+//! are `forage_core::BeaconMemory`'s, shared with the simulator.
+//!
+//! - [`codec`]: requests and responses <-> CoAP messages with CBOR payloads.
+//! - [`state`]: one beacon: its memory, plus a lease and fencing tokens on its lock.
+//! - [`dedup`]: RFC 7252 section 4.5 duplicate detection, with cached responses.
+//! - [`service`]: [`Mote`], which ties them together.
+#![warn(missing_docs)]
+
+pub mod codec;
+pub mod dedup;
+pub mod service;
+pub mod state;
+pub mod timing;
+
+pub use service::{Mote, MoteConfig};
