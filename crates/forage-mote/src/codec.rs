@@ -229,35 +229,36 @@ impl Response {
     }
 }
 
+/// Every payload map: one struct, one key table, absent keys are `None`.
 #[derive(Encode, Decode, Default, Debug, PartialEq)]
 #[cbor(map)]
-struct Body {
+pub(crate) struct Body {
     #[n(0)]
-    id: Option<u32>,
+    pub(crate) id: Option<u32>,
     #[n(1)]
-    kind: Option<u8>,
+    pub(crate) kind: Option<u8>,
     #[n(2)]
-    status: Option<u8>,
+    pub(crate) status: Option<u8>,
     #[n(3)]
-    foraging: Option<f64>,
+    pub(crate) foraging: Option<f64>,
     #[n(4)]
-    ferrying: Option<f64>,
+    pub(crate) ferrying: Option<f64>,
     #[n(5)]
-    wandering: Option<f64>,
+    pub(crate) wandering: Option<f64>,
     #[n(6)]
-    version: Option<u64>,
+    pub(crate) version: Option<u64>,
     #[n(7)]
-    holder: Option<u32>,
+    pub(crate) holder: Option<u32>,
     #[n(8)]
-    lease: Option<u64>,
+    pub(crate) lease: Option<u64>,
     #[n(9)]
-    since_last_use: Option<u64>,
+    pub(crate) since_last_use: Option<u64>,
     #[n(10)]
-    disused: Option<bool>,
+    pub(crate) disused: Option<bool>,
     #[n(11)]
-    fence: Option<u64>,
+    pub(crate) fence: Option<u64>,
     #[n(12)]
-    tick_ms: Option<u32>,
+    pub(crate) tick_ms: Option<u32>,
 }
 
 /// The ETag (and If-Match value) of a version: 8 bytes, big-endian.

@@ -196,3 +196,270 @@ fn matches_resource_type(filter: &str) -> bool {
         None => filter == RESOURCE_TYPE,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::{encode_request, etag, Body};
+    use coap_lite::{CoapOption, MessageClass, MessageType, Packet, ResponseType};
+    use forage_core::beacon::{Pheromones, RobotId, Status};
+    use proptest::prelude::*;
+
+    const CONFIG: BeaconConfig = BeaconConfig { decay: 0.99, disuse_period: 270 };
+    const START: Pheromones = Pheromones { foraging: 1.0, ferrying: 0.5, wandering: -1.0 };
+
+    fn mote() -> Mote {
+        let mut config = MoteConfig::new(BeaconId(42), BeaconKind::Regular, CONFIG);
+        config.first_message_id = 1000;
+        Mote::new(config, BeaconMemory::new(Status::Deployed, START, 0))
+    }
+
+    fn robot(n: u8) -> SocketAddr {
+        SocketAddr::from(([10, 0, 0, n], 5683))
+    }
+
+    fn con(message_id: u16, request: Request) -> Vec<u8> {
+        encode_request(&RequestMessage { kind: Kind::Confirmable, message_id, token: vec![0xAB, message_id as u8], request })
+    }
+
+    fn non(message_id: u16, request: Request) -> Vec<u8> {
+        encode_request(&RequestMessage { kind: Kind::NonConfirmable, message_id, token: vec![7], request })
+    }
+
+    /// The response's code, ETag version and CBOR body (empty when it has none).
+    fn parse(bytes: &[u8]) -> (ResponseType, Option<u64>, Body) {
+        let packet = Packet::from_bytes(bytes).expect("the mote sent a CoAP message");
+        let MessageClass::Response(code) = packet.header.code else { panic!("not a response: {:?}", packet.header.code) };
+        let tag = packet.get_first_option(CoapOption::ETag).map(|tag| u64::from_be_bytes(tag.as_slice().try_into().unwrap()));
+        let cbor = packet.get_first_option(CoapOption::ContentFormat) == Some(&vec![60]);
+        let body = if cbor { minicbor::decode(&packet.payload).expect("a CBOR body") } else { Body::default() };
+        (code, tag, body)
+    }
+
+    fn write(version: u64, foraging: f64) -> Request {
+        Request::WritePheromones { pheromones: Pheromones { foraging, ..START }, expected_version: version }
+    }
+
+    #[test]
+    fn a_read_returns_the_whole_state_decayed_by_the_beacon_clock() {
+        let mut mote = mote();
+        let (code, tag, body) = parse(&mote.handle(10, robot(1), &con(1, Request::Read)).unwrap());
+        assert_eq!(code, ResponseType::Content);
+        assert_eq!((tag, body.version), (Some(0), Some(0)), "ETag and key 6 both carry the version");
+        let foraging = body.foraging.unwrap();
+        assert!((foraging - 0.99f64.powi(10)).abs() < 1e-12, "foraging {foraging} not decayed for 10 ticks");
+        assert_eq!((body.id, body.kind, body.status), (Some(42), Some(2), Some(1)));
+        assert_eq!((body.since_last_use, body.disused, body.holder), (Some(10), Some(false), None));
+        assert_eq!(body.tick_ms, Some(DEFAULT_TICK_MS));
+    }
+
+    #[test]
+    fn a_duplicate_message_id_from_the_same_sender_is_answered_from_the_table_and_applied_once() {
+        let mut mote = mote();
+        let request = con(5, write(0, 0.75));
+        let first = mote.handle(1, robot(1), &request).unwrap();
+        let second = mote.handle(2, robot(1), &request).unwrap();
+        assert_eq!(first, second, "a retransmission must get the first answer, byte for byte");
+        assert_eq!(parse(&first).0, ResponseType::Changed);
+        assert_eq!(mote.state().version(), 1, "the write must apply once");
+        let (code, tag, _) = parse(&mote.handle(2, robot(2), &request).unwrap());
+        assert_eq!((code, tag), (ResponseType::PreconditionFailed, Some(1)), "another sender's message is new, and stale");
+    }
+
+    #[test]
+    fn the_double_send_of_a_non_request_applies_once() {
+        let mut mote = mote();
+        let request = non(9, Request::Lock { holder: RobotId(1), lease: 30 });
+        let first = mote.handle(0, robot(1), &request).unwrap();
+        let second = mote.handle(0, robot(1), &request).unwrap();
+        assert_eq!(first, second);
+        let packet = Packet::from_bytes(&first).unwrap();
+        assert_eq!(packet.header.get_type(), MessageType::NonConfirmable);
+        assert_eq!(packet.header.message_id, 1000, "a NON answer carries the mote's own message id");
+        assert_eq!(parse(&first).0, ResponseType::Created);
+        assert_eq!(mote.state().last_fence(), 1, "one acquisition, one token");
+    }
+
+    #[test]
+    fn a_duplicate_is_forgotten_after_the_exchange_lifetime() {
+        let mut mote = mote();
+        mote.handle(0, robot(1), &con(5, Request::Touch));
+        let lifetime = ms_to_ticks(EXCHANGE_LIFETIME_MS, DEFAULT_TICK_MS);
+        let (_, tag, _) = parse(&mote.handle(lifetime, robot(1), &con(5, Request::Read)).unwrap());
+        assert_eq!(tag, Some(0), "after the lifetime the id is new again and the read is served");
+    }
+
+    #[test]
+    fn lock_lease_and_fencing_over_the_wire() {
+        let mut mote = mote();
+        let lock = |holder| Request::Lock { holder: RobotId(holder), lease: 20 };
+        let (code, _, granted) = parse(&mote.handle(0, robot(1), &con(1, lock(1))).unwrap());
+        assert_eq!((code, granted.lease), (ResponseType::Created, Some(20)));
+        let old_fence = granted.fence.unwrap();
+        let (code, _, held) = parse(&mote.handle(5, robot(2), &con(1, lock(2))).unwrap());
+        assert_eq!((code, held.holder, held.lease), (ResponseType::Conflict, Some(1), Some(15)));
+        let (_, _, state) = parse(&mote.handle(5, robot(2), &con(2, Request::Read)).unwrap());
+        assert_eq!((state.holder, state.lease), (Some(1), Some(15)), "a read shows holder and lease left");
+        let (code, _, granted) = parse(&mote.handle(20, robot(2), &con(3, lock(2))).unwrap());
+        assert_eq!(code, ResponseType::Created, "the first lease ran out at tick 20");
+        assert!(granted.fence.unwrap() > old_fence, "the new holder must get a higher token");
+        let retire = |fence| Request::SetStatus { status: Status::Inactive, fence, expected_version: None };
+        let (code, _, _) = parse(&mote.handle(21, robot(1), &con(2, retire(Some(old_fence)))).unwrap());
+        assert_eq!(code, ResponseType::Conflict, "a write with the old token must be refused");
+        let (code, _, _) = parse(&mote.handle(21, robot(2), &con(4, retire(granted.fence))).unwrap());
+        assert_eq!(code, ResponseType::Changed);
+        for id in [5, 6] {
+            let (code, _, _) = parse(&mote.handle(22, robot(2), &con(id, Request::Unlock { fence: granted.fence.unwrap() })).unwrap());
+            assert_eq!(code, ResponseType::Deleted, "release is idempotent");
+        }
+        assert_eq!(mote.state().clone().read(22).1, None);
+    }
+
+    #[test]
+    fn a_status_write_with_a_stale_if_match_is_refused() {
+        let mut mote = mote();
+        let retire = Request::SetStatus { status: Status::Inactive, fence: None, expected_version: Some(3) };
+        let (code, tag, _) = parse(&mote.handle(0, robot(1), &con(1, retire)).unwrap());
+        assert_eq!((code, tag), (ResponseType::PreconditionFailed, Some(0)));
+    }
+
+    #[test]
+    fn multicast_answers_reads_and_discovery_only() {
+        let mut mote = mote();
+        let answer = mote.handle_multicast(0, robot(1), &non(1, Request::Read)).expect("a NON read is answered");
+        assert_eq!(parse(&answer).0, ResponseType::Content);
+        assert_eq!(mote.handle_multicast(0, robot(1), &con(2, Request::Read)), None, "multicast must be NON");
+        assert_eq!(mote.handle_multicast(0, robot(1), &non(3, write(0, 9.0))), None, "no writes by multicast");
+        assert_eq!(mote.state().version(), 0);
+        let discover = |rt: &str| Request::Discover { resource_type: Some(rt.into()) };
+        assert!(mote.handle_multicast(0, robot(1), &non(4, discover("forage.*"))).is_some());
+        assert_eq!(mote.handle_multicast(0, robot(1), &non(5, discover("light"))), None, "filtered out: silence");
+        let packet = Packet::from_bytes(&mote.handle(0, robot(1), &con(6, Request::Discover { resource_type: None })).unwrap()).unwrap();
+        assert_eq!(String::from_utf8(packet.payload).unwrap(), LINKS);
+    }
+
+    #[test]
+    fn garbage_is_ignored_and_a_bad_payload_gets_bad_request() {
+        let mut mote = mote();
+        assert_eq!(mote.handle(0, robot(1), b"hello"), None);
+        assert_eq!(mote.handle(0, robot(1), &[]), None);
+        let mut packet = Packet::from_bytes(&con(1, Request::Lock { holder: RobotId(1), lease: 5 })).unwrap();
+        packet.payload = vec![0xa1, 0x07];
+        let (code, _, _) = parse(&mote.handle(0, robot(1), &packet.to_bytes().unwrap()).unwrap());
+        assert_eq!(code, ResponseType::BadRequest);
+        let mut ping = Packet::new();
+        ping.header.set_type(MessageType::Confirmable);
+        ping.header.message_id = 77;
+        ping.header.code = MessageClass::Empty;
+        let reset = Packet::from_bytes(&mote.handle(0, robot(1), &ping.to_bytes().unwrap()).unwrap()).unwrap();
+        assert_eq!((reset.header.get_type(), reset.header.message_id), (MessageType::Reset, 77), "a ping gets a Reset");
+    }
+
+    /// Whatever `handle` returned is silence or a well-formed CoAP answer.
+    fn assert_well_formed(reply: Option<Vec<u8>>) -> Result<(), TestCaseError> {
+        let Some(bytes) = reply else { return Ok(()) };
+        let packet = Packet::from_bytes(&bytes).map_err(|e| TestCaseError::fail(format!("unparseable reply: {e:?}")))?;
+        prop_assert_eq!(packet.header.get_version(), 1);
+        match packet.header.get_type() {
+            MessageType::Reset => prop_assert_eq!(packet.header.code, MessageClass::Empty),
+            MessageType::Acknowledgement | MessageType::NonConfirmable => {
+                let code = u8::from(packet.header.code) >> 5;
+                prop_assert!(matches!(code, 2 | 4 | 5), "reply code {} is not a response", packet.header.code);
+            }
+            MessageType::Confirmable => prop_assert!(false, "the mote never sends CON"),
+        }
+        Ok(())
+    }
+
+    fn any_request() -> impl Strategy<Value = Request> {
+        let float = prop_oneof![any::<f64>(), -10.0..10.0f64];
+        prop_oneof![
+            Just(Request::Read),
+            Just(Request::Touch),
+            Just(Request::Discover { resource_type: None }),
+            (float.clone(), float.clone(), float, 0u64..4).prop_map(|(foraging, ferrying, wandering, expected_version)| {
+                Request::WritePheromones { pheromones: Pheromones { foraging, ferrying, wandering }, expected_version }
+            }),
+            (0u32..4, 0u64..50).prop_map(|(holder, lease)| Request::Lock { holder: RobotId(holder), lease }),
+            (0u64..4).prop_map(|fence| Request::Unlock { fence }),
+            (any::<bool>(), proptest::option::of(0u64..4), proptest::option::of(0u64..4)).prop_map(|(deploy, fence, expected_version)| {
+                let status = if deploy { Status::Deployed } else { Status::Inactive };
+                Request::SetStatus { status, fence, expected_version }
+            }),
+        ]
+    }
+
+    #[derive(Clone, Debug)]
+    enum Mutation {
+        Flip(usize, u8),
+        Truncate(usize),
+        Insert(usize, u8),
+    }
+
+    fn mutate(mut bytes: Vec<u8>, mutations: &[Mutation]) -> Vec<u8> {
+        for mutation in mutations {
+            match *mutation {
+                Mutation::Flip(at, mask) if !bytes.is_empty() => {
+                    let at = at % bytes.len();
+                    bytes[at] ^= mask;
+                }
+                Mutation::Truncate(len) => bytes.truncate(len),
+                Mutation::Insert(at, byte) => bytes.insert(at % (bytes.len() + 1), byte),
+                Mutation::Flip(..) => {}
+            }
+        }
+        bytes
+    }
+
+    fn any_mutation() -> impl Strategy<Value = Mutation> {
+        prop_oneof![
+            (any::<usize>(), 1u8..).prop_map(|(at, mask)| Mutation::Flip(at, mask)),
+            (0usize..40).prop_map(Mutation::Truncate),
+            (any::<usize>(), any::<u8>()).prop_map(|(at, byte)| Mutation::Insert(at, byte)),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn random_bytes_never_crash_the_service(bytes in proptest::collection::vec(any::<u8>(), 0..80), now in 0u64..1000) {
+            let mut mote = mote();
+            assert_well_formed(mote.handle(now, robot(1), &bytes))?;
+            assert_well_formed(mote.handle_multicast(now, robot(1), &bytes))?;
+        }
+
+        #[test]
+        fn mutated_valid_packets_never_crash_the_service(
+            requests in proptest::collection::vec((any_request(), any::<u16>(), any::<bool>()), 1..6),
+            mutations in proptest::collection::vec(any_mutation(), 0..4),
+            step in 0u64..30,
+        ) {
+            let mut mote = mote();
+            for (i, (request, message_id, confirmable)) in requests.into_iter().enumerate() {
+                let kind = if confirmable { Kind::Confirmable } else { Kind::NonConfirmable };
+                let bytes = encode_request(&RequestMessage { kind, message_id, token: vec![i as u8], request });
+                let now = step * i as u64;
+                assert_well_formed(mote.handle(now, robot(1), &bytes))?;
+                let mutated = mutate(bytes, &mutations);
+                assert_well_formed(mote.handle(now, robot(2), &mutated))?;
+                assert_well_formed(mote.handle_multicast(now, robot(3), &mutated))?;
+            }
+        }
+
+        #[test]
+        fn a_con_reply_always_echoes_the_message_id_and_token(request in any_request(), message_id in any::<u16>()) {
+            let mut mote = mote();
+            let bytes = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id, token: vec![1, 2, 3], request });
+            let reply = Packet::from_bytes(&mote.handle(0, robot(1), &bytes).expect("a valid CON is answered")).unwrap();
+            prop_assert_eq!(reply.header.get_type(), MessageType::Acknowledgement);
+            prop_assert_eq!(reply.header.message_id, message_id);
+            prop_assert_eq!(reply.get_token(), &[1u8, 2, 3][..]);
+        }
+    }
+
+    #[test]
+    fn etag_is_eight_bytes_big_endian() {
+        assert_eq!(etag(0x0102), vec![0, 0, 0, 0, 0, 0, 1, 2]);
+    }
+}

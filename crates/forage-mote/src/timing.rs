@@ -29,7 +29,7 @@ pub fn ms_to_ticks(ms: u32, tick_ms: u32) -> u64 {
 /// The delay before answering a multicast request, uniform in `[0, leisure_ms]` given a
 /// uniformly random `random` from the host (the core has no entropy of its own).
 pub fn leisure_delay_ms(random: u32, leisure_ms: u32) -> u32 {
-    (u64::from(random) * (u64::from(leisure_ms) + 1) >> 32) as u32
+    ((u64::from(random) * (u64::from(leisure_ms) + 1)) >> 32) as u32
 }
 
 #[cfg(test)]
