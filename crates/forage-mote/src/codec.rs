@@ -554,6 +554,37 @@ mod tests {
         }
     }
 
+    fn from_hex(text: &str) -> Vec<u8> {
+        text.split_whitespace().map(|byte| u8::from_str_radix(byte, 16).unwrap()).collect()
+    }
+
+    #[test]
+    fn the_examples_in_the_protocol_document_are_what_the_encoder_sends() {
+        // docs/protocol.md section 8, byte for byte.
+        let pheromones = Pheromones { foraging: 0.5, ferrying: 0.25, wandering: -2.0 };
+        let examples = [
+            (Request::Read, "41 01 12 34 7a b1 62"),
+            (
+                Request::WritePheromones { pheromones, expected_version: 3 },
+                "41 03 12 34 7a 18 00 00 00 00 00 00 00 03 a1 62 02 70 68 11 3c ff \
+                 a3 03 fb 3f e0 00 00 00 00 00 00 04 fb 3f d0 00 00 00 00 00 00 05 fb c0 00 00 00 00 00 00 00",
+            ),
+            (Request::Lock { holder: RobotId(7), lease: 60 }, "41 02 12 34 7a b1 62 04 6c 6f 63 6b 11 3c ff a2 07 07 08 18 3c"),
+            (Request::Unlock { fence: 5 }, "41 04 12 34 7a b1 62 04 6c 6f 63 6b 11 3c ff a1 0b 05"),
+            (
+                Request::SetStatus { status: Status::Inactive, fence: Some(5), expected_version: None },
+                "41 03 12 34 7a b1 62 06 73 74 61 74 75 73 11 3c ff a2 02 00 0b 05",
+            ),
+            (Request::Touch, "41 02 12 34 7a b1 62 05 74 6f 75 63 68"),
+        ];
+        for (request, hex) in examples {
+            let message = RequestMessage { kind: Kind::Confirmable, message_id: 0x1234, token: vec![0x7a], request };
+            let expected = from_hex(hex);
+            assert_eq!(encode_request(&message), expected, "{:?} differs from the document", message.request);
+            assert_eq!(decode_request(&expected), Ok(message), "the document's bytes must decode");
+        }
+    }
+
     fn reply_to() -> ReplyTo {
         ReplyTo { kind: Kind::Confirmable, message_id: 5, token: vec![9] }
     }

@@ -459,6 +459,22 @@ mod tests {
     }
 
     #[test]
+    fn the_read_answer_in_the_protocol_document_is_what_the_mote_sends() {
+        // docs/protocol.md section 8.
+        let pheromones = Pheromones { foraging: 0.5, ferrying: 0.25, wandering: -2.0 };
+        let mut mote = Mote::new(
+            MoteConfig::new(BeaconId(42), BeaconKind::Regular, CONFIG),
+            BeaconMemory::new(Status::Deployed, pheromones, 0),
+        );
+        let request = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id: 0x1234, token: vec![0x7a], request: Request::Read });
+        let expected = "61 45 12 34 7a 48 00 00 00 00 00 00 00 00 81 3c ff \
+            aa 00 18 2a 01 02 02 01 03 fb 3f e0 00 00 00 00 00 00 04 fb 3f d0 00 00 00 00 00 00 \
+            05 fb c0 00 00 00 00 00 00 00 06 00 09 00 0a f4 0c 19 04 65";
+        let expected: Vec<u8> = expected.split_whitespace().map(|byte| u8::from_str_radix(byte, 16).unwrap()).collect();
+        assert_eq!(mote.handle(0, robot(1), &request), Some(expected));
+    }
+
+    #[test]
     fn etag_is_eight_bytes_big_endian() {
         assert_eq!(etag(0x0102), vec![0, 0, 0, 0, 0, 0, 1, 2]);
     }
