@@ -33,7 +33,7 @@ demo: build
 
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension fail instead of skipping.
 test: build
-	cargo test --release -p forage-core -p forage-sim
+	cargo test --release -p forage-core -p forage-sim -p forage-mote
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 
 clean:

@@ -4,6 +4,9 @@
 //! of the CBOR maps ([`key`]), option numbers and response codes. A firmware author works
 //! from that document; this module is one implementation of it.
 
+use alloc::format;
+use alloc::string::String;
+use alloc::vec::Vec;
 use coap_lite::{CoapOption, MessageClass, MessageType, Packet, RequestType, ResponseType};
 use forage_core::beacon::{BeaconKind, Pheromones, RobotId, Status, Tick};
 use minicbor::{Decode, Encode};

@@ -7,6 +7,7 @@
 //! size must cover the requests one beacon sees in an exchange lifetime (a few robots
 //! around a beacon send a handful each).
 
+use alloc::vec::Vec;
 use core::net::SocketAddr;
 use forage_core::beacon::Tick;
 

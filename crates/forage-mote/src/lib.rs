@@ -13,7 +13,12 @@
 //! - [`state`]: one beacon: its memory, plus a lease and fencing tokens on its lock.
 //! - [`dedup`]: RFC 7252 section 4.5 duplicate detection, with cached responses.
 //! - [`service`]: [`Mote`], which ties them together.
+// The crate's own code needs no OS: only `core` and `alloc` (tests use std for proptest).
+// Not yet usable on a no_std target, because forage-core links std.
+#![cfg_attr(not(test), no_std)]
 #![warn(missing_docs)]
+
+extern crate alloc;
 
 pub mod codec;
 pub mod dedup;

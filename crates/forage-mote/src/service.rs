@@ -5,6 +5,8 @@
 //! what they return (a multicast answer after a random delay of up to the leisure, see
 //! [`crate::timing::leisure_delay_ms`]). The beacon's clock reading is passed in.
 
+use alloc::string::String;
+use alloc::vec::Vec;
 use core::net::SocketAddr;
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Tick};
