@@ -107,18 +107,21 @@ impl Mote {
 
     /// Answer a datagram sent to the beacons' multicast group: only NON reads and
     /// discovery are answered, errors never (RFC 7252 section 8.1); writes are ignored.
-    pub fn handle_multicast(&mut self, now: Tick, _sender: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
+    /// The second copy of a double-sent discovery gets the first answer again.
+    pub fn handle_multicast(&mut self, now: Tick, sender: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
         let message = codec::decode_request(bytes).ok()?;
         if message.kind != Kind::NonConfirmable || !message.request.is_safe() {
             return None;
         }
-        let response = self.apply(now, &message.request);
-        if let Response::Links(links) = &response {
-            if links.is_empty() {
-                return None; // A filtered discovery this beacon does not match.
-            }
+        if let Some(cached) = self.dedup.lookup(now, sender, message.message_id) {
+            return cached;
         }
-        Some(self.encode(&reply_to(&message), &response))
+        let response = self.apply(now, &message.request);
+        let filtered_out = matches!(&response, Response::Links(links) if links.is_empty());
+        let reply = (!filtered_out).then(|| self.encode(&reply_to(&message), &response));
+        let lifetime = ms_to_ticks(NON_LIFETIME_MS, self.config.tick_ms);
+        self.dedup.insert(now, lifetime, sender, message.message_id, reply.clone());
+        reply
     }
 
     fn apply(&mut self, now: Tick, request: &Request) -> Response {
@@ -336,6 +339,8 @@ mod tests {
         let discover = |rt: &str| Request::Discover { resource_type: Some(rt.into()) };
         assert!(mote.handle_multicast(0, robot(1), &non(4, discover("forage.*"))).is_some());
         assert_eq!(mote.handle_multicast(0, robot(1), &non(5, discover("light"))), None, "filtered out: silence");
+        let twice = mote.handle_multicast(0, robot(1), &non(4, discover("forage.*")));
+        assert_eq!(twice, mote.handle_multicast(0, robot(1), &non(4, discover("forage.*"))), "a double send gets one answer twice");
         let packet = Packet::from_bytes(&mote.handle(0, robot(1), &con(6, Request::Discover { resource_type: None })).unwrap()).unwrap();
         assert_eq!(String::from_utf8(packet.payload).unwrap(), LINKS);
     }

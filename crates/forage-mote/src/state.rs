@@ -80,6 +80,7 @@ impl BeaconState {
 
     /// The beacon's version now.
     pub fn version(&self) -> u64 {
+        // The version does not depend on the time a read is made for.
         self.memory.read(self.memory.last_used(), &self.config).version
     }
 
