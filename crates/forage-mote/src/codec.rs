@@ -221,7 +221,7 @@ pub enum Response {
         /// The code.
         code: ResponseType,
         /// Diagnostic payload.
-        diagnostic: &'static str,
+        diagnostic: String,
     },
 }
 
@@ -518,6 +518,114 @@ pub fn encode_response(reply_to: &ReplyTo, own_message_id: u16, response: &Respo
     packet.to_bytes().expect("a response is far below the size limit")
 }
 
+/// A response with its message-layer fields, as a client receives it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResponseMessage {
+    /// True for a piggybacked ACK, false for a NON response.
+    pub piggybacked: bool,
+    /// The ACK's (request's) or the NON response's message id.
+    pub message_id: u16,
+    /// The request's token.
+    pub token: Vec<u8>,
+    /// The response itself.
+    pub response: Response,
+}
+
+/// Why bytes did not decode into a response.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResponseError {
+    /// Not a CoAP ACK or NON response.
+    NotAResponse,
+    /// A response code or payload this protocol does not define.
+    Malformed,
+}
+
+/// Decode a beacon's answer (the robot side of [`encode_response`]).
+pub fn decode_response(bytes: &[u8]) -> Result<ResponseMessage, ResponseError> {
+    use ResponseError::{Malformed, NotAResponse};
+    let packet = Packet::from_bytes(bytes).map_err(|_| NotAResponse)?;
+    let piggybacked = match packet.header.get_type() {
+        _ if packet.header.get_version() != 1 => return Err(NotAResponse),
+        MessageType::Acknowledgement => true,
+        MessageType::NonConfirmable => false,
+        MessageType::Confirmable | MessageType::Reset => return Err(NotAResponse),
+    };
+    let MessageClass::Response(code) = packet.header.code else { return Err(NotAResponse) };
+    let tag = match packet.get_first_option(CoapOption::ETag) {
+        None => None,
+        Some(value) => Some(u64::from_be_bytes(value.as_slice().try_into().map_err(|_| Malformed)?)),
+    };
+    let format = packet.get_first_option(CoapOption::ContentFormat).and_then(|value| uint_option(value));
+    let body = || -> Result<Body, ResponseError> {
+        if format != Some(CONTENT_FORMAT_CBOR) {
+            return Err(Malformed);
+        }
+        let mut decoder = minicbor::Decoder::new(&packet.payload);
+        let body: Body = decoder.decode().map_err(|_| Malformed)?;
+        if decoder.position() != packet.payload.len() {
+            return Err(Malformed);
+        }
+        Ok(body)
+    };
+    let response = match code {
+        ResponseType::Content if format == Some(CONTENT_FORMAT_LINK) => {
+            Response::Links(String::from_utf8(packet.payload.clone()).map_err(|_| Malformed)?)
+        }
+        ResponseType::Content => {
+            let body = body()?;
+            let kind = match body.kind {
+                Some(0) => BeaconKind::Nest,
+                Some(1) => BeaconKind::Food,
+                Some(2) => BeaconKind::Regular,
+                _ => return Err(Malformed),
+            };
+            let status = match body.status {
+                Some(0) => Status::Inactive,
+                Some(1) => Status::Deployed,
+                _ => return Err(Malformed),
+            };
+            let view = StateView {
+                id: body.id.ok_or(Malformed)?,
+                kind,
+                status,
+                pheromones: Pheromones {
+                    foraging: body.foraging.ok_or(Malformed)?,
+                    ferrying: body.ferrying.ok_or(Malformed)?,
+                    wandering: body.wandering.ok_or(Malformed)?,
+                },
+                version: body.version.ok_or(Malformed)?,
+                holder: body.holder.map(RobotId),
+                lease_left: body.lease.unwrap_or(0),
+                since_last_use: body.since_last_use.ok_or(Malformed)?,
+                disused: body.disused.ok_or(Malformed)?,
+                tick_ms: body.tick_ms.ok_or(Malformed)?,
+            };
+            Response::State(view)
+        }
+        ResponseType::Created | ResponseType::Changed if !packet.payload.is_empty() => {
+            let body = body()?;
+            Response::Granted {
+                new: code == ResponseType::Created,
+                fence: body.fence.ok_or(Malformed)?,
+                lease: body.lease.ok_or(Malformed)?,
+                version: tag.ok_or(Malformed)?,
+            }
+        }
+        ResponseType::Changed => Response::Changed { version: tag.ok_or(Malformed)? },
+        ResponseType::Deleted => Response::Released,
+        ResponseType::Conflict => {
+            let body = body()?;
+            Response::Held { holder: body.holder.map(RobotId), lease_left: body.lease.ok_or(Malformed)? }
+        }
+        ResponseType::PreconditionFailed => Response::PreconditionFailed { version: tag.ok_or(Malformed)? },
+        code if code.is_error() => {
+            Response::Error { code, diagnostic: String::from_utf8_lossy(&packet.payload).into_owned() }
+        }
+        _ => return Err(Malformed),
+    };
+    Ok(ResponseMessage { piggybacked, message_id: packet.header.message_id, token: packet.get_token().to_vec(), response })
+}
+
 /// An empty Reset for `message_id` (RFC 7252 section 4.2).
 pub fn encode_reset(message_id: u16) -> Vec<u8> {
     let mut packet = Packet::new();
@@ -648,6 +756,43 @@ mod tests {
         let ack = encode_response(&reply_to(), 0, &Response::Released);
         assert_eq!(decode_request(&ack), Err(DecodeError::Ignore));
         assert_eq!(decode_request(&[0x40]), Err(DecodeError::Ignore), "a truncated header is garbage");
+    }
+
+    #[test]
+    fn every_response_type_round_trips_through_bytes() {
+        let view = StateView {
+            id: 9,
+            kind: BeaconKind::Food,
+            status: Status::Inactive,
+            pheromones: Pheromones { foraging: 0.1, ferrying: -0.0, wandering: -7.5 },
+            version: 1 << 40,
+            holder: Some(RobotId(3)),
+            lease_left: 17,
+            since_last_use: 300,
+            disused: true,
+            tick_ms: 1125,
+        };
+        let responses = [
+            Response::Links(LINKS.into()),
+            Response::State(view),
+            Response::State(StateView { holder: None, lease_left: 0, ..view }),
+            Response::Changed { version: 4 },
+            Response::Granted { new: true, fence: 8, lease: 60, version: 5 },
+            Response::Granted { new: false, fence: 8, lease: 60, version: 5 },
+            Response::Released,
+            Response::Held { holder: Some(RobotId(2)), lease_left: 3 },
+            Response::PreconditionFailed { version: 6 },
+            Response::Error { code: ResponseType::BadOption, diagnostic: "unrecognized critical option".into() },
+        ];
+        for response in responses {
+            for (kind, piggybacked) in [(Kind::Confirmable, true), (Kind::NonConfirmable, false)] {
+                let to = ReplyTo { kind, message_id: 5, token: vec![9] };
+                let bytes = encode_response(&to, 77, &response);
+                let message_id = if piggybacked { 5 } else { 77 };
+                let expected = ResponseMessage { piggybacked, message_id, token: vec![9], response: response.clone() };
+                assert_eq!(decode_response(&bytes), Ok(expected), "{response:?} did not survive encode/decode");
+            }
+        }
     }
 
     #[test]

@@ -85,7 +85,7 @@ impl Mote {
         let (reply_to, response) = match codec::decode_request(bytes) {
             Err(DecodeError::Ignore) => return None,
             Err(DecodeError::Reset(message_id)) => return Some(codec::encode_reset(message_id)),
-            Err(DecodeError::Reject { reply_to, code, diagnostic }) => (reply_to, Err(Response::Error { code, diagnostic })),
+            Err(DecodeError::Reject { reply_to, code, diagnostic }) => (reply_to, Err(Response::Error { code, diagnostic: diagnostic.into() })),
             Ok(message) => (reply_to(&message), Ok(message.request)),
         };
         if let Some(cached) = self.dedup.lookup(now, sender, reply_to.message_id) {
@@ -372,6 +372,7 @@ mod tests {
             MessageType::Acknowledgement | MessageType::NonConfirmable => {
                 let code = u8::from(packet.header.code) >> 5;
                 prop_assert!(matches!(code, 2 | 4 | 5), "reply code {} is not a response", packet.header.code);
+                prop_assert!(codec::decode_response(&bytes).is_ok(), "the reply is not one the protocol defines");
             }
             MessageType::Confirmable => prop_assert!(false, "the mote never sends CON"),
         }
