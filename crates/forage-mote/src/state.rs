@@ -264,6 +264,60 @@ mod tests {
         assert_eq!(beacon.read(3).0.lock, None);
     }
 
+    #[derive(Clone, Debug)]
+    enum Op {
+        Lock(u32, Tick),
+        Unlock(u64),
+        Retire(Option<u64>),
+        Wait(Tick),
+    }
+
+    fn any_op() -> impl proptest::strategy::Strategy<Value = Op> {
+        use proptest::prelude::*;
+        prop_oneof![
+            (0u32..3, 1u64..20).prop_map(|(robot, lease)| Op::Lock(robot, lease)),
+            (0u64..6).prop_map(Op::Unlock),
+            proptest::option::of(0u64..6).prop_map(Op::Retire),
+            (0u64..15).prop_map(Op::Wait),
+        ]
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn leases_and_fences_hold_under_any_interleaving(ops in proptest::collection::vec(any_op(), 1..60)) {
+            let mut beacon = beacon();
+            let mut now = 0;
+            let mut last_granted = 0;
+            for op in ops {
+                let (_, before) = beacon.read(now);
+                let version = beacon.version();
+                match op {
+                    Op::Lock(robot, lease) => match beacon.lock(now, RobotId(robot), lease) {
+                        Ok(grant) if grant.new => {
+                            proptest::prop_assert!(before.is_none(), "granted while {before:?} ran");
+                            proptest::prop_assert!(grant.fence > last_granted, "token {} not above {last_granted}", grant.fence);
+                            last_granted = grant.fence;
+                        }
+                        Ok(grant) => proptest::prop_assert_eq!(before.map(|lease| (lease.holder, lease.fence)), Some((RobotId(robot), grant.fence))),
+                        Err(_) => proptest::prop_assert!(before.is_some_and(|lease| lease.holder != RobotId(robot))),
+                    },
+                    Op::Unlock(fence) => beacon.unlock(now, fence),
+                    Op::Retire(fence) => {
+                        let result = beacon.set_status(now, Status::Inactive, fence, None);
+                        let allowed = before.is_none_or(|lease| Some(lease.fence) == fence);
+                        proptest::prop_assert_eq!(result.is_ok(), allowed, "retire with {:?} under {:?}", fence, before);
+                        if !allowed {
+                            proptest::prop_assert_eq!(beacon.version(), version, "a refused write changed the beacon");
+                        }
+                    }
+                    Op::Wait(ticks) => now += ticks,
+                }
+                let (reading, lease) = beacon.read(now);
+                proptest::prop_assert_eq!(reading.lock, lease.map(|lease| lease.holder), "BeaconMemory's lock and the lease disagree");
+            }
+        }
+    }
+
     #[test]
     fn leases_are_capped_at_the_maximum() {
         let mut beacon = beacon();
