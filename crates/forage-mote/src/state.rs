@@ -63,7 +63,11 @@ pub struct BeaconState {
 impl BeaconState {
     /// A beacon with `memory` and `config`. `last_fence` is the last token issued before
     /// (0 for a fresh mote; firmware that reboots must restore a value at least as large).
-    pub fn new(memory: BeaconMemory, config: BeaconConfig, max_lease: Tick, last_fence: u64) -> Self {
+    /// A lock already in `memory` has no lease or token a robot knows, so it is released.
+    pub fn new(mut memory: BeaconMemory, config: BeaconConfig, max_lease: Tick, last_fence: u64) -> Self {
+        if let Some(holder) = memory.lock_holder() {
+            memory.unlock(holder);
+        }
         BeaconState { memory, config, lease: None, last_fence, max_lease: max_lease.max(1) }
     }
 
@@ -119,8 +123,8 @@ impl BeaconState {
             Some(_) => Err(self.locked(now)),
             None => {
                 if !self.memory.try_lock(holder) {
-                    // The memory holds a lock without a lease: cannot happen through this
-                    // type, which sets both together, but refuse rather than steal it.
+                    // A lock without a lease: `new` and this type rule it out; refuse
+                    // rather than steal it.
                     return Err(self.locked(now));
                 }
                 self.last_fence += 1;
@@ -316,6 +320,15 @@ mod tests {
                 proptest::prop_assert_eq!(reading.lock, lease.map(|lease| lease.holder), "BeaconMemory's lock and the lease disagree");
             }
         }
+    }
+
+    #[test]
+    fn a_lock_left_in_memory_without_a_lease_is_released_at_start() {
+        let mut memory = BeaconMemory::new(Status::Deployed, Pheromones::default(), 0);
+        assert!(memory.try_lock(A));
+        let mut beacon = BeaconState::new(memory, CONFIG, 100, 7);
+        assert_eq!(beacon.read(0).0.lock, None);
+        assert_eq!(beacon.lock(0, B, 5).map(|grant| grant.fence), Ok(8), "tokens continue after the restored one");
     }
 
     #[test]
