@@ -165,8 +165,12 @@ def test_replay_plays_a_recording_with_a_time_slider(browser: Any, tmp_path: Pat
         assert page.locator("#timeline").is_visible()
         assert page.locator("#new-seed").is_hidden()
         assert page.locator("#apply").is_disabled()
-        page.evaluate("document.getElementById('timeline').value = 1234")
-        page.dispatch_event("#timeline", "input")
+        # One JS turn: a frame arriving between setting the slider and the input event
+        # would move the slider back (every frame sets it).
+        page.evaluate(
+            "(() => { const t = document.getElementById('timeline'); t.value = 1234;"
+            " t.dispatchEvent(new Event('input')); })()"
+        )
         page.wait_for_function("viewer.frame.step === 1200")
         page.click("#step")
         page.wait_for_function("viewer.frame.step === 1250")
