@@ -43,7 +43,7 @@ $(CHROMIUM):
 
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium) fail instead of skipping.
 test: build chromium
-	cargo test --release -p forage-core -p forage-sim -p forage-mote
+	cargo test --release -p forage-core -p forage-sim -p forage-mote --features forage-mote/host
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 
 clean:

@@ -13,9 +13,11 @@
 //! - [`state`]: one beacon: its memory, plus a lease and fencing tokens on its lock.
 //! - [`dedup`]: RFC 7252 section 4.5 duplicate detection, with cached responses.
 //! - [`service`]: [`Mote`], which ties them together.
-// The crate's own code needs no OS: only `core` and `alloc` (tests use std for proptest).
-// Not yet usable on a no_std target, because forage-core links std.
-#![cfg_attr(not(test), no_std)]
+//! - `host` (cargo feature `host`): N motes on UDP sockets of a PC, one thread each.
+// The crate's own code needs no OS: only `core` and `alloc` (tests use std for proptest;
+// the `host` feature's UDP host uses std). Not yet usable on a no_std target, because
+// forage-core links std.
+#![cfg_attr(not(any(test, feature = "host")), no_std)]
 #![warn(missing_docs)]
 
 extern crate alloc;
@@ -25,5 +27,8 @@ pub mod dedup;
 pub mod service;
 pub mod state;
 pub mod timing;
+
+#[cfg(feature = "host")]
+pub mod host;
 
 pub use service::{Mote, MoteConfig};
