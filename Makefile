@@ -14,8 +14,11 @@ export PATH := $(HOME)/.cargo/bin:$(PATH)
 # The browser tests drive Debian's Chromium through Playwright (never `playwright install`,
 # whose browser downloads are not available everywhere).
 CHROMIUM := /usr/bin/chromium
+# The foreign-client tests of the beacon protocol use libcoap's coap-client; Debian's
+# libcoap3-bin installs it as coap-client-notls (and -gnutls, -openssl), not coap-client.
+COAP_CLIENT := /usr/bin/coap-client-notls
 
-.PHONY: .venv build demo test clean chromium
+.PHONY: .venv build demo test clean chromium coap-client
 
 .venv: $(VENV)/.installed
 
@@ -41,8 +44,15 @@ $(CHROMIUM):
 	apt-get update -q
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
 
-# BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium) fail instead of skipping.
-test: build chromium
+coap-client: $(COAP_CLIENT)
+
+$(COAP_CLIENT):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libcoap3-bin
+
+# BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
+# instead of skipping.
+test: build chromium coap-client
 	cargo test --release -p forage-core -p forage-sim -p forage-mote --features forage-mote/host
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 

@@ -4,6 +4,7 @@ Use `beaconforage.run` rather than this module: it validates the scenario first 
 returns the measurements as a DataFrame.
 """
 
+from collections.abc import Callable
 from typing import Any, Final
 
 MEASUREMENT_COLUMNS: Final[list[str]]
@@ -73,3 +74,21 @@ class Simulation:
         `lock` (robot index, -1 for none), `disused`, `foraging`, `ferrying`,
         `wandering`. Taking a snapshot changes nothing in the run.
         """
+
+def serve_motes(
+    count: int,
+    bind: str,
+    ready: Callable[[list[str]], object],
+    seconds: float | None = None,
+    tick_ms: int | None = None,
+) -> None:
+    """Serve `count` virtual beacon motes (docs/protocol.md) on consecutive UDP ports
+    from `bind` ("HOST:PORT", or "HOST" for port 5683; port 0 gives each a free port).
+
+    Beacon i listens on port PORT + i: 0 is the nest, 1 the food, the rest regular, all
+    deployed with zero pheromones. `ready` is called with the addresses ("HOST:PORT",
+    in beacon id order) once every socket is bound. Serves until `seconds` pass (None:
+    until interrupted), without holding the GIL; a signal's exception (KeyboardInterrupt)
+    stops the motes and is raised. A port in use or an address not of this machine
+    raises OSError naming it; a malformed `bind`, ValueError. `tick_ms` is the beacon
+    tick (default 1125 ms)."""

@@ -12,9 +12,11 @@
     beaconforage report DIR... [--out DIR]
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
+    beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
-output extension, a scenario the simulator cannot set up, a file that is no recording)
+output extension, a scenario the simulator cannot set up, a file that is no recording, a
+port in use)
 prints one line `error: ...` on stderr and exits with status 2.
 """
 
@@ -391,6 +393,43 @@ def bench_command(
         rows = run_benchmarks(repeat, quick, lambda name: typer.echo(f"running {name}", err=True))
     typer.echo(to_markdown(rows))
     typer.echo(f"\npeak resident memory {peak_memory_mib():.0f} MiB")
+
+
+mote_app = typer.Typer(
+    no_args_is_help=True,
+    help="Virtual beacon motes that speak the beacon protocol (docs/protocol.md) over UDP.",
+)
+app.add_typer(mote_app, name="mote")
+
+
+@mote_app.command("serve")
+def mote_serve_command(
+    count: Annotated[int, typer.Option("--count", min=1, max=65536, help="Number of motes (beacon ids 0..N-1).")] = 1,
+    bind: Annotated[
+        str,
+        typer.Option("--bind", metavar="ADDR", help="HOST:PORT of mote 0; mote i gets PORT + i (port 0: free ports)."),
+    ] = "127.0.0.1:5683",
+    seconds: Annotated[
+        float | None,
+        typer.Option("--seconds", min=0, help="Stop after this long (default: until Ctrl-C).", show_default=False),
+    ] = None,
+    tick_ms: Annotated[int, typer.Option("--tick-ms", min=1, help="One beacon tick in milliseconds.")] = 1125,
+) -> None:
+    """Serve N beacon motes on consecutive UDP ports (0 the nest, 1 the food, the rest regular)."""
+    from beaconforage._core import serve_motes  # ModuleNotFoundError is a user error (make build)
+
+    def ready(addresses: list[str]) -> None:
+        for beacon, address in enumerate(addresses):
+            typer.echo(f"beacon {beacon} at coap://{address}/b")  # Rust writes IPv6 as [::1]:port
+        until = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
+        typer.echo(f"serving {len(addresses)} motes {until}")
+        sys.stdout.flush()
+
+    with _user_errors():
+        try:
+            serve_motes(count, bind, ready, seconds, tick_ms)
+        except KeyboardInterrupt:
+            typer.echo("motes stopped", err=True)
 
 
 @contextmanager

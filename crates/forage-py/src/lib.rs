@@ -1,7 +1,13 @@
-//! beaconforage._core: the Python face of forage-sim. Thin by design: convert arguments,
+//! beaconforage._core: the Python face of forage-sim and of forage-mote's UDP host. Thin by design: convert arguments,
 //! call the engine, convert back. The API is documented once, in `_core.pyi`.
 
-use pyo3::exceptions::PyValueError;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use forage_mote::host::{Host, HostConfig, COAP_PORT};
+use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -110,9 +116,40 @@ impl Simulation {
     }
 }
 
+/// Serve `count` virtual motes on consecutive UDP ports from `bind` (a port of 0: free
+/// ports), call `ready` with their addresses, and serve until `seconds` pass (None:
+/// forever) or a signal raises (Ctrl-C), without the GIL between signal checks.
+#[pyfunction]
+#[pyo3(signature = (count, bind, ready, seconds=None, tick_ms=None))]
+fn serve_motes(py: Python<'_>, count: u32, bind: &str, ready: &Bound<'_, PyAny>, seconds: Option<f64>, tick_ms: Option<u32>) -> PyResult<()> {
+    let base = bind
+        .parse::<SocketAddr>()
+        .or_else(|_| bind.parse::<IpAddr>().map(|ip| SocketAddr::new(ip, COAP_PORT)))
+        .map_err(|_| PyValueError::new_err(format!("--bind {bind}: not an address like 127.0.0.1:5683")))?;
+    let defaults = HostConfig::default();
+    let config = HostConfig { count, base, tick_ms: tick_ms.unwrap_or(defaults.tick_ms), ..defaults };
+    let host = Host::bind(config).map_err(|e| PyOSError::new_err(e.to_string()))?;
+    let addresses: Vec<String> = host.addresses()?.iter().map(ToString::to_string).collect();
+    ready.call1((addresses,))?;
+    let deadline = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
+    let running = host.spawn(Arc::new(AtomicBool::new(false)), deadline)?;
+    let mut signal = Ok(());
+    while !running.is_finished() {
+        py.detach(|| std::thread::sleep(Duration::from_millis(100)));
+        signal = py.check_signals();
+        if signal.is_err() {
+            running.stop();
+            break;
+        }
+    }
+    py.detach(|| running.join())?;
+    signal
+}
+
 #[pymodule]
 fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<Simulation>()?;
+    module.add_function(wrap_pyfunction!(serve_motes, module)?)?;
     module.add("MEASUREMENT_COLUMNS", COLUMNS.to_vec())?;
     Ok(())
 }
