@@ -156,3 +156,19 @@ def test_a_port_in_use_is_one_error_line() -> None:
 def test_a_malformed_address_is_one_error_line() -> None:
     process = beaconforage("mote", "serve", "--bind", "localhost:x", "--seconds", "1")
     assert_one_error_line(process)
+
+
+def test_coap_client_writes_pheromones_against_the_version_it_read(motes: int, tmp_path: Path) -> None:
+    import cbor2
+
+    port = motes + 1
+    version = read_state(port, tmp_path)[6]
+    body = tmp_path / "body.cbor"
+    body.write_bytes(cbor2.dumps({3: 0.5, 4: 0.25, 5: -2.0}))
+    if_match = f"1,0x{version:016x}"  # option 1, If-Match: the ETag is the version, 8 bytes
+    coap("-m", "put", "-O", if_match, "-t", "60", "-f", body, f"coap://127.0.0.1:{port}/b/ph")
+    state = read_state(port, tmp_path)
+    assert state[6] == version + 1 and 0.4 < state[3] <= 0.5 and state[5] < -1.5, state
+    stale = coap("-m", "put", "-O", if_match, "-t", "60", "-f", body, f"coap://127.0.0.1:{port}/b/ph")
+    assert stale.stderr.decode().startswith("4.12"), "coap-client exits 0 and prints an error code on stderr"
+    assert read_state(port, tmp_path)[6] == version + 1, "a stale If-Match writes nothing"
