@@ -172,7 +172,7 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
 /// P_give_up (true), or sidestep to the left for one detour distance, then head for the
 /// goal again (D25). Pressing on into a robot that does not move is a bump each time.
 fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>) -> bool {
-    if !contact.is_some_and(|c| c.robot.is_some()) {
+    if contact.is_none_or(|c| c.robot.is_none()) {
         return false;
     }
     if world.rand(world.constants.p_give_up) {
