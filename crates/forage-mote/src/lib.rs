@@ -13,7 +13,12 @@
 //! - [`state`]: one beacon: its memory, plus a lease and fencing tokens on its lock.
 //! - [`dedup`]: RFC 7252 section 4.5 duplicate detection, with cached responses.
 //! - [`service`]: [`Mote`], which ties them together.
-//! - `host` (cargo feature `host`): N motes on UDP sockets of a PC, one thread each.
+//!
+//! With the cargo feature `host` (std):
+//! - `client`: the robot side, `MoteLink`, the controller's beacon link over CoAP.
+//! - `radio`: a simulated radio with seeded loss, duplication, delay and reordering.
+//! - `campaign`: many robots contending for a few beacons over that radio, with checks.
+//! - `host`: N motes on UDP sockets of a PC, one thread each, and the UDP wire to them.
 // The crate's own code needs no OS: only `core` and `alloc` (tests use std for proptest;
 // the `host` feature's UDP host uses std). Not yet usable on a no_std target, because
 // forage-core links std.
@@ -29,6 +34,12 @@ pub mod state;
 pub mod timing;
 
 #[cfg(feature = "host")]
+pub mod campaign;
+#[cfg(feature = "host")]
+pub mod client;
+#[cfg(feature = "host")]
 pub mod host;
+#[cfg(feature = "host")]
+pub mod radio;
 
 pub use service::{Mote, MoteConfig};

@@ -45,7 +45,7 @@ impl MoteConfig {
             kind,
             beacon,
             tick_ms: DEFAULT_TICK_MS,
-            max_lease: 4 * beacon.disuse_period.max(1),
+            max_lease: beacon.disuse_period.max(1).saturating_mul(4),
             dedup_capacity: 64,
             first_message_id: 0,
             last_fence: 0,

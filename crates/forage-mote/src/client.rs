@@ -1,0 +1,317 @@
+//! The robot side: [`MoteLink`], the controller's [`BeaconLink`] spoken as CoAP to motes.
+//!
+//! Every call is one exchange (RFC 7252 section 4.2): a confirmable request, retransmitted
+//! with the same message id after a timeout that doubles each time, until its
+//! piggybacked answer arrives or `max_retransmit` retransmissions went unanswered (then
+//! `LinkError::NoReply`). The paper's double send sends every transmission twice.
+//!
+//! Locks come with leases counted by the beacon's clock. The link keeps the fencing token
+//! of each lock it holds and sends it with status changes; it renews a lease once half of
+//! it is gone (on each call, and whenever the robot's radio loop calls
+//! [`MoteLink::maintain`]); and it forgets a lock whose lease ran out or whose release went
+//! unanswered, so it never renews a lock the controller let go and never claims one it
+//! may have lost.
+//!
+//! Datagrams go through a [`Transport`], which knows beacons by id (the robot paired the
+//! barcodes its camera read with the motes that answered discovery) and blocks until an
+//! answer comes or the wait is over: a UDP socket, or the simulated radio of
+//! [`crate::radio`].
+
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use forage_core::beacon::{BeaconId, BeaconReading, LinkError, Pheromones, RobotId, Status, Tick};
+use forage_core::BeaconLink;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::codec::{decode_response, encode_request, Kind, Request, RequestMessage, Response};
+use crate::timing::{ACK_RANDOM_FACTOR, ACK_TIMEOUT_MS, MAX_RETRANSMIT};
+
+/// How datagrams reach beacon motes and come back.
+pub trait Transport {
+    /// Send `datagram` to `beacon`'s mote (a lost datagram is not an error).
+    fn send(&mut self, beacon: BeaconId, datagram: &[u8]);
+    /// The next datagram from a mote, waiting until the transport's clock reads `until_ms`
+    /// at most.
+    fn receive(&mut self, until_ms: u64) -> Option<(BeaconId, Vec<u8>)>;
+    /// The transport's clock in milliseconds (retransmission timeouts).
+    fn now_ms(&self) -> u64;
+    /// The beacon clock as the robot reads it, in ticks (leases).
+    fn beacon_now(&self) -> Tick;
+}
+
+/// The client's settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClientConfig {
+    /// First retransmission timeout in ms; the actual one is random up to 1.5 times it.
+    pub ack_timeout_ms: u32,
+    /// Retransmissions before giving up.
+    pub max_retransmit: u32,
+    /// The paper's double send: every transmission goes out twice.
+    pub double_send: bool,
+    /// Lease asked for with every lock, in ticks (the beacon may shorten it).
+    pub lease: Tick,
+    /// Ticks a lease is taken to end early, for clock drift between robot and beacon.
+    pub lease_margin: Tick,
+}
+
+impl Default for ClientConfig {
+    /// RFC 7252's transmission parameters, no double send, leases of 270 ticks.
+    fn default() -> Self {
+        ClientConfig {
+            ack_timeout_ms: ACK_TIMEOUT_MS,
+            max_retransmit: MAX_RETRANSMIT,
+            double_send: false,
+            lease: 270,
+            lease_margin: 1,
+        }
+    }
+}
+
+/// What a link has done so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Requests made (one per exchange).
+    pub exchanges: u64,
+    /// Datagrams sent, double sends and retransmissions included.
+    pub datagrams: u64,
+    /// Exchanges that ended without an answer.
+    pub no_replies: u64,
+    /// Leases renewed by the holder.
+    pub renewals: u64,
+    /// Locks forgotten because the lease ran out or a renewal was refused.
+    pub leases_lost: u64,
+}
+
+/// A lock this robot holds, as far as it knows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HeldLock {
+    /// The beacon.
+    pub beacon: BeaconId,
+    /// The token of the acquisition.
+    pub fence: u64,
+    /// The beacon tick before which the lease surely runs (the robot's estimate, early
+    /// rather than late: it counts from the first transmission of the request).
+    pub expires_at: Tick,
+}
+
+struct Endpoint<T> {
+    robot: RobotId,
+    transport: T,
+    config: ClientConfig,
+    rng: ChaCha8Rng,
+    next_message_id: u16,
+    next_token: u32,
+    held: Vec<HeldLock>,
+    stats: LinkStats,
+}
+
+/// One robot's beacon link over CoAP. Clones share the link: a robot's radio loop can
+/// hold one to call [`MoteLink::maintain`] while the controller holds another.
+pub struct MoteLink<T> {
+    endpoint: Arc<Mutex<Endpoint<T>>>,
+}
+
+impl<T> Clone for MoteLink<T> {
+    fn clone(&self) -> Self {
+        MoteLink { endpoint: Arc::clone(&self.endpoint) }
+    }
+}
+
+impl<T: Transport> MoteLink<T> {
+    /// The link of robot `robot` over `transport`; `seed` draws the first message id and
+    /// token (RFC 7252 section 4.4: start at random) and the timeout jitter.
+    pub fn new(robot: RobotId, transport: T, config: ClientConfig, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let endpoint = Endpoint {
+            robot,
+            next_message_id: rng.random(),
+            next_token: rng.random(),
+            rng,
+            transport,
+            config,
+            held: Vec::new(),
+            stats: LinkStats::default(),
+        };
+        MoteLink { endpoint: Arc::new(Mutex::new(endpoint)) }
+    }
+
+    /// Renew leases that are half gone and forget those that ran out. Call it regularly
+    /// while the robot carries beacons (every link call does it too).
+    pub fn maintain(&self) {
+        self.open().renew_leases();
+    }
+
+    /// The locks this robot holds, as far as it knows.
+    pub fn held(&self) -> Vec<HeldLock> {
+        self.open().held.clone()
+    }
+
+    /// What the link has done so far.
+    pub fn stats(&self) -> LinkStats {
+        self.open().stats
+    }
+
+    fn open(&self) -> MutexGuard<'_, Endpoint<T>> {
+        // One robot's link is used from one thread at a time; a poisoned lock means a
+        // panic there, which is reported there.
+        self.endpoint.lock().expect("beacon link poisoned by an earlier panic")
+    }
+
+    /// One call of the controller: renew what is due, then `operation`.
+    fn call<R>(&self, operation: impl FnOnce(&mut Endpoint<T>) -> R) -> R {
+        let mut endpoint = self.open();
+        endpoint.renew_leases();
+        operation(&mut endpoint)
+    }
+}
+
+impl<T: Transport> Endpoint<T> {
+    /// One exchange: the answer to `request`, or None when none came back in time.
+    fn exchange(&mut self, beacon: BeaconId, request: Request) -> Option<Response> {
+        let message_id = self.next_message_id;
+        let token = self.next_token.to_be_bytes().to_vec();
+        self.next_message_id = message_id.wrapping_add(1);
+        self.next_token = self.next_token.wrapping_add(1);
+        let datagram = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id, token: token.clone(), request });
+        self.stats.exchanges += 1;
+        // RFC 7252 section 4.8: the first wait is random in [ACK_TIMEOUT, ACK_TIMEOUT x 1.5].
+        let (numerator, denominator) = ACK_RANDOM_FACTOR;
+        let base = u64::from(self.config.ack_timeout_ms.max(1));
+        let mut wait = self.rng.random_range(base..=base * u64::from(numerator) / u64::from(denominator));
+        for _ in 0..=self.config.max_retransmit {
+            for _ in 0..if self.config.double_send { 2 } else { 1 } {
+                self.transport.send(beacon, &datagram);
+                self.stats.datagrams += 1;
+            }
+            let until = self.transport.now_ms() + wait;
+            while let Some((from, bytes)) = self.transport.receive(until) {
+                // Late answers to earlier exchanges and second copies are dropped here.
+                match decode_response(&bytes) {
+                    Ok(reply) if from == beacon && reply.piggybacked && reply.message_id == message_id && reply.token == token => {
+                        return Some(reply.response);
+                    }
+                    _ => {}
+                }
+            }
+            wait *= 2;
+        }
+        self.stats.no_replies += 1;
+        None
+    }
+
+    fn read(&mut self, beacon: BeaconId) -> Result<BeaconReading, LinkError> {
+        match self.exchange(beacon, Request::Read) {
+            // An answer from a mote of another barcode is no answer from this beacon.
+            Some(Response::State(view)) if view.id == beacon.0 => Ok(BeaconReading {
+                pheromones: view.pheromones,
+                status: view.status,
+                lock: view.holder,
+                disused: view.disused,
+                version: view.version,
+            }),
+            other => Err(link_error(other)),
+        }
+    }
+
+    fn changed(&mut self, beacon: BeaconId, request: Request) -> Result<(), LinkError> {
+        match self.exchange(beacon, request) {
+            Some(Response::Changed { .. }) => Ok(()),
+            other => Err(link_error(other)),
+        }
+    }
+
+    /// Acquire or renew; a refusal means the lock is someone else's now.
+    fn lock(&mut self, beacon: BeaconId) -> Result<bool, LinkError> {
+        let sent_at = self.transport.beacon_now();
+        let held_before = self.held.iter().any(|held| held.beacon == beacon);
+        match self.exchange(beacon, Request::Lock { holder: self.robot, lease: self.config.lease }) {
+            Some(Response::Granted { new, fence, lease, .. }) => {
+                let expires_at = (sent_at + lease).saturating_sub(self.config.lease_margin);
+                self.held.retain(|held| held.beacon != beacon);
+                self.held.push(HeldLock { beacon, fence, expires_at });
+                if held_before && !new {
+                    self.stats.renewals += 1;
+                }
+                Ok(true)
+            }
+            Some(Response::Held { .. }) => {
+                self.forget(beacon);
+                Ok(false)
+            }
+            other => Err(link_error(other)),
+        }
+    }
+
+    fn unlock(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
+        let Some(held) = self.held.iter().find(|held| held.beacon == beacon).copied() else {
+            return Ok(()); // nothing of ours to release
+        };
+        // Forgotten whatever the answer: an unanswered release lapses with its lease.
+        self.held.retain(|other| other.beacon != beacon);
+        match self.exchange(beacon, Request::Unlock { fence: held.fence }) {
+            Some(Response::Released) => Ok(()),
+            other => Err(link_error(other)),
+        }
+    }
+
+    fn set_status(&mut self, beacon: BeaconId, status: Status) -> Result<(), LinkError> {
+        let fence = self.held.iter().find(|held| held.beacon == beacon).map(|held| held.fence);
+        self.changed(beacon, Request::SetStatus { status, fence, expected_version: None })
+    }
+
+    fn renew_leases(&mut self) {
+        let now = self.transport.beacon_now();
+        let before = self.held.len();
+        self.held.retain(|held| now < held.expires_at);
+        self.stats.leases_lost += (before - self.held.len()) as u64;
+        let half = self.config.lease / 2;
+        let due: Vec<BeaconId> =
+            self.held.iter().filter(|held| held.expires_at - now <= half).map(|held| held.beacon).collect();
+        for beacon in due {
+            if self.lock(beacon) == Ok(false) {
+                self.stats.leases_lost += 1;
+            }
+        }
+    }
+
+    fn forget(&mut self, beacon: BeaconId) {
+        self.held.retain(|held| held.beacon != beacon);
+    }
+}
+
+/// The controller's view of an answer that is not the one asked for. A refusal it has no
+/// name for (4.00, 4.01, 4.04, ...) counts as no answer: the beacon did not do it.
+fn link_error(response: Option<Response>) -> LinkError {
+    match response {
+        Some(Response::PreconditionFailed { .. }) => LinkError::Conflict,
+        Some(Response::Held { .. }) => LinkError::Locked,
+        _ => LinkError::NoReply,
+    }
+}
+
+impl<T: Transport> BeaconLink for MoteLink<T> {
+    async fn read(&mut self, beacon: BeaconId) -> Result<BeaconReading, LinkError> {
+        self.call(|endpoint| endpoint.read(beacon))
+    }
+    async fn write_pheromones(
+        &mut self,
+        beacon: BeaconId,
+        pheromones: Pheromones,
+        expected_version: u64,
+    ) -> Result<(), LinkError> {
+        self.call(|endpoint| endpoint.changed(beacon, Request::WritePheromones { pheromones, expected_version }))
+    }
+    async fn touch(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
+        self.call(|endpoint| endpoint.changed(beacon, Request::Touch))
+    }
+    async fn lock(&mut self, beacon: BeaconId) -> Result<bool, LinkError> {
+        self.call(|endpoint| endpoint.lock(beacon))
+    }
+    async fn unlock(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
+        self.call(|endpoint| endpoint.unlock(beacon))
+    }
+    async fn set_status(&mut self, beacon: BeaconId, status: Status) -> Result<(), LinkError> {
+        self.call(|endpoint| endpoint.set_status(beacon, status))
+    }
+}
