@@ -1,11 +1,18 @@
-"""Shared test helpers: the Rust extension's availability and the CLI as a subprocess."""
+"""Shared test helpers: the Rust extension's availability, the CLI as a subprocess, and
+the motes of `beaconforage mote serve` for the foreign-client tests."""
 
 from __future__ import annotations
 
 import importlib
 import os
+import random
+import selectors
+import signal
+import socket
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -36,16 +43,18 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     )
 
 
-def beaconforage(*args: str | Path, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
-    """Run the `beaconforage` command as a user would, capturing its output."""
+def command() -> list[str]:
+    """The `beaconforage` command: the installed script, or the package on PYTHONPATH."""
     script = Path(sys.executable).with_name("beaconforage")
     if script.exists():
-        command = [str(script)]
-    else:  # a source checkout on PYTHONPATH, without the installed script
-        code = "import sys; from beaconforage.cli import main; sys.exit(main())"
-        command = [sys.executable, "-c", code]
+        return [str(script)]
+    return [sys.executable, "-c", "import sys; from beaconforage.cli import main; sys.exit(main())"]
+
+
+def beaconforage(*args: str | Path, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
+    """Run the `beaconforage` command as a user would, capturing its output."""
     return subprocess.run(
-        [*command, *map(str, args)],
+        [*command(), *map(str, args)],
         capture_output=True,
         text=True,
         cwd=cwd,
@@ -84,10 +93,8 @@ class Viewer:
     """A `beaconforage view` process on 127.0.0.1 with a free port; `url` is its page."""
 
     def __init__(self, *args: str | Path) -> None:
-        script = Path(sys.executable).with_name("beaconforage")
-        command = [str(script)] if script.exists() else [sys.executable, "-c", "from beaconforage.cli import main; main()"]
         self.process = subprocess.Popen(
-            [*command, "view", *map(str, args), "--host", "127.0.0.1", "--port", "0", "--no-browser"],
+            [*command(), "view", *map(str, args), "--host", "127.0.0.1", "--port", "0", "--no-browser"],
             cwd=REPO,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -120,3 +127,68 @@ def assert_one_error_line(process: subprocess.CompletedProcess[str], expected: s
     assert lines[0].startswith("error: ")
     if expected is not None:
         assert lines[0] == expected
+
+
+MOTE_COUNT = 3
+STATE_KEYS = {0, 1, 2, 3, 4, 5, 6, 9, 10, 12}  # docs/protocol.md section 3.4: always present
+
+
+def _free_udp_ports(count: int) -> int:
+    """A base port with `count` consecutive free UDP ports on loopback (a bounded search)."""
+    for _ in range(50):
+        base = random.randrange(20000, 60000)
+        sockets = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sockets.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in sockets:
+                s.close()
+    raise RuntimeError("no free UDP port range on 127.0.0.1")
+
+
+def _read_lines(process: subprocess.Popen[bytes], count: int, timeout: float) -> list[str]:
+    """The first `count` lines of the process's stdout, waiting at most `timeout` s."""
+    assert process.stdout is not None
+    data = b""
+    deadline = time.monotonic() + timeout
+    with selectors.DefaultSelector() as selector:
+        selector.register(process.stdout, selectors.EVENT_READ)
+        while data.count(b"\n") < count:
+            left = deadline - time.monotonic()
+            if left <= 0 or not selector.select(left):
+                break
+            chunk = os.read(process.stdout.fileno(), 4096)
+            if not chunk:
+                break
+            data += chunk
+    return data.decode().splitlines()[:count]
+
+
+@pytest.fixture(scope="module")
+def motes() -> Iterator[int]:
+    """`beaconforage mote serve`: three motes on a free port range for 20 s, one set per test
+    module; yields mote 0's port. Stopping them with SIGINT (Ctrl-C) must end the command
+    cleanly."""
+    base = _free_udp_ports(MOTE_COUNT)
+    serve = [*command(), "mote", "serve", "--count", str(MOTE_COUNT), "--bind", f"127.0.0.1:{base}", "--seconds", "20"]
+    process = subprocess.Popen(serve, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+    try:
+        lines = _read_lines(process, MOTE_COUNT + 1, timeout=30)
+        expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(MOTE_COUNT)]
+        assert lines == [*expected, f"serving {MOTE_COUNT} motes for 20 s"], (lines, process.poll())
+        yield base
+        assert process.poll() is None, "the motes stopped before their 20 s"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=10)
+        assert process.returncode == 0, stderr
+        assert stderr.decode().strip() == "motes stopped"
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate(timeout=10)

@@ -4,99 +4,31 @@
 from __future__ import annotations
 
 import os
-import random
-import selectors
 import shutil
-import signal
 import socket
 import subprocess
-import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from conftest import REPO, assert_one_error_line, beaconforage
+from conftest import MOTE_COUNT, STATE_KEYS, assert_one_error_line, beaconforage
 
 pytestmark = pytest.mark.core
 
 # Debian's libcoap3-bin installs coap-client-notls (and -gnutls, -openssl); other
 # packagings install coap-client. The Makefile installs Debian's.
 COAP_CLIENT = shutil.which("coap-client") or shutil.which("coap-client-notls")
-COUNT = 3
-STATE_KEYS = {0, 1, 2, 3, 4, 5, 6, 9, 10, 12}  # section 3.4: always present
-
-
-def _free_udp_ports(count: int) -> int:
-    """A base port with `count` consecutive free UDP ports on loopback (a bounded search)."""
-    for _ in range(50):
-        base = random.randrange(20000, 60000)
-        sockets = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                sockets.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
-    raise RuntimeError("no free UDP port range on 127.0.0.1")
-
-
-def _command() -> list[str]:
-    script = Path(sys.executable).with_name("beaconforage")
-    if script.exists():
-        return [str(script)]
-    return [sys.executable, "-c", "import sys; from beaconforage.cli import main; sys.exit(main())"]
-
-
-def _read_lines(process: subprocess.Popen[bytes], count: int, timeout: float) -> list[str]:
-    """The first `count` lines of the process's stdout, waiting at most `timeout` s."""
-    assert process.stdout is not None
-    data = b""
-    deadline = time.monotonic() + timeout
-    with selectors.DefaultSelector() as selector:
-        selector.register(process.stdout, selectors.EVENT_READ)
-        while data.count(b"\n") < count:
-            left = deadline - time.monotonic()
-            if left <= 0 or not selector.select(left):
-                break
-            chunk = os.read(process.stdout.fileno(), 4096)
-            if not chunk:
-                break
-            data += chunk
-    return data.decode().splitlines()[:count]
 
 
 @pytest.fixture(scope="module")
-def motes() -> Iterator[int]:
-    """Three motes on a free port range for 20 s; yields mote 0's port. Stopping them with
-    SIGINT (Ctrl-C) must end the command cleanly."""
+def motes(motes: int) -> int:
+    """conftest's motes, for tests that reach them through coap-client, which must be installed."""
     if COAP_CLIENT is None:
         if os.environ.get("BEACONFORAGE_REQUIRE_CORE") or os.environ.get("CI"):
             pytest.fail("coap-client is missing (make test installs Debian's libcoap3-bin)")
         pytest.skip("coap-client is not installed (Debian: libcoap3-bin)")
-    base = _free_udp_ports(COUNT)
-    command = [*_command(), "mote", "serve", "--count", str(COUNT), "--bind", f"127.0.0.1:{base}", "--seconds", "20"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
-    try:
-        lines = _read_lines(process, COUNT + 1, timeout=30)
-        expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(COUNT)]
-        assert lines == [*expected, f"serving {COUNT} motes for 20 s"], (lines, process.poll())
-        yield base
-        assert process.poll() is None, "the motes stopped before their 20 s"
-        process.send_signal(signal.SIGINT)
-        _, stderr = process.communicate(timeout=10)
-        assert process.returncode == 0, stderr
-        assert stderr.decode().strip() == "motes stopped"
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.communicate(timeout=10)
+    return motes
 
 
 def coap(*args: str | Path) -> subprocess.CompletedProcess[bytes]:
@@ -115,7 +47,7 @@ def read_state(port: int, tmp_path: Path) -> dict[int, object]:
 
 
 def test_coap_client_reads_a_beacons_state(motes: int, tmp_path: Path) -> None:
-    for beacon in range(COUNT):
+    for beacon in range(MOTE_COUNT):
         state = read_state(motes + beacon, tmp_path)
         assert STATE_KEYS <= set(state), state
         assert (state[0], state[1], state[2]) == (beacon, min(beacon, 2), 1), "id, kind (nest, food, regular), deployed"
