@@ -15,15 +15,11 @@
 //! release interleave with others', and datagrams delayed or duplicated in one exchange
 //! arrive in later ones. Everything is drawn from the seed: a campaign is reproducible.
 
-use std::future::Future;
-use std::pin::pin;
-use std::task::{Context, Poll, Waker};
-
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, BeaconReading, LinkError, Pheromones, RobotId, Status, Tick};
 use forage_core::{rand_with, rng_stream, BeaconLink};
 use rand::Rng;
 
-use crate::client::{ClientConfig, LinkStats, MoteLink};
+use crate::client::{complete, ClientConfig, LinkStats, MoteLink};
 use crate::codec::{decode_request, Request};
 use crate::radio::{BeaconClock, Faults, LocalMotes, Radio, RadioPort, RadioStats, SharedRadio, Wire};
 use crate::{Mote, MoteConfig};
@@ -293,15 +289,6 @@ fn check_holders(radio: &SharedRadio<RecordingMotes>, robots: &[Robot], report: 
         }
         let truth = lease.map(|lease| (lease.holder.0, lease.fence));
         report.false_holders += believers.iter().filter(|&&believer| Some(believer) != truth).count() as u64;
-    }
-}
-
-/// The result of a [`MoteLink`] call: its transport blocks, so the call is done when it
-/// returns and its future is ready at the first poll.
-fn complete<F: Future>(call: F) -> F::Output {
-    match pin!(call).poll(&mut Context::from_waker(Waker::noop())) {
-        Poll::Ready(output) => output,
-        Poll::Pending => unreachable!("a MoteLink call over a blocking transport never waits"),
     }
 }
 

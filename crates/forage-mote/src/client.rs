@@ -17,7 +17,10 @@
 //! answer comes or the wait is over: a UDP socket, or the simulated radio of
 //! [`crate::radio`].
 
+use std::future::Future;
+use std::pin::pin;
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::task::{Context, Poll, Waker};
 
 use forage_core::beacon::{BeaconId, BeaconReading, LinkError, Pheromones, RobotId, Status, Tick};
 use forage_core::BeaconLink;
@@ -280,6 +283,16 @@ impl<T: Transport> Endpoint<T> {
     }
 }
 
+/// The result of a [`MoteLink`] call made outside a controller (a test, a campaign, a
+/// tool): its transport blocks, so the call is done when it returns and its future is
+/// ready at the first poll.
+pub fn complete<F: Future>(call: F) -> F::Output {
+    match pin!(call).poll(&mut Context::from_waker(Waker::noop())) {
+        Poll::Ready(output) => output,
+        Poll::Pending => unreachable!("a MoteLink call over a blocking transport never waits"),
+    }
+}
+
 /// The controller's view of an answer that is not the one asked for. A refusal it has no
 /// name for (4.00, 4.01, 4.04, ...) counts as no answer: the beacon did not do it.
 fn link_error(response: Option<Response>) -> LinkError {
@@ -313,5 +326,121 @@ impl<T: Transport> BeaconLink for MoteLink<T> {
     }
     async fn set_status(&mut self, beacon: BeaconId, status: Status) -> Result<(), LinkError> {
         self.call(|endpoint| endpoint.set_status(beacon, status))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::radio::{BeaconClock, Faults, LocalMotes, Radio, RadioPort, SharedRadio};
+    use crate::{Mote, MoteConfig};
+    use forage_core::beacon::{BeaconConfig, BeaconKind, BeaconMemory};
+    use forage_core::rng_stream;
+
+    const TICK_MS: u32 = 100;
+
+    /// Two beacons behind a perfect radio, clocked in virtual time.
+    fn radio(robots: u32) -> SharedRadio<LocalMotes> {
+        let beacon = BeaconConfig { decay: 0.5, disuse_period: 100 };
+        let motes = (0..2)
+            .map(|id| {
+                let mut config = MoteConfig::new(BeaconId(id), BeaconKind::Regular, beacon);
+                config.tick_ms = TICK_MS;
+                let pheromones = Pheromones { foraging: 1.0, ferrying: 2.0, wandering: -1.0 };
+                Mote::new(config, BeaconMemory::new(Status::Deployed, pheromones, 0))
+            })
+            .collect();
+        Radio::shared(LocalMotes(motes), robots, Faults::NONE, BeaconClock::Virtual { tick_ms: TICK_MS }, rng_stream(1, 0))
+    }
+
+    fn link(radio: &SharedRadio<LocalMotes>, robot: u32, config: ClientConfig) -> MoteLink<RadioPort<LocalMotes>> {
+        MoteLink::new(RobotId(robot), Radio::port(radio, robot), config, u64::from(robot))
+    }
+
+    /// Let `ms` of virtual time pass on the radio.
+    fn wait(radio: &SharedRadio<LocalMotes>, ms: u64) {
+        let mut port = Radio::port(radio, 99);
+        let until = port.now_ms() + ms;
+        assert!(port.receive(until).is_none());
+    }
+
+    #[test]
+    fn a_read_is_the_beacons_state_and_writes_are_compare_and_set() {
+        let radio = radio(1);
+        let mut robot = link(&radio, 0, ClientConfig::default());
+        let reading = complete(robot.read(BeaconId(1))).unwrap();
+        assert_eq!((reading.status, reading.version, reading.lock), (Status::Deployed, 0, None));
+        assert_eq!(reading.pheromones.ferrying, 2.0);
+        let new = Pheromones { foraging: 3.0, ..reading.pheromones };
+        assert_eq!(complete(robot.write_pheromones(BeaconId(1), new, 0)), Ok(()));
+        assert_eq!(complete(robot.write_pheromones(BeaconId(1), new, 0)), Err(LinkError::Conflict), "stale version");
+        assert_eq!(complete(robot.read(BeaconId(1))).unwrap().pheromones.foraging, 3.0);
+        assert_eq!(complete(robot.read(BeaconId(0))).unwrap().version, 0, "beacon 0 untouched");
+    }
+
+    #[test]
+    fn a_lock_is_held_with_its_fence_and_another_robot_is_refused() {
+        let radio = radio(2);
+        let (mut a, mut b) = (link(&radio, 0, ClientConfig::default()), link(&radio, 1, ClientConfig::default()));
+        assert_eq!(complete(a.lock(BeaconId(0))), Ok(true));
+        assert_eq!(complete(b.lock(BeaconId(0))), Ok(false));
+        assert_eq!(complete(b.set_status(BeaconId(0), Status::Inactive)), Err(LinkError::Locked), "b has no token");
+        assert_eq!(complete(a.set_status(BeaconId(0), Status::Inactive)), Ok(()), "a's token goes with its write");
+        assert_eq!(a.held().iter().map(|held| (held.beacon, held.fence)).collect::<Vec<_>>(), [(BeaconId(0), 1)]);
+        assert_eq!(complete(a.unlock(BeaconId(0))), Ok(()));
+        assert!(a.held().is_empty());
+        assert_eq!(complete(b.lock(BeaconId(0))), Ok(true));
+        assert_eq!(b.held()[0].fence, 2);
+    }
+
+    #[test]
+    fn a_lease_is_renewed_once_half_gone_and_kept_past_its_first_end() {
+        let radio = radio(2);
+        let config = ClientConfig { lease: 10, ..ClientConfig::default() };
+        let (a, mut b) = (link(&radio, 0, config), link(&radio, 1, config));
+        assert_eq!(complete(a.clone().lock(BeaconId(0))), Ok(true));
+        for _ in 0..6 {
+            wait(&radio, 3 * u64::from(TICK_MS)); // 18 ticks in all, past the first lease
+            a.maintain();
+        }
+        assert!(a.stats().renewals >= 3, "{:?}", a.stats());
+        assert_eq!(a.held()[0].fence, 1, "a renewal keeps the token");
+        assert_eq!(complete(b.lock(BeaconId(0))), Ok(false), "the beacon still counts a as its holder");
+    }
+
+    #[test]
+    fn a_lease_that_runs_out_unrenewed_is_forgotten_and_its_writes_carry_no_token() {
+        let radio = radio(2);
+        let config = ClientConfig { lease: 10, ..ClientConfig::default() };
+        let (mut a, mut b) = (link(&radio, 0, config), link(&radio, 1, config));
+        assert_eq!(complete(a.lock(BeaconId(0))), Ok(true));
+        wait(&radio, 11 * u64::from(TICK_MS));
+        assert_eq!(complete(b.lock(BeaconId(0))), Ok(true), "the lease ended at the beacon");
+        a.maintain();
+        assert!(a.held().is_empty(), "a gave up the lock it lost");
+        assert_eq!(a.stats().leases_lost, 1);
+        assert_eq!(complete(a.set_status(BeaconId(0), Status::Inactive)), Err(LinkError::Locked));
+    }
+
+    #[test]
+    fn an_unanswered_request_is_retransmitted_with_backoff_then_given_up() {
+        let radio = radio(1);
+        let config = ClientConfig { double_send: true, ..ClientConfig::default() };
+        let mut robot = link(&radio, 0, config);
+        let started = Radio::port(&radio, 0).now_ms();
+        assert_eq!(complete(robot.read(BeaconId(7))), Err(LinkError::NoReply), "no mote has barcode 7");
+        let waited = Radio::port(&radio, 0).now_ms() - started;
+        // 1 + 2 + 4 + 8 + 16 times a first timeout in [2 s, 3 s].
+        assert!((62_000..=93_000).contains(&waited), "waited {waited} ms");
+        assert_eq!(robot.stats().datagrams, 10, "five transmissions, each sent twice");
+        assert_eq!(robot.stats().no_replies, 1);
+    }
+
+    #[test]
+    fn releasing_a_lock_one_does_not_hold_sends_nothing() {
+        let radio = radio(1);
+        let mut robot = link(&radio, 0, ClientConfig::default());
+        assert_eq!(complete(robot.unlock(BeaconId(0))), Ok(()));
+        assert_eq!(robot.stats().datagrams, 0);
     }
 }

@@ -191,7 +191,7 @@ impl<W: Wire> Radio<W> {
     /// Run the radio until a datagram for `robot` arrives or the clock reads `until_ms`.
     fn run_until(&mut self, robot: u32, until_ms: u64) -> Option<(BeaconId, Vec<u8>)> {
         loop {
-            if let Some(arrived) = self.inboxes.get_mut(robot as usize)?.pop_front() {
+            if let Some(arrived) = self.inboxes.get_mut(robot as usize).and_then(VecDeque::pop_front) {
                 return Some(arrived);
             }
             let due = self.in_flight.peek().is_some_and(|Reverse(next)| next.at_ms <= until_ms);

@@ -5,13 +5,12 @@
 //! what they return (a multicast answer after a random delay of up to the leisure, see
 //! [`crate::timing::leisure_delay_ms`]). The beacon's clock reading is passed in.
 
-use alloc::string::String;
 use alloc::vec::Vec;
 use core::net::SocketAddr;
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Tick};
 
-use crate::codec::{self, DecodeError, Kind, ReplyTo, Request, RequestMessage, Response, StateView, LINKS, RESOURCE_TYPE};
+use crate::codec::{self, DecodeError, Kind, ReplyTo, Request, RequestMessage, Response, StateView, LINKS};
 use crate::dedup::DuplicateTable;
 use crate::state::{BeaconState, Refusal};
 use crate::timing::{ms_to_ticks, DEFAULT_TICK_MS, EXCHANGE_LIFETIME_MS, NON_LIFETIME_MS};
@@ -126,10 +125,11 @@ impl Mote {
 
     fn apply(&mut self, now: Tick, request: &Request) -> Response {
         match *request {
-            Request::Discover { ref resource_type } => {
-                let matches = resource_type.as_deref().is_none_or(matches_resource_type);
-                Response::Links(if matches { LINKS.into() } else { String::new() })
-            }
+            Request::Discover { ref resource_type } => Response::Links(match resource_type {
+                None => LINKS.into(),
+                // RFC 6690 section 4.1: a filtered discovery lists only the links that match.
+                Some(filter) => LINKS.split(',').filter(|link| has_resource_type(link, filter)).collect::<Vec<_>>().join(","),
+            }),
             Request::Read => Response::State(self.view(now)),
             Request::WritePheromones { pheromones, expected_version } => {
                 self.state.write_pheromones(now, pheromones, expected_version).map_or_else(refused, changed)
@@ -194,12 +194,14 @@ fn refused(refusal: Refusal) -> Response {
     }
 }
 
-/// RFC 6690 section 4.1: an `rt` filter matches exactly, or as a prefix when it ends in `*`.
-fn matches_resource_type(filter: &str) -> bool {
-    match filter.strip_suffix('*') {
-        Some(prefix) => RESOURCE_TYPE.starts_with(prefix),
-        None => filter == RESOURCE_TYPE,
-    }
+/// RFC 6690 section 4.1: a link matches an `rt` filter when one of its `rt` values equals
+/// it, or starts with it when the filter ends in `*`.
+fn has_resource_type(link: &str, filter: &str) -> bool {
+    let mut types = link.split(';').filter_map(|attribute| attribute.strip_prefix("rt=")).flat_map(|value| value.trim_matches('"').split(' '));
+    types.any(|rt| match filter.strip_suffix('*') {
+        Some(prefix) => rt.starts_with(prefix),
+        None => rt == filter,
+    })
 }
 
 #[cfg(test)]
@@ -343,6 +345,8 @@ mod tests {
         assert_eq!(twice, mote.handle_multicast(0, robot(1), &non(4, discover("forage.*"))), "a double send gets one answer twice");
         let packet = Packet::from_bytes(&mote.handle(0, robot(1), &con(6, Request::Discover { resource_type: None })).unwrap()).unwrap();
         assert_eq!(String::from_utf8(packet.payload).unwrap(), LINKS);
+        let packet = Packet::from_bytes(&mote.handle(0, robot(1), &con(7, discover("forage.beacon"))).unwrap()).unwrap();
+        assert_eq!(String::from_utf8(packet.payload).unwrap(), "</b>;rt=\"forage.beacon\";ct=60", "only the matching link");
     }
 
     #[test]
