@@ -28,13 +28,25 @@ MEASUREMENT_COLUMNS: Final[list[str]]
 class Simulation:
     """One run of a scenario with a seed; a pure function of the two."""
 
-    def __init__(self, scenario: dict[str, Any], seed: int) -> None:
+    def __init__(self, scenario: dict[str, Any], seed: int, network: dict[str, Any] | None = None) -> None:
         """Set the world up from a complete scenario dict (`Scenario.to_core()`).
+
+        With `network` (`Network.to_core()`: `loss`, `duplication`, `max_delay_ms`,
+        `double_send`) the beacons' memory lives in motes on UDP sockets of this machine
+        and every robot's controller reaches them with its own CoAP client, through a
+        radio with those faults (hardware in the loop, crates/forage-hil). The motes stop
+        when the Simulation is dropped.
 
         Raises:
             ValueError: One line, if the scenario cannot be set up (e.g. the robots do
-                not fit in the field).
+                not fit in the field, or asks for `p_unreliable` on the network).
+            OSError: If the motes' sockets cannot be had.
         """
+
+    def network_stats(self) -> dict[str, int] | None:
+        """With the beacons on the network: `motes`, the robots' `exchanges`, `datagrams`,
+        `no_replies`, lease `renewals` and `leases_lost`, and the radio's `radio_sent`,
+        `radio_lost` and `radio_duplicated`; None for an in-process run."""
 
     def advance(self, steps: int) -> None:
         """Run up to `steps` more steps, never past the scenario's `steps`.

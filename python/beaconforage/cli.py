@@ -2,6 +2,8 @@
 
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
                               [--out FILE.csv|FILE.parquet] [--record FILE [--record-every K]]
+                              [--beacons-on-network [--loss P] [--duplication P] [--delay MS]
+                                                    [--double-send]]
     beaconforage view SCENARIO [--seed S] [--set KEY=VALUE ...] [--host H] [--port P]
                                [--speed STEPS] [--no-browser]
     beaconforage view --replay FILE [--host H] [--port P] [--speed STEPS] [--no-browser]
@@ -34,7 +36,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from beaconforage.experiment import experiment_path, load_experiment
-from beaconforage.run import output_format, run
+from beaconforage.run import Network, output_format, run
 from beaconforage.scenario import Override, ScenarioError, load_scenario
 from beaconforage.record import RecordingError
 from beaconforage.results import ResultsError
@@ -97,11 +99,31 @@ def run_command(
     record_every: Annotated[
         int, typer.Option("--record-every", metavar="K", min=1, help="Steps between recorded snapshots.")
     ] = 10,
+    beacons_on_network: Annotated[
+        bool,
+        typer.Option(
+            "--beacons-on-network",
+            help="Keep every beacon's memory in a mote on a UDP socket of this machine; robots talk CoAP to them.",
+        ),
+    ] = False,
+    loss: Annotated[float, typer.Option("--loss", metavar="P", help="With --beacons-on-network: datagram loss.")] = 0.0,
+    duplication: Annotated[
+        float, typer.Option("--duplication", metavar="P", help="With --beacons-on-network: datagram duplication.")
+    ] = 0.0,
+    delay: Annotated[
+        int, typer.Option("--delay", metavar="MS", help="With --beacons-on-network: longest datagram delay.")
+    ] = 0,
+    double_send: Annotated[
+        bool, typer.Option("--double-send", help="With --beacons-on-network: send every datagram twice.")
+    ] = False,
 ) -> None:
     """Run one scenario with one seed; print a one-line summary."""
     from beaconforage.record import Recorder
 
     with _user_errors():
+        network = Network(loss, duplication, delay, double_send)
+        if not beacons_on_network and network != Network():
+            raise ValueError("--loss, --duplication, --delay and --double-send need --beacons-on-network")
         loaded = load_scenario(scenario, _overrides(settings, robots, steps))
         if out is not None:
             output_format(out)  # refuse a bad extension before a long run, not after
@@ -111,7 +133,7 @@ def run_command(
         recorder = Recorder(loaded, seed, record_every) if record is not None else None
         with _progress_bar(loaded.name, loaded.steps) as progress:
             try:
-                result = run(loaded, seed, progress, recorder)
+                result = run(loaded, seed, progress, recorder, network if beacons_on_network else None)
             except ValueError as error:  # the core refused the set-up: name the file too
                 raise ScenarioError(str(scenario), str(error)) from None
         if out is not None:

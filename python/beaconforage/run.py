@@ -24,12 +24,44 @@ from beaconforage.scenario import Scenario
 if TYPE_CHECKING:
     from beaconforage.record import Recorder
 
-__all__ = ["OUTPUT_FORMATS", "RunResult", "output_format", "run"]
+__all__ = ["OUTPUT_FORMATS", "Network", "RunResult", "output_format", "run"]
 
 _U64_MAX = 2**64 - 1
 
 OUTPUT_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet"}
 """Measurement file formats by file extension."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Network:
+    """Beacons on the network (hardware in the loop): each beacon's memory in a mote on a
+    UDP socket of this machine, each robot's controller talking CoAP to them through a
+    radio with these seeded faults (docs/protocol.md, crates/forage-hil).
+
+    Attributes:
+        loss: Probability that a datagram is lost, from 0 up to (not including) 1.
+        duplication: Probability that a datagram that got through arrives twice.
+        max_delay_ms: Longest delay of a datagram (uniform from 0), so datagrams overtake
+            each other; on the radio's own clock, which costs the simulation no steps.
+        double_send: Send every datagram twice, as the paper's robots do.
+    """
+
+    loss: float = 0.0
+    duplication: float = 0.0
+    max_delay_ms: int = 0
+    double_send: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.loss < 1.0:
+            raise ValueError(f"--loss {self.loss}: a probability from 0 up to (not including) 1")
+        if not 0.0 <= self.duplication <= 1.0:
+            raise ValueError(f"--duplication {self.duplication}: a probability from 0 to 1")
+        if not 0 <= self.max_delay_ms <= 2**32 - 1:
+            raise ValueError(f"--delay {self.max_delay_ms}: milliseconds from 0 to 2**32 - 1")
+
+    def to_core(self) -> dict[str, float | int | bool]:
+        """The dict `beaconforage._core.Simulation` takes."""
+        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +75,8 @@ class RunResult:
             last step), columns as `beaconforage._core.MEASUREMENT_COLUMNS`, all int64.
         steps: Steps simulated.
         wall_time: Seconds the run took (setting up and stepping).
+        network: What went over the network (`_core.Simulation.network_stats`), for a
+            run with its beacons on the network; None otherwise.
     """
 
     scenario: Scenario
@@ -50,6 +84,7 @@ class RunResult:
     measurements: pd.DataFrame
     steps: int
     wall_time: float
+    network: dict[str, int] | None = None
 
     @property
     def robot_steps_per_second(self) -> float:
@@ -61,10 +96,17 @@ class RunResult:
         last = self.measurements.iloc[-1] if len(self.measurements) else None
         pellets = int(last["pellets_delivered"]) if last is not None else 0
         deployed = int(last["beacons_deployed"]) if last is not None else 0
-        return (
+        line = (
             f"pellets delivered {pellets}, beacons deployed {deployed}, {self.steps} steps, "
             f"{self.wall_time:.3g} s, {_si(self.robot_steps_per_second)} robot-steps/s"
         )
+        if self.network is not None:
+            n = self.network
+            line += (
+                f"; {n['motes']} motes on UDP, {n['exchanges']} exchanges, {n['datagrams']} datagrams, "
+                f"{n['radio_lost']} lost, {n['no_replies']} unanswered, {n['leases_lost']} leases lost"
+            )
+        return line
 
     def save(self, path: str | Path) -> None:
         """Write the measurements to a `.csv` or `.parquet` file, atomically.
@@ -94,6 +136,7 @@ def run(
     seed: int,
     progress: Callable[[int, int], None] | None = None,
     recorder: Recorder | None = None,
+    network: Network | None = None,
 ) -> RunResult:
     """Simulate `scenario` with `seed`; the result depends on nothing else.
 
@@ -105,6 +148,8 @@ def run(
         recorder: Takes a frame every `recorder.every` steps, at step 0 and at the last
             step (`beaconforage.record`); it only reads the run, so the measurements are
             the same with or without it.
+        network: Put the beacons on the network (`Network`). Without faults the run is
+            the in-process run, measurement for measurement.
 
     Returns:
         The measurements and timings.
@@ -112,6 +157,7 @@ def run(
     Raises:
         ValueError: If the seed is out of range or the simulator cannot set the scenario
             up (e.g. the robots do not fit in the field); the message is one line.
+        OSError: If the motes' sockets cannot be had (with `network`).
         ModuleNotFoundError: If the Rust extension was not built (`make build`).
     """
     if not 0 <= seed <= _U64_MAX:
@@ -121,7 +167,7 @@ def run(
     total = scenario.steps
     chunk = max(1, total // 100)  # about 1%: progress and Ctrl-C stay responsive
     started = time.perf_counter()
-    simulation = _core.Simulation(scenario.to_core(), seed)
+    simulation = _core.Simulation(scenario.to_core(), seed, None if network is None else network.to_core())
     if recorder is not None:
         recorder.observe(simulation)
     while not simulation.finished:
@@ -137,7 +183,7 @@ def run(
     measurements = pd.DataFrame(
         {name: np.asarray(columns[name], dtype=np.int64) for name in _core.MEASUREMENT_COLUMNS}
     )
-    return RunResult(scenario, seed, measurements, simulation.step, wall_time)
+    return RunResult(scenario, seed, measurements, simulation.step, wall_time, simulation.network_stats())
 
 
 def _write_atomically(frame: pd.DataFrame, path: Path) -> None:

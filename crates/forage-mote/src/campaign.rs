@@ -238,14 +238,7 @@ pub fn run(config: &CampaignConfig) -> CampaignReport {
             report.beacons_miscounted += 1;
         }
     }
-    for robot in &robots {
-        let stats = robot.link.stats();
-        report.links.exchanges += stats.exchanges;
-        report.links.datagrams += stats.datagrams;
-        report.links.no_replies += stats.no_replies;
-        report.links.renewals += stats.renewals;
-        report.links.leases_lost += stats.leases_lost;
-    }
+    report.links = robots.iter().map(|robot| robot.link.stats()).sum();
     report
 }
 

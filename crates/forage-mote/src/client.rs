@@ -86,6 +86,18 @@ pub struct LinkStats {
     pub leases_lost: u64,
 }
 
+impl std::iter::Sum for LinkStats {
+    fn sum<I: Iterator<Item = LinkStats>>(links: I) -> LinkStats {
+        links.fold(LinkStats::default(), |total, link| LinkStats {
+            exchanges: total.exchanges + link.exchanges,
+            datagrams: total.datagrams + link.datagrams,
+            no_replies: total.no_replies + link.no_replies,
+            renewals: total.renewals + link.renewals,
+            leases_lost: total.leases_lost + link.leases_lost,
+        })
+    }
+}
+
 /// A lock this robot holds, as far as it knows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct HeldLock {

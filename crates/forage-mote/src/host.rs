@@ -2,9 +2,13 @@
 //!
 //! Each mote gets its own `std::net::UdpSocket`, on consecutive ports from a base address
 //! (CoAP's 5683 on loopback by default), and its own thread: receive with a short
-//! timeout, [`Mote::handle`] at the beacon tick read from a monotonic clock, send the
-//! reply. A stop flag and an optional deadline end every loop. Beacons get ids 0..N-1:
-//! 0 the nest, 1 the food, the rest regular; all deployed, with zero pheromones.
+//! timeout, [`Mote::handle`] at the beacon tick read from a [`Clock`], send the reply. A
+//! stop flag and an optional deadline end every loop. [`Host::spawn`] serves beacons
+//! 0..N-1: 0 the nest, 1 the food, the rest regular; all deployed, with zero pheromones;
+//! [`Host::spawn_motes`] serves motes set up by the caller (hardware in the loop).
+//!
+//! [`UdpWire`] is the robots' side: a socket per robot, one datagram to a mote and its
+//! reply, as the [`Wire`] under a [`crate::radio::Radio`].
 //!
 //! Not here: multicast discovery (the group `224.0.1.187`; robots find these motes by
 //! their unicast addresses), the random multicast delay, persisting fencing tokens.
@@ -13,8 +17,8 @@ use std::collections::hash_map::RandomState;
 use std::hash::{BuildHasher, Hasher};
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 use std::vec::Vec;
@@ -22,6 +26,7 @@ use std::{format, string::ToString};
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Pheromones, Status, Tick};
 
+use crate::radio::Wire;
 use crate::timing::DEFAULT_TICK_MS;
 use crate::{Mote, MoteConfig};
 
@@ -95,31 +100,75 @@ impl Host {
         self.sockets.iter().map(UdpSocket::local_addr).collect()
     }
 
-    /// Serve every mote on its own thread until `stop` is set or `deadline` passes.
+    /// Serve beacons 0..N-1 (nest, food, regular ones; deployed, no pheromones), each on
+    /// its own thread and clocked from now, until `stop` is set or `deadline` passes.
     pub fn spawn(self, stop: Arc<AtomicBool>, deadline: Option<Instant>) -> io::Result<Running> {
-        let start = Instant::now();
         let seeds = RandomState::new();
+        let motes = (0..self.sockets.len() as u32)
+            .map(|id| {
+                let kind = match id {
+                    0 => BeaconKind::Nest,
+                    1 => BeaconKind::Food,
+                    _ => BeaconKind::Regular,
+                };
+                let mut config = MoteConfig::new(BeaconId(id), kind, self.config.beacon);
+                config.tick_ms = self.config.tick_ms;
+                config.first_message_id = random_u16(&seeds, id); // RFC 7252 4.4: start at random
+                let memory = BeaconMemory::new(Status::Deployed, Pheromones::default(), 0);
+                Arc::new(Mutex::new(Mote::new(config, memory)))
+            })
+            .collect();
+        let clock = Clock::Monotonic { start: Instant::now(), tick_ms: self.config.tick_ms };
+        self.spawn_motes(motes, clock, stop, deadline)
+    }
+
+    /// Serve `motes`, one per socket in order, each on its own thread, at the ticks of
+    /// `clock`, until `stop` is set or `deadline` passes. The caller may look at a mote's
+    /// state between datagrams through its mutex.
+    pub fn spawn_motes(
+        self,
+        motes: Vec<Arc<Mutex<Mote>>>,
+        clock: Clock,
+        stop: Arc<AtomicBool>,
+        deadline: Option<Instant>,
+    ) -> io::Result<Running> {
+        if motes.len() != self.sockets.len() {
+            let message = format!("{} motes for {} sockets", motes.len(), self.sockets.len());
+            return Err(io::Error::new(io::ErrorKind::InvalidInput, message));
+        }
         let mut threads = Vec::with_capacity(self.sockets.len());
-        for (i, socket) in self.sockets.into_iter().enumerate() {
-            let id = i as u32;
-            let kind = match id {
-                0 => BeaconKind::Nest,
-                1 => BeaconKind::Food,
-                _ => BeaconKind::Regular,
-            };
-            let mut config = MoteConfig::new(BeaconId(id), kind, self.config.beacon);
-            config.tick_ms = self.config.tick_ms;
-            config.first_message_id = random_u16(&seeds, id); // RFC 7252 4.4: start at random
-            let memory = BeaconMemory::new(Status::Deployed, Pheromones { foraging: 0.0, ferrying: 0.0, wandering: 0.0 }, 0);
-            let mote = Mote::new(config, memory);
-            let stop = Arc::clone(&stop);
-            let tick_ms = self.config.tick_ms;
+        for (id, (socket, mote)) in self.sockets.into_iter().zip(motes).enumerate() {
+            let (stop, clock) = (Arc::clone(&stop), clock.clone());
             let thread = thread::Builder::new()
                 .name(format!("mote-{id}"))
-                .spawn(move || serve_one(mote, &socket, start, tick_ms, &stop, deadline))?;
+                .spawn(move || serve_one(&mote, &socket, &clock, &stop, deadline))?;
             threads.push(thread);
         }
         Ok(Running { stop, threads })
+    }
+}
+
+/// Where the motes' beacon clock comes from.
+#[derive(Clone, Debug)]
+pub enum Clock {
+    /// Ticks of `tick_ms` since `start`, from the host's monotonic clock.
+    Monotonic {
+        /// Tick 0.
+        start: Instant,
+        /// One tick in milliseconds.
+        tick_ms: u32,
+    },
+    /// Set from outside: hardware in the loop, where the motes take the simulation's step.
+    Shared(Arc<AtomicU64>),
+}
+
+impl Clock {
+    /// The tick now.
+    pub fn now(&self) -> Tick {
+        match self {
+            Clock::Monotonic { start, tick_ms } => tick_at(start.elapsed(), *tick_ms),
+            Clock::Shared(tick) => tick.load(Ordering::Relaxed),
+        }
     }
 }
 
@@ -163,7 +212,7 @@ pub fn tick_at(elapsed: Duration, tick_ms: u32) -> Tick {
     (elapsed.as_millis() / u128::from(tick_ms.max(1))) as Tick
 }
 
-fn serve_one(mut mote: Mote, socket: &UdpSocket, start: Instant, tick_ms: u32, stop: &AtomicBool, deadline: Option<Instant>) {
+fn serve_one(mote: &Mutex<Mote>, socket: &UdpSocket, clock: &Clock, stop: &AtomicBool, deadline: Option<Instant>) {
     // RFC 7252 section 4.6: a datagram fits in 1152 bytes; larger ones are truncated and
     // then fail to parse, which the mote answers with silence.
     let mut buffer = [0u8; 1280];
@@ -173,10 +222,62 @@ fn serve_one(mut mote: Mote, socket: &UdpSocket, start: Instant, tick_ms: u32, s
             // A timeout, or an ICMP error from an earlier send: look at the flags again.
             Err(_) => continue,
         };
-        let now = tick_at(start.elapsed(), tick_ms);
-        if let Some(reply) = mote.handle(now, sender, &buffer[..len]) {
+        let reply = mote.lock().expect("a mote's state poisoned by a panic").handle(clock.now(), sender, &buffer[..len]);
+        if let Some(reply) = reply {
             // UDP: a lost reply is the client's retransmission to deal with.
             let _ = socket.send_to(&reply, sender);
+        }
+    }
+}
+
+/// The robots' side of motes on UDP: robot `i` sends from its own socket (the motes tell
+/// robots apart by address, RFC 7252 section 4.5) and waits for the one reply.
+#[derive(Debug)]
+pub struct UdpWire {
+    sockets: Vec<UdpSocket>,
+    motes: Vec<SocketAddr>,
+    silenced: Vec<bool>,
+}
+
+impl UdpWire {
+    /// Sockets for `robots` robots on `ip`, to the motes at `motes` (in beacon id order).
+    /// A reply that takes longer than `patience` is taken as lost (a dead mote; on loopback
+    /// a live one answers in microseconds).
+    pub fn bind(ip: IpAddr, robots: u32, motes: Vec<SocketAddr>, patience: Duration) -> io::Result<UdpWire> {
+        let sockets = (0..robots)
+            .map(|_| {
+                let socket = UdpSocket::bind(SocketAddr::new(ip, 0))?;
+                socket.set_read_timeout(Some(patience.max(Duration::from_millis(1))))?;
+                Ok(socket)
+            })
+            .collect::<io::Result<Vec<_>>>()?;
+        let silenced = vec![false; motes.len()];
+        Ok(UdpWire { sockets, motes, silenced })
+    }
+
+    /// Beacon `beacon` is out of every robot's reach from now on.
+    pub fn silence(&mut self, beacon: BeaconId) {
+        if let Some(silenced) = self.silenced.get_mut(beacon.0 as usize) {
+            *silenced = true;
+        }
+    }
+}
+
+impl Wire for UdpWire {
+    fn deliver(&mut self, _now: Tick, robot: u32, beacon: BeaconId, datagram: &[u8]) -> Option<Vec<u8>> {
+        // The motes read their own clock; `now` is the radio's reading of the same one.
+        let index = beacon.0 as usize;
+        let (&mote, socket) = (self.motes.get(index)?, self.sockets.get(robot as usize)?);
+        if self.silenced[index] || socket.send_to(datagram, mote).is_err() {
+            return None;
+        }
+        let mut buffer = [0u8; 1280];
+        loop {
+            match socket.recv_from(&mut buffer) {
+                Ok((len, from)) if from == mote => return Some(buffer[..len].to_vec()),
+                Ok(_) => continue, // a late reply from a mote that was given up on
+                Err(_) => return None,
+            }
         }
     }
 }

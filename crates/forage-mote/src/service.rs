@@ -77,6 +77,12 @@ impl Mote {
         &self.state
     }
 
+    /// The beacon's state, to change by hand rather than by radio (a lab resetting a
+    /// beacon, a simulated dispenser retiring one).
+    pub fn state_mut(&mut self) -> &mut BeaconState {
+        &mut self.state
+    }
+
     /// Answer a unicast datagram from `sender` at beacon time `now`: the reply's bytes, or
     /// None where the protocol says to stay silent (garbage, ACKs, responses, NON pings).
     /// A repeated (sender, message id) gets the first answer again and changes nothing.

@@ -77,6 +77,12 @@ impl BeaconState {
         (self.memory.read(now, &self.config), self.lease)
     }
 
+    /// The beacon's memory, as stored (for observers: a host showing it, a simulation
+    /// measuring it).
+    pub fn memory(&self) -> &BeaconMemory {
+        &self.memory
+    }
+
     /// Ticks since the beacon was last used.
     pub fn since_last_use(&self, now: Tick) -> Tick {
         now.saturating_sub(self.memory.last_used())

@@ -1,12 +1,14 @@
-//! beaconforage._core: the Python face of forage-sim and of forage-mote's UDP host. Thin by design: convert arguments,
-//! call the engine, convert back. The API is documented once, in `_core.pyi`.
+//! beaconforage._core: the Python face of forage-sim, of forage-hil (beacons on the network) and of forage-mote's UDP
+//! host. Thin by design: convert arguments, call the engine, convert back. The API is documented once, in `_core.pyi`.
 
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use forage_hil::{BeaconsOnNetwork, NetworkOptions};
 use forage_mote::host::{Host, HostConfig, COAP_PORT};
+use forage_mote::radio::Faults;
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -18,16 +20,53 @@ use forage_sim::{Scenario, COLUMNS};
 #[pyclass(module = "beaconforage._core")]
 struct Simulation {
     inner: forage_sim::Simulation,
+    /// The motes and radio when the beacons are on the network.
+    network: Option<Arc<BeaconsOnNetwork>>,
 }
 
 #[pymethods]
 impl Simulation {
     #[new]
-    fn new(scenario: &Bound<'_, PyDict>, seed: u64) -> PyResult<Self> {
+    #[pyo3(signature = (scenario, seed, network=None))]
+    fn new(scenario: &Bound<'_, PyDict>, seed: u64, network: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let scenario: Scenario = pythonize::depythonize(scenario)
             .map_err(|e| PyValueError::new_err(format!("scenario does not match the core's schema: {e}")))?;
-        let inner = forage_sim::Simulation::new(&scenario, seed).map_err(|e| PyValueError::new_err(e.0))?;
-        Ok(Simulation { inner })
+        let Some(network) = network else {
+            let inner = forage_sim::Simulation::new(&scenario, seed).map_err(|e| PyValueError::new_err(e.0))?;
+            return Ok(Simulation { inner, network: None });
+        };
+        let item = |key: &str| network.get_item(key)?.ok_or_else(|| PyValueError::new_err(format!("network: no {key}")));
+        let options = NetworkOptions {
+            faults: Faults {
+                loss: item("loss")?.extract()?,
+                duplication: item("duplication")?.extract()?,
+                max_delay_ms: item("max_delay_ms")?.extract()?,
+            },
+            double_send: item("double_send")?.extract()?,
+            ..NetworkOptions::default()
+        };
+        let (inner, network) = forage_hil::simulation(&scenario, seed, &options).map_err(|e| match e {
+            forage_hil::NetworkError::Io(error) => PyOSError::new_err(error.to_string()),
+            other => PyValueError::new_err(other.to_string()),
+        })?;
+        Ok(Simulation { inner, network: Some(network) })
+    }
+
+    /// What went over the network, when the beacons are on it.
+    fn network_stats<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(network) = &self.network else { return Ok(None) };
+        let stats = network.stats();
+        let dict = PyDict::new(py);
+        dict.set_item("motes", network.addresses().len())?;
+        dict.set_item("exchanges", stats.links.exchanges)?;
+        dict.set_item("datagrams", stats.links.datagrams)?;
+        dict.set_item("no_replies", stats.links.no_replies)?;
+        dict.set_item("renewals", stats.links.renewals)?;
+        dict.set_item("leases_lost", stats.links.leases_lost)?;
+        dict.set_item("radio_sent", stats.radio.sent)?;
+        dict.set_item("radio_lost", stats.radio.lost)?;
+        dict.set_item("radio_duplicated", stats.radio.duplicated)?;
+        Ok(Some(dict))
     }
 
     /// Run up to `steps` more steps, without the GIL.

@@ -30,6 +30,9 @@ pub fn remove_strip(world: &mut World, width: f64) {
         let b = &world.beacons.list[id];
         if b.kind == BeaconKind::Regular && b.place == Place::Field && (b.position.x - center).abs() <= half {
             world.beacons.take_from_field(BeaconId(id as u32), Place::Removed);
+            if let Some(remote) = &world.beacons.remote {
+                remote.remove(BeaconId(id as u32));
+            }
         }
     }
     let r = world.constants.robot_radius;

@@ -7,6 +7,8 @@
 //! function of its [`Scenario`] and seed.
 
 pub mod events;
+#[cfg(any(test, feature = "fixtures"))]
+pub mod fixtures;
 pub mod grid;
 pub mod measure;
 pub mod motion;

@@ -1,6 +1,6 @@
 //! Measurements: the series a run reports (SPEC sections 5 and 6).
 
-use forage_core::{BeaconKind, Mode, Status};
+use forage_core::{BeaconId, BeaconKind, Mode, Status};
 
 use crate::world::{Place, World};
 
@@ -52,8 +52,8 @@ impl Measurement {
             pellets_window: world.pellets_delivered - previous.map_or(0, |p| p.pellets_delivered),
             ..Measurement::default()
         };
-        for beacon in world.beacons.list.iter().filter(|b| b.kind == BeaconKind::Regular) {
-            match (beacon.place, beacon.memory.status()) {
+        for (id, beacon) in world.beacons.list.iter().enumerate().filter(|(_, b)| b.kind == BeaconKind::Regular) {
+            match (beacon.place, world.beacons.status(BeaconId(id as u32))) {
                 (Place::Field, Status::Deployed) => row.beacons_deployed += 1,
                 (Place::Field, Status::Inactive) => row.beacons_inactive_in_field += 1,
                 (Place::Carried(_), _) => row.beacons_carried += 1,

@@ -61,7 +61,7 @@ impl World {
         let beacons = &self.beacons;
         beacons.grid.for_each_near(position, range, |id| {
             let b = &beacons.list[id as usize];
-            let wanted = !deployed_only || b.memory.status() == Status::Deployed;
+            let wanted = !deployed_only || beacons.status(BeaconId(id)) == Status::Deployed;
             if wanted && b.position.distance(position) <= range {
                 found.push(BeaconId(id));
             }

@@ -9,20 +9,35 @@ use forage_core::{
     rng_stream, AcquireParams, Controller, ControllerParams, DeployParams, ExploreParams, RobotId, Vec2,
 };
 
+use rand_chacha::ChaCha8Rng;
+
 use crate::events::apply_events;
 use crate::measure::Measurement;
 use crate::motion::{advance_programs, is_free, Program};
 use crate::port::{open, Exchange, Port, Reply, SimBody, SimLink};
 use crate::scenario::{EventSpec, Scenario};
 use crate::sensing::check_sight;
-use crate::world::{Answer, SetupError, World, NEST};
+use crate::world::{Answer, RemoteBeacons, SetupError, World, NEST};
 
 /// A controller that makes this many calls in one step without starting a motor program
 /// is stuck in a loop: a bug, reported loudly rather than hanging the run.
 const MAX_CALLS_PER_STEP: usize = 100_000;
 
-// Send + Sync so a Simulation can live in a Python object and run without the GIL.
-type Coroutine = Pin<Box<dyn Future<Output = ()> + Send + Sync>>;
+/// A robot's controller as the simulation polls it: `Controller::top_level`, boxed. Send
+/// + Sync so a Simulation can live in a Python object and run without the GIL.
+pub type Coroutine = Pin<Box<dyn Future<Output = ()> + Send + Sync>>;
+
+/// What a robot's controller is made of, but its beacon link (see
+/// [`Simulation::with_remote_beacons`]).
+pub struct RobotSetup {
+    pub id: RobotId,
+    pub params: ControllerParams,
+    /// The robot's own random stream.
+    pub rng: ChaCha8Rng,
+    pub body: SimBody,
+    /// The robot's mailbox, for a simulated link.
+    pub exchange: Arc<Mutex<Exchange>>,
+}
 
 /// One robot's controller, suspended between calls.
 struct Driver {
@@ -44,29 +59,55 @@ impl Simulation {
     /// Set up `scenario` with `seed` at step 0.
     pub fn new(scenario: &Scenario, seed: u64) -> Result<Simulation, SetupError> {
         let world = World::new(scenario, seed)?;
+        Ok(Simulation::with_controllers(scenario, seed, world, |robot| {
+            let link = SimLink(Port::new(robot.exchange.clone()));
+            let mut controller = Controller::new(robot.id, robot.params, robot.rng, robot.body, link);
+            Box::pin(async move { controller.top_level().await })
+        }))
+    }
+
+    /// Hardware in the loop: set up `scenario` with `seed`, then let `connect` move the
+    /// beacons' memory out of the world (it gets the world at step 0 to copy it from),
+    /// and `start` each robot's controller with a beacon link of its own, in robot order.
+    /// The bodies stay simulated; the step pipeline is the same.
+    pub fn with_remote_beacons<E: From<SetupError>>(
+        scenario: &Scenario,
+        seed: u64,
+        connect: impl FnOnce(&World) -> Result<Arc<dyn RemoteBeacons>, E>,
+        start: impl FnMut(RobotSetup) -> Coroutine,
+    ) -> Result<Simulation, E> {
+        let mut world = World::new(scenario, seed)?;
+        world.beacons.remote = Some(connect(&world)?);
+        Ok(Simulation::with_controllers(scenario, seed, world, start))
+    }
+
+    fn with_controllers(scenario: &Scenario, seed: u64, world: World, mut start: impl FnMut(RobotSetup) -> Coroutine) -> Simulation {
         let params = controller_params(scenario);
         let drivers = (0..world.robots.len())
             .map(|i| {
                 let exchange = Exchange::shared();
-                let body = SimBody(Port::new(exchange.clone()));
-                let link = SimLink(Port::new(exchange.clone()));
-                let rng = rng_stream(seed, i as u64 + 1);
-                let mut controller = Controller::new(RobotId(i as u32), params.clone(), rng, body, link);
-                let coroutine: Coroutine = Box::pin(async move { controller.top_level().await });
-                Driver { coroutine, exchange }
+                let robot = RobotSetup {
+                    id: RobotId(i as u32),
+                    params: params.clone(),
+                    rng: rng_stream(seed, i as u64 + 1),
+                    body: SimBody(Port::new(exchange.clone())),
+                    exchange: exchange.clone(),
+                };
+                Driver { coroutine: start(robot), exchange }
             })
             .collect();
-        Ok(Simulation {
+        Simulation {
             world,
             drivers,
             steps: scenario.steps,
             measure_every: scenario.measure_every,
             events: scenario.events.clone(),
             measurements: Vec::new(),
-        })
+        }
     }
 
     /// One timestep, in this order of stages:
+    /// 0. `tick_remote_beacons`: with hardware in the loop, the motes' clocks read the step;
     /// 1. `release_robots`: robots due enter the field;
     /// 2. `run_controllers`: controllers whose motor program ended decide, until each
     ///    starts its next motor program (radio messages are answered at once);
@@ -80,6 +121,7 @@ impl Simulation {
     // moves; events after sensing means a strip removal is seen from the next step on.
     pub fn step(&mut self) {
         self.world.step += 1;
+        self.tick_remote_beacons();
         self.release_robots();
         self.run_controllers();
         advance_programs(&mut self.world);
@@ -123,6 +165,12 @@ impl Simulation {
     /// The world, read-only (for views and tests).
     pub fn world(&self) -> &World {
         &self.world
+    }
+
+    fn tick_remote_beacons(&mut self) {
+        if let Some(remote) = &self.world.beacons.remote {
+            remote.tick(self.world.step);
+        }
     }
 
     fn release_robots(&mut self) {

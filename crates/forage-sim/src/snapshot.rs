@@ -2,7 +2,7 @@
 //! world at one step, as plain numbers. Taking one reads the world and changes nothing, so
 //! a run is the same watched or not (DESIGN 1.2).
 
-use forage_core::{BeaconKind, Mode, Status};
+use forage_core::{BeaconId, BeaconKind, Mode, Status};
 
 use crate::motion::Program;
 use crate::world::{Place, World, FOOD, NEST};
@@ -128,7 +128,7 @@ impl World {
             .iter()
             .enumerate()
             .map(|(id, b)| {
-                let reading = b.memory.read(self.step, &self.constants.beacon);
+                let reading = self.beacons.memory(BeaconId(id as u32)).read(self.step, &self.constants.beacon);
                 let (x, y) = match b.place {
                     Place::Carried(robot) => (self.robots[robot as usize].position.x, self.robots[robot as usize].position.y),
                     _ => (b.position.x, b.position.y),

@@ -6,6 +6,7 @@ use forage_core::{
     Travel, Vec2, Walk,
 };
 use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
 
 use crate::grid::Grid;
 use crate::motion::{Program, Route, SpiralState, TravelState};
@@ -40,7 +41,25 @@ pub struct Beacon {
     /// 0 for regular beacons (points robots drive over); the disk radius of a landmark.
     pub radius: f64,
     pub place: Place,
-    pub memory: BeaconMemory,
+    /// The mote's memory, unless it lives in [`Beacons::remote`]: read it through
+    /// [`Beacons::memory`].
+    memory: BeaconMemory,
+}
+
+/// Beacon memory kept outside the world, in motes reached over a network (hardware in
+/// the loop). Robots reach it through their own beacon links; the world only observes it
+/// (sensing, measurements, views) and acts on it as the nest's dispenser does (retire a
+/// returned beacon) and as strip removal does (the mote falls silent).
+pub trait RemoteBeacons: Send + Sync + std::fmt::Debug {
+    /// A new step: the beacons' clocks read `now`, and the robots' radios do their
+    /// background work (lease renewal).
+    fn tick(&self, now: Tick);
+    /// The beacon's memory as its mote holds it now.
+    fn memory(&self, beacon: BeaconId) -> BeaconMemory;
+    /// The dispenser retires a beacon put back into it.
+    fn retire(&self, beacon: BeaconId, now: Tick);
+    /// The beacon is gone for good: its mote answers no one any more.
+    fn remove(&self, beacon: BeaconId);
 }
 
 /// Every beacon of the run; ids index `list` and stay valid for the whole run.
@@ -51,12 +70,30 @@ pub struct Beacons {
     pub dispenser: Vec<BeaconId>,
     /// Regular beacons lying in the field (landmarks are checked directly).
     pub grid: Grid,
+    /// Where beacon memory lives when not in `list` (hardware in the loop).
+    pub remote: Option<Arc<dyn RemoteBeacons>>,
 }
 
 impl Beacons {
     /// The beacon with id `id`.
     pub fn get(&self, id: BeaconId) -> &Beacon {
         &self.list[id.0 as usize]
+    }
+
+    /// The beacon's memory, wherever it lives.
+    pub fn memory(&self, id: BeaconId) -> BeaconMemory {
+        match &self.remote {
+            Some(remote) => remote.memory(id),
+            None => self.get(id).memory.clone(),
+        }
+    }
+
+    /// The beacon's status, wherever its memory lives.
+    pub fn status(&self, id: BeaconId) -> Status {
+        match &self.remote {
+            Some(remote) => remote.memory(id).status(),
+            None => self.get(id).memory.status(),
+        }
     }
 
     fn get_mut(&mut self, id: BeaconId) -> &mut Beacon {
@@ -164,6 +201,7 @@ impl World {
             dispenser: Vec::new(),
             // A survey asks for beacons within range: cells of one range make it 3 x 3 cells.
             grid: Grid::new(width, height, constants.beacon_range),
+            remote: None,
         };
         for (kind, spec) in [(BeaconKind::Nest, &scenario.nest), (BeaconKind::Food, &scenario.food)] {
             let pheromones = Pheromones { foraging: spec.foraging, ferrying: spec.ferrying, wandering: 0.0 };
@@ -337,9 +375,12 @@ impl World {
             Request::ReturnToDispenser(beacon) => {
                 if self.beacons.get(beacon).place == Place::Carried(id) {
                     let now = self.step;
-                    let b = self.beacons.get_mut(beacon);
-                    b.place = Place::Dispenser;
-                    b.memory.set_status(Status::Inactive, now);
+                    let beacons = &mut self.beacons;
+                    beacons.list[beacon.0 as usize].place = Place::Dispenser;
+                    match &beacons.remote {
+                        Some(remote) => remote.retire(beacon, now),
+                        None => beacons.list[beacon.0 as usize].memory.set_status(Status::Inactive, now),
+                    }
                     self.beacons.dispenser.push(beacon);
                     self.robots[robot].beacons_carried -= 1;
                 }

@@ -1,0 +1,63 @@
+"""`beaconforage run --beacons-on-network`: the simulated bodies with every beacon's memory in
+a mote on a UDP socket, reached by each robot's own CoAP client (hardware in the loop)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from conftest import SCENARIOS, assert_one_error_line, beaconforage
+
+pytestmark = pytest.mark.core
+
+VALIDATION = SCENARIOS / "validation.toml"
+
+
+def _run(tmp_path: Path, name: str, *args: str) -> tuple[str, bytes]:
+    out = tmp_path / f"{name}.csv"
+    result = beaconforage("run", VALIDATION, "--robots", "8", "--seed", "1", "--out", out, *args)
+    assert result.returncode == 0, result.stderr
+    return result.stdout, out.read_bytes()
+
+
+def _figure(summary: str, name: str) -> int:
+    """The number before `name` in a run's summary line."""
+    return int(summary.split(f" {name}")[0].rsplit(" ", 1)[1])
+
+
+def test_validation_with_its_beacons_on_the_network_is_the_in_process_run(tmp_path: Path) -> None:
+    _, in_process = _run(tmp_path, "in-process")
+    summary, on_network = _run(tmp_path, "network", "--beacons-on-network")
+    assert on_network == in_process, "the same measurements, byte for byte"
+    assert "28 motes on UDP" in summary and " 0 lost" in summary, summary
+    assert _figure(summary, "exchanges") > 1000, summary
+
+
+def test_a_lossy_radio_degrades_the_run_and_the_run_is_still_a_function_of_its_seed(tmp_path: Path) -> None:
+    faults = ["--beacons-on-network", "--loss", "0.3", "--duplication", "0.2", "--delay", "200"]
+    _, perfect = _run(tmp_path, "perfect")
+    summary, lossy = _run(tmp_path, "lossy", *faults)
+    _, again = _run(tmp_path, "again", *faults)
+    assert lossy == again
+    assert lossy != perfect
+    assert _figure(summary, "lost") > 100 and _figure(summary, "unanswered") > 10, summary
+    final = pd.read_csv(tmp_path / "lossy.csv").iloc[-1]
+    assert final["beacons_deployed"] == 26, "the network is lossy; the beacons stay where they are"
+    doubled, _ = _run(tmp_path, "doubled", *faults, "--double-send")
+    assert _figure(doubled, "unanswered") < _figure(summary, "unanswered") / 3, (doubled, summary)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--loss", "0.3"], "need --beacons-on-network"),
+        (["--beacons-on-network", "--loss", "1.5"], "--loss 1.5"),
+        (["--beacons-on-network", "--set", "p_unreliable=0.2"], "p_unreliable = 0.2"),
+    ],
+)
+def test_network_options_a_run_cannot_take_are_one_line_errors(args: list[str], message: str) -> None:
+    result = beaconforage("run", VALIDATION, "--steps", "10", *args)
+    assert_one_error_line(result)
+    assert message in result.stderr
