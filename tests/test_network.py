@@ -61,3 +61,19 @@ def test_network_options_a_run_cannot_take_are_one_line_errors(args: list[str], 
     result = beaconforage("run", VALIDATION, "--steps", "10", *args)
     assert_one_error_line(result)
     assert message in result.stderr
+
+
+def test_a_fault_campaign_reports_its_figures_and_no_broken_promise() -> None:
+    result = beaconforage("mote", "campaign", "--rounds", "2000", "--loss", "0.4", "--duplication", "0.2")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("2,000 locks granted of "), result.stdout
+    checks = [line.split(None, 1) for line in result.stdout.splitlines()[-5:]]
+    assert [count for count, _ in checks] == ["0"] * 5, result.stdout
+    assert "two robots believing they hold one lock" in result.stdout
+    lost = int(result.stdout.split(" lost,")[0].rsplit(" ", 1)[1].replace(",", ""))
+    sent = int(result.stdout.split(" datagrams,")[0].rsplit(" ", 1)[1].replace(",", ""))
+    assert 0.37 < lost / sent < 0.43, result.stdout
+
+
+def test_a_campaign_with_an_impossible_loss_is_a_one_line_error() -> None:
+    assert_one_error_line(beaconforage("mote", "campaign", "--loss", "1"), "error: --loss 1.0: a probability from 0 up to (not including) 1")

@@ -104,3 +104,25 @@ def serve_motes(
     stops the motes and is raised. A port in use or an address not of this machine
     raises OSError naming it; a malformed `bind`, ValueError. `tick_ms` is the beacon
     tick (default 1125 ms)."""
+
+
+def run_campaign(
+    robots: int,
+    beacons: int,
+    rounds: int,
+    loss: float,
+    duplication: float,
+    max_delay_ms: int,
+    double_send: bool,
+    seed: int,
+) -> dict[str, int | bool]:
+    """A fault campaign (crates/forage-mote/src/campaign.rs): `robots` CoAP clients contend
+    for `beacons` motes over a simulated radio with these faults until `rounds` locks were
+    granted, half the rounds locked writes and half the paper's unlocked updates. Returns
+    its figures (`locks_granted`, `double_holders`, `false_holders`, `writes_applied_twice`,
+    `acknowledged_writes_lost`, `beacons_miscounted`, datagram and exchange counts, ...)
+    and `holds`: no promise broken. Runs without the GIL.
+
+    Raises:
+        ValueError: A probability out of range, or no robot or beacon.
+    """

@@ -15,6 +15,8 @@
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
+    beaconforage mote campaign [--robots N] [--beacons N] [--rounds N] [--loss P]
+                               [--duplication P] [--delay MS] [--double-send] [--seed S]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
 output extension, a scenario the simulator cannot set up, a file that is no recording, a
@@ -452,6 +454,59 @@ def mote_serve_command(
             serve_motes(count, bind, ready, seconds, tick_ms)
         except KeyboardInterrupt:
             typer.echo("motes stopped", err=True)
+
+
+_CAMPAIGN_CHECKS = {
+    "double_holders": "two robots believing they hold one lock",
+    "false_holders": "a robot believing it holds a lock the beacon gave elsewhere",
+    "writes_applied_twice": "pheromone writes applied twice",
+    "acknowledged_writes_lost": "acknowledged pheromone writes never applied",
+    "beacons_miscounted": "beacons whose pheromones miscount the writes applied",
+}
+
+
+@mote_app.command("campaign")
+def mote_campaign_command(
+    robots: Annotated[int, typer.Option("--robots", min=1, help="Robots contending.")] = 8,
+    beacons: Annotated[int, typer.Option("--beacons", min=1, help="Beacons they contend for.")] = 3,
+    rounds: Annotated[int, typer.Option("--rounds", min=1, help="Stop after this many granted locks.")] = 10_000,
+    loss: Annotated[float, typer.Option("--loss", metavar="P", help="Datagram loss.")] = 0.4,
+    duplication: Annotated[float, typer.Option("--duplication", metavar="P", help="Datagram duplication.")] = 0.2,
+    delay: Annotated[int, typer.Option("--delay", metavar="MS", min=0, help="Longest datagram delay.")] = 40,
+    double_send: Annotated[bool, typer.Option("--double-send", help="Send every datagram twice.")] = False,
+    seed: SeedOption = 1,
+) -> None:
+    """Robots contend for beacons over a faulty radio; check every promise of the protocol.
+
+    Exits 1 if one was broken.
+    """
+    from beaconforage._core import run_campaign
+
+    with _user_errors():
+        _check_seed(seed)
+        Network(loss, duplication, delay)  # the same checks and messages as `run`
+        started = time.perf_counter()
+        figures = run_campaign(robots, beacons, rounds, loss, duplication, delay, double_send, seed)
+        wall_time = time.perf_counter() - started
+    typer.echo(
+        f"{figures['locks_granted']:,} locks granted of {figures['lock_requests']:,} requests "
+        f"({figures['locks_refused']:,} refused: held), {robots} robots on {beacons} beacons, "
+        f"{wall_time:.2f} s ({figures['virtual_ms'] / 1000:,.0f} s of radio time)"
+    )
+    typer.echo(
+        f"radio: {figures['datagrams_sent']:,} datagrams, {figures['datagrams_lost']:,} lost, "
+        f"{figures['datagrams_duplicated']:,} duplicated; {figures['exchanges']:,} exchanges, "
+        f"{figures['no_replies']:,} unanswered, longest robot step {figures['longest_step_ms']:,} ms"
+    )
+    typer.echo(
+        f"writes: {figures['writes_acknowledged']:,} acknowledged, {figures['writes_applied']:,} applied, "
+        f"{figures['writes_refused']:,} refused as stale; leases: {figures['lease_renewals']:,} renewed, "
+        f"{figures['leases_lost']:,} lost"
+    )
+    for key, what in _CAMPAIGN_CHECKS.items():
+        typer.echo(f"{figures[key]:>8,}  {what}")
+    if not figures["holds"]:
+        raise typer.Exit(1)
 
 
 @contextmanager

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use forage_hil::{BeaconsOnNetwork, NetworkOptions};
 use forage_mote::host::{Host, HostConfig, COAP_PORT};
+use forage_mote::campaign::{self, CampaignConfig};
 use forage_mote::radio::Faults;
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
@@ -185,10 +186,62 @@ fn serve_motes(py: Python<'_>, count: u32, bind: &str, ready: &Bound<'_, PyAny>,
     signal
 }
 
+/// Run a fault campaign (forage_mote::campaign) without the GIL; its figures as a dict.
+#[pyfunction]
+#[pyo3(signature = (robots, beacons, rounds, loss, duplication, max_delay_ms, double_send, seed))]
+#[allow(clippy::too_many_arguments)] // one Python keyword each
+fn run_campaign<'py>(
+    py: Python<'py>,
+    robots: u32,
+    beacons: u32,
+    rounds: u64,
+    loss: f64,
+    duplication: f64,
+    max_delay_ms: u32,
+    double_send: bool,
+    seed: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let faults = Faults { loss, duplication, max_delay_ms }.checked().map_err(PyValueError::new_err)?;
+    if robots == 0 || beacons == 0 {
+        return Err(PyValueError::new_err("a campaign needs at least one robot and one beacon"));
+    }
+    let mut config = CampaignConfig { robots, beacons, rounds, faults, seed, ..CampaignConfig::default() };
+    config.client.double_send = double_send;
+    let report = py.detach(|| campaign::run(&config));
+    let figures = PyDict::new(py);
+    for (name, value) in [
+        ("lock_requests", report.lock_requests),
+        ("locks_granted", report.locks_granted),
+        ("locks_refused", report.locks_refused),
+        ("writes_acknowledged", report.writes_acknowledged),
+        ("writes_applied", report.writes_applied),
+        ("writes_refused", report.writes_refused),
+        ("double_holders", report.double_holders),
+        ("false_holders", report.false_holders),
+        ("writes_applied_twice", report.writes_applied_twice),
+        ("acknowledged_writes_lost", report.acknowledged_writes_lost),
+        ("beacons_miscounted", report.beacons_miscounted),
+        ("longest_step_ms", report.longest_step_ms),
+        ("virtual_ms", report.virtual_ms),
+        ("datagrams_sent", report.radio.sent),
+        ("datagrams_lost", report.radio.lost),
+        ("datagrams_duplicated", report.radio.duplicated),
+        ("exchanges", report.links.exchanges),
+        ("no_replies", report.links.no_replies),
+        ("lease_renewals", report.links.renewals),
+        ("leases_lost", report.links.leases_lost),
+    ] {
+        figures.set_item(name, value)?;
+    }
+    figures.set_item("holds", report.holds())?;
+    Ok(figures)
+}
+
 #[pymodule]
 fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<Simulation>()?;
     module.add_function(wrap_pyfunction!(serve_motes, module)?)?;
+    module.add_function(wrap_pyfunction!(run_campaign, module)?)?;
     module.add("MEASUREMENT_COLUMNS", COLUMNS.to_vec())?;
     Ok(())
 }
