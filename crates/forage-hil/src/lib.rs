@@ -3,7 +3,7 @@
 //! robot's controller reaches the motes through its own [`MoteLink`], the link a real
 //! robot uses, over a [`Radio`] that can inject seeded faults.
 //!
-//! Lock-step: the motes take their clock from the simulation's step, and a link call
+//! Lock-step (D47): the motes take their clock from the simulation's step, and a link call
 //! returns only once its exchange is over (answered or given up), so the simulation never
 //! runs ahead of the network. With no faults a run is the in-process run, byte for byte;
 //! with faults it is still a pure function of the scenario, the seed and the faults.
@@ -111,6 +111,7 @@ pub fn simulation(
     options: &NetworkOptions,
 ) -> Result<(Simulation, Arc<BeaconsOnNetwork>), NetworkError> {
     if scenario.probabilities.p_unreliable > 0.0 {
+        // D48: the radio's faults are the unreliability on the network.
         return Err(NetworkError::Scenario(format!(
             "probabilities.p_unreliable = {}: with the beacons on the network the radio is real; \
              give its faults (loss, duplication, delay) instead",
@@ -166,7 +167,7 @@ impl BeaconsOnNetwork {
         let radio = Radio::shared(wire, robots, faults, BeaconClock::Shared(Arc::clone(&clock)), rng_stream(seed, u64::from(robots) + 1));
         let client = ClientConfig {
             double_send: options.double_send,
-            // Leases as long as the disuse period; the link renews them at half.
+            // D50: leases as long as the disuse period; the link renews them at half.
             lease: scenario.beacons.disuse_period.max(2),
             ..ClientConfig::default()
         };
@@ -205,7 +206,7 @@ impl RemoteBeacons for BeaconsOnNetwork {
     }
 
     fn retire(&self, beacon: BeaconId, now: Tick) {
-        // The dispenser resets the beacon by hand, whoever's lease is running (as the
+        // D49: the dispenser resets the beacon by hand, whoever's lease is running (as the
         // in-process dispenser does).
         let mut mote = self.mote(beacon);
         let state = mote.state_mut();

@@ -262,7 +262,7 @@ impl<T: Transport> Endpoint<T> {
         let Some(held) = self.held.iter().find(|held| held.beacon == beacon).copied() else {
             return Ok(()); // nothing of ours to release
         };
-        // Forgotten whatever the answer: an unanswered release lapses with its lease.
+        // D50: forgotten whatever the answer; an unanswered release lapses with its lease.
         self.held.retain(|other| other.beacon != beacon);
         match self.exchange(beacon, Request::Unlock { fence: held.fence }) {
             Some(Response::Released) => Ok(()),
