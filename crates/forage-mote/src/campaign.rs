@@ -123,7 +123,7 @@ impl Wire for RecordingMotes {
         };
         let before = wandering(&self.motes);
         let answer = self.motes.deliver(now, robot, beacon, datagram);
-        if let Ok(Request::WritePheromones { pheromones, .. }) = decode_request(datagram).map(|message| message.request) {
+        if let Ok(Request::WritePheromones { pheromones, .. }) = decode_request(datagram, None).map(|message| message.request) {
             if before != Some(pheromones.wandering) && wandering(&self.motes) == Some(pheromones.wandering) {
                 self.applied.push((beacon.0, write_id(pheromones)));
             }

@@ -8,16 +8,23 @@ use alloc::format;
 use alloc::string::String;
 use alloc::vec::Vec;
 use coap_lite::{CoapOption, MessageClass, MessageType, Packet, RequestType, ResponseType};
+use core::fmt;
 use forage_core::beacon::{BeaconKind, Pheromones, RobotId, Status, Tick};
+use hmac::{Hmac, KeyInit, Mac};
 use minicbor::{Decode, Encode};
+use sha2::Sha256;
 
 /// Content-Format of every request and response body: `application/cbor`.
 pub const CONTENT_FORMAT_CBOR: u32 = 60;
 /// Content-Format of `/.well-known/core`: `application/link-format`.
 pub const CONTENT_FORMAT_LINK: u32 = 40;
-/// Option number reserved for the planned swarm-key HMAC (experimental range, critical:
-/// a beacon without the feature refuses such a request with 4.02 instead of ignoring it).
+/// Option number of the swarm-key tag (experimental range, critical: a beacon without a
+/// key refuses a signed request with 4.02 instead of taking it unauthenticated).
 pub const HMAC_OPTION: u16 = 65001;
+/// Length of a swarm key in bytes.
+pub const KEY_LEN: usize = 32;
+/// Length of a tag: the leftmost bytes of the HMAC-SHA-256.
+pub const TAG_LEN: usize = 8;
 /// The resource type beacons advertise in `/.well-known/core`.
 pub const RESOURCE_TYPE: &str = "forage.beacon";
 /// The link-format description of a beacon's resources.
@@ -312,6 +319,81 @@ fn uint_bytes(value: u32) -> Vec<u8> {
     bytes[skip..].to_vec()
 }
 
+/// A beacon's swarm key and what it guards (docs/protocol.md section 9).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct Auth {
+    /// The key every robot and beacon of the swarm shares.
+    pub key: [u8; KEY_LEN],
+    /// Whether GET (reads and discovery) is served without a tag.
+    pub open_reads: bool,
+}
+
+impl Auth {
+    /// Guard with `key`; reads stay open.
+    pub fn new(key: [u8; KEY_LEN]) -> Self {
+        Auth { key, open_reads: true }
+    }
+}
+
+// Debug output ends up in logs: it must not show the key.
+impl fmt::Debug for Auth {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Auth").field("key", &"(not shown)").field("open_reads", &self.open_reads).finish()
+    }
+}
+
+/// The bytes the tag authenticates (section 9.2): header, token, payload length, every
+/// option but the tag's as (number, length, value) in ascending order, payload.
+fn mac_input(packet: &Packet) -> Vec<u8> {
+    let mut input = Vec::with_capacity(64 + packet.payload.len());
+    packet.header.to_raw().serialize_into(&mut input).expect("the capacity exceeds the 4 header bytes");
+    input.extend_from_slice(packet.get_token());
+    // Two bytes suffice for lengths: a UDP datagram is shorter than 64 KiB.
+    input.extend_from_slice(&(packet.payload.len() as u16).to_be_bytes());
+    for (&number, values) in packet.options().filter(|(&number, _)| number != HMAC_OPTION) {
+        for value in values {
+            input.extend_from_slice(&number.to_be_bytes());
+            input.extend_from_slice(&(value.len() as u16).to_be_bytes());
+            input.extend_from_slice(value);
+        }
+    }
+    input.extend_from_slice(&packet.payload);
+    input
+}
+
+fn swarm_mac(key: &[u8; KEY_LEN], packet: &Packet) -> Hmac<Sha256> {
+    let mut mac = Hmac::<Sha256>::new_from_slice(key).expect("HMAC takes keys of any length");
+    mac.update(&mac_input(packet));
+    mac
+}
+
+/// Add the swarm-key tag (option 65001) to an encoded request, replacing any tag it has:
+/// what a robot does to every request it sends to a keyed beacon. None if `datagram` is
+/// not a CoAP message, or the signed message would exceed coap-lite's 1280 bytes.
+pub fn sign(datagram: &[u8], key: &[u8; KEY_LEN]) -> Option<Vec<u8>> {
+    let mut packet = Packet::from_bytes(datagram).ok()?;
+    packet.clear_option(CoapOption::Unknown(HMAC_OPTION));
+    let tag = swarm_mac(key, &packet).finalize().into_bytes();
+    packet.add_option(CoapOption::Unknown(HMAC_OPTION), tag[..TAG_LEN].to_vec());
+    packet.to_bytes().ok()
+}
+
+/// Check a request's tag: Ok if it carries one valid tag, or none and `open` allows that;
+/// otherwise the diagnostic of the 4.01. The comparison takes constant time.
+fn authenticate(packet: &Packet, auth: &Auth, open: bool) -> Result<(), &'static str> {
+    let tags: Vec<&Vec<u8>> = packet.get_option(CoapOption::Unknown(HMAC_OPTION)).map(|tags| tags.iter().collect()).unwrap_or_default();
+    let tag = match tags.as_slice() {
+        [] if open => return Ok(()),
+        [] => return Err("this beacon needs a swarm-key tag (option 65001)"),
+        [tag] => tag,
+        _ => return Err("more than one swarm-key tag (option 65001)"),
+    };
+    if tag.len() != TAG_LEN {
+        return Err("the swarm-key tag (option 65001) must be 8 bytes");
+    }
+    swarm_mac(&auth.key, packet).verify_truncated_left(tag).map_err(|_| "the swarm-key tag (option 65001) is not valid for this request")
+}
+
 /// Encode a request as a client sends it.
 pub fn encode_request(message: &RequestMessage) -> Vec<u8> {
     let mut packet = Packet::new();
@@ -363,8 +445,9 @@ pub fn encode_request(message: &RequestMessage) -> Vec<u8> {
     packet.to_bytes().expect("a request is far below the size limit")
 }
 
-/// Decode a datagram into a request, or say how to refuse it.
-pub fn decode_request(bytes: &[u8]) -> Result<RequestMessage, DecodeError> {
+/// Decode a datagram into a request, or say how to refuse it. With `auth`, the tag is
+/// checked before anything else of the request (section 9.3).
+pub fn decode_request(bytes: &[u8], auth: Option<&Auth>) -> Result<RequestMessage, DecodeError> {
     let packet = Packet::from_bytes(bytes).map_err(|_| DecodeError::Ignore)?;
     if packet.header.get_version() != 1 {
         return Err(DecodeError::Ignore);
@@ -383,12 +466,19 @@ pub fn decode_request(bytes: &[u8]) -> Result<RequestMessage, DecodeError> {
     let reply_to = ReplyTo { kind, message_id, token: packet.get_token().to_vec() };
     let reject = |code, diagnostic| DecodeError::Reject { reply_to: reply_to.clone(), code, diagnostic };
     let method = match packet.header.code {
-        MessageClass::Request(method) => method,
+        MessageClass::Request(method) => Some(method),
         // An empty CON is a ping; a stray response cannot be processed: both get a Reset.
         _ if code >> 5 != 0 || code == 0 => return Err(not_processed()),
-        _ => return Err(reject(ResponseType::MethodNotAllowed, "unknown method")),
+        // An unknown method code: 4.05 below, once it has passed the tag check (it is no GET).
+        _ => None,
     };
-    if packet.options().any(|(&number, _)| number % 2 == 1 && !KNOWN_CRITICAL.contains(&number)) {
+    if let Some(auth) = auth {
+        let open = auth.open_reads && method == Some(RequestType::Get);
+        authenticate(&packet, auth, open).map_err(|diagnostic| reject(ResponseType::Unauthorized, diagnostic))?;
+    }
+    let method = method.ok_or_else(|| reject(ResponseType::MethodNotAllowed, "unknown method"))?;
+    let known = |number: u16| KNOWN_CRITICAL.contains(&number) || (number == HMAC_OPTION && auth.is_some());
+    if packet.options().any(|(&number, _)| number % 2 == 1 && !known(number)) {
         return Err(reject(ResponseType::BadOption, "unrecognized critical option"));
     }
     let path: Vec<&[u8]> = packet
@@ -660,7 +750,7 @@ mod tests {
             for kind in [Kind::Confirmable, Kind::NonConfirmable] {
                 let message = RequestMessage { kind, message_id: 0xBEE0 + i as u16, token: vec![1, 2, i as u8], request: request.clone() };
                 let bytes = encode_request(&message);
-                assert_eq!(decode_request(&bytes), Ok(message), "request {i} did not survive encode/decode");
+                assert_eq!(decode_request(&bytes, None), Ok(message), "request {i} did not survive encode/decode");
             }
         }
     }
@@ -692,7 +782,57 @@ mod tests {
             let message = RequestMessage { kind: Kind::Confirmable, message_id: 0x1234, token: vec![0x7a], request };
             let expected = from_hex(hex);
             assert_eq!(encode_request(&message), expected, "{:?} differs from the document", message.request);
-            assert_eq!(decode_request(&expected), Ok(message), "the document's bytes must decode");
+            assert_eq!(decode_request(&expected, None), Ok(message), "the document's bytes must decode");
+        }
+    }
+
+    #[test]
+    fn the_signed_lock_in_the_protocol_document_is_what_sign_makes() {
+        // docs/protocol.md section 9.6: the MAC input and the signed request, byte for byte.
+        let key: [u8; KEY_LEN] = core::array::from_fn(|i| i as u8);
+        let message = RequestMessage {
+            kind: Kind::Confirmable,
+            message_id: 0x1234,
+            token: vec![0x7a],
+            request: Request::Lock { holder: RobotId(7), lease: 60 },
+        };
+        let unsigned = encode_request(&message);
+        let input = "41 02 12 34 7a 00 06 00 0b 00 01 62 00 0b 00 04 6c 6f 63 6b 00 0c 00 01 3c a2 07 07 08 18 3c";
+        assert_eq!(mac_input(&Packet::from_bytes(&unsigned).unwrap()), from_hex(input));
+        let signed = from_hex("41 02 12 34 7a b1 62 04 6c 6f 63 6b 11 3c e8 fc d0 b7 4a 15 0d 67 57 c3 fa ff a2 07 07 08 18 3c");
+        assert_eq!(sign(&unsigned, &key), Some(signed.clone()));
+        assert_eq!(decode_request(&signed, Some(&Auth::new(key))), Ok(message));
+        assert_eq!(sign(&signed, &key), Some(signed.clone()), "signing again replaces the tag");
+        assert_eq!(mac_input(&Packet::from_bytes(&signed).unwrap()), from_hex(input), "the tag is not in its own input");
+        assert_eq!(sign(b"hello", &key), None, "not CoAP");
+    }
+
+    #[test]
+    fn the_tag_covers_options_the_beacon_ignores_and_repeated_options_in_order() {
+        let auth = Auth::new([1; KEY_LEN]);
+        let with = |options: &[(u16, &[u8])]| {
+            let mut packet = Packet::from_bytes(&raw(RequestType::Post, &["b", "touch"], &[])).unwrap();
+            for &(number, value) in options {
+                packet.add_option(CoapOption::from(number), value.to_vec());
+            }
+            packet.to_bytes().unwrap()
+        };
+        let elective = with(&[(65002, b"x")]);
+        let mut packet = Packet::from_bytes(&sign(&elective, &auth.key).unwrap()).unwrap();
+        assert!(decode_request(&packet.to_bytes().unwrap(), Some(&auth)).is_ok());
+        packet.set_option(CoapOption::from(65002), [b"y".to_vec()].into());
+        assert_eq!(rejected_with(&packet.to_bytes().unwrap(), &auth), ResponseType::Unauthorized, "an ignored option is still covered");
+        // Uri-Path b/touch and touch/b are different requests: repeats keep their order.
+        let swapped = Packet::from_bytes(&raw(RequestType::Post, &["touch", "b"], &[])).unwrap();
+        let mut packet = Packet::from_bytes(&sign(&raw(RequestType::Post, &["b", "touch"], &[]), &auth.key).unwrap()).unwrap();
+        packet.set_option(CoapOption::UriPath, swapped.get_option(CoapOption::UriPath).unwrap().clone());
+        assert_eq!(rejected_with(&packet.to_bytes().unwrap(), &auth), ResponseType::Unauthorized);
+    }
+
+    fn rejected_with(bytes: &[u8], auth: &Auth) -> ResponseType {
+        match decode_request(bytes, Some(auth)) {
+            Err(DecodeError::Reject { code, .. }) => code,
+            other => panic!("expected a rejection, got {other:?}"),
         }
     }
 
@@ -711,7 +851,7 @@ mod tests {
     }
 
     fn rejected(bytes: &[u8]) -> ResponseType {
-        match decode_request(bytes) {
+        match decode_request(bytes, None) {
             Err(DecodeError::Reject { code, reply_to: to, .. }) => {
                 assert_eq!(to, reply_to(), "the error must go back to the request's exchange");
                 code
@@ -729,7 +869,7 @@ mod tests {
         assert_eq!(rejected(&raw(RequestType::Post, &["b", "lock"], &[0xa1, 0x07, 0x01])), ResponseType::BadRequest, "no lease");
         let mut packet = Packet::from_bytes(&raw(RequestType::Get, &["b"], &[])).unwrap();
         packet.add_option(CoapOption::Unknown(HMAC_OPTION), vec![0; 8]);
-        assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::BadOption, "HMAC is not implemented yet");
+        assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::BadOption, "without a key, the tag is an unknown critical option");
         let mut packet = Packet::from_bytes(&raw(RequestType::Post, &["b", "lock"], &[0xa0])).unwrap();
         packet.add_option(CoapOption::ContentFormat, uint_bytes(50));
         assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::UnsupportedContentFormat);
@@ -743,7 +883,7 @@ mod tests {
         payload.extend([0x18, 99, 0x61, b'x']);
         let mut packet = Packet::from_bytes(&raw(RequestType::Put, &["b", "ph"], &payload)).unwrap();
         packet.add_option(CoapOption::IfMatch, etag(4));
-        let decoded = decode_request(&packet.to_bytes().unwrap()).expect("a valid write");
+        let decoded = decode_request(&packet.to_bytes().unwrap(), None).expect("a valid write");
         let expected = Pheromones { foraging: 1.5, ferrying: 0.5, wandering: -1.0 };
         assert_eq!(decoded.request, Request::WritePheromones { pheromones: expected, expected_version: 4 });
     }
@@ -752,10 +892,10 @@ mod tests {
     fn pings_get_a_reset_and_responses_are_ignored() {
         let mut packet = Packet::new();
         header(&mut packet, MessageType::Confirmable, MessageClass::Empty, 77, &[]);
-        assert_eq!(decode_request(&packet.to_bytes().unwrap()), Err(DecodeError::Reset(77)));
+        assert_eq!(decode_request(&packet.to_bytes().unwrap(), None), Err(DecodeError::Reset(77)));
         let ack = encode_response(&reply_to(), 0, &Response::Released);
-        assert_eq!(decode_request(&ack), Err(DecodeError::Ignore));
-        assert_eq!(decode_request(&[0x40]), Err(DecodeError::Ignore), "a truncated header is garbage");
+        assert_eq!(decode_request(&ack, None), Err(DecodeError::Ignore));
+        assert_eq!(decode_request(&[0x40], None), Err(DecodeError::Ignore), "a truncated header is garbage");
     }
 
     #[test]

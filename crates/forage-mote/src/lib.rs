@@ -9,7 +9,8 @@
 //! Beacon rules (lazy decay, disuse, lock, versioned writes) are not written here: they
 //! are `forage_core::BeaconMemory`'s, shared with the simulator.
 //!
-//! - [`codec`]: requests and responses <-> CoAP messages with CBOR payloads.
+//! - [`codec`]: requests and responses <-> CoAP messages with CBOR payloads, and the
+//!   swarm-key tag that signs a request.
 //! - [`state`]: one beacon: its memory, plus a lease and fencing tokens on its lock.
 //! - [`dedup`]: RFC 7252 section 4.5 duplicate detection, with cached responses.
 //! - [`service`]: [`Mote`], which ties them together.

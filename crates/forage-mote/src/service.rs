@@ -10,7 +10,9 @@ use core::net::SocketAddr;
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Tick};
 
-use crate::codec::{self, DecodeError, Kind, ReplyTo, Request, RequestMessage, Response, StateView, LINKS};
+use coap_lite::ResponseType;
+
+use crate::codec::{self, Auth, DecodeError, Kind, ReplyTo, Request, RequestMessage, Response, StateView, LINKS};
 use crate::dedup::DuplicateTable;
 use crate::state::{BeaconState, Refusal};
 use crate::timing::{ms_to_ticks, DEFAULT_TICK_MS, EXCHANGE_LIFETIME_MS, NON_LIFETIME_MS};
@@ -34,6 +36,8 @@ pub struct MoteConfig {
     pub first_message_id: u16,
     /// Last fencing token issued before this start (restored from storage after a reboot).
     pub last_fence: u64,
+    /// The swarm key, if requests must be signed (section 9); None: no authentication.
+    pub auth: Option<Auth>,
 }
 
 impl MoteConfig {
@@ -48,6 +52,7 @@ impl MoteConfig {
             dedup_capacity: 64,
             first_message_id: 0,
             last_fence: 0,
+            auth: None,
         }
     }
 }
@@ -85,9 +90,10 @@ impl Mote {
 
     /// Answer a unicast datagram from `sender` at beacon time `now`: the reply's bytes, or
     /// None where the protocol says to stay silent (garbage, ACKs, responses, NON pings).
-    /// A repeated (sender, message id) gets the first answer again and changes nothing.
+    /// A repeated (sender, message id) gets the first answer again and changes nothing,
+    /// unless the first got 4.01 Unauthorized: those answers are not remembered.
     pub fn handle(&mut self, now: Tick, sender: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
-        let (reply_to, response) = match codec::decode_request(bytes) {
+        let (reply_to, response) = match codec::decode_request(bytes, self.config.auth.as_ref()) {
             Err(DecodeError::Ignore) => return None,
             Err(DecodeError::Reset(message_id)) => return Some(codec::encode_reset(message_id)),
             Err(DecodeError::Reject { reply_to, code, diagnostic }) => (reply_to, Err(Response::Error { code, diagnostic: diagnostic.into() })),
@@ -101,6 +107,11 @@ impl Mote {
             Err(error) => error,
         };
         let bytes = self.encode(&reply_to, &response);
+        // A forged request from a spoofed address must not take the table entry that the
+        // robot's own signed request with that message id would then be answered from.
+        if matches!(response, Response::Error { code: ResponseType::Unauthorized, .. }) {
+            return Some(bytes);
+        }
         let lifetime = match reply_to.kind {
             Kind::Confirmable => EXCHANGE_LIFETIME_MS,
             Kind::NonConfirmable => NON_LIFETIME_MS,
@@ -111,10 +122,11 @@ impl Mote {
     }
 
     /// Answer a datagram sent to the beacons' multicast group: only NON reads and
-    /// discovery are answered, errors never (RFC 7252 section 8.1); writes are ignored.
+    /// discovery are answered, errors never (RFC 7252 section 8.1); writes are ignored, and
+    /// so is a request this mote's key refuses (an invalid tag, or none when reads are closed).
     /// The second copy of a double-sent discovery gets the first answer again.
     pub fn handle_multicast(&mut self, now: Tick, sender: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
-        let message = codec::decode_request(bytes).ok()?;
+        let message = codec::decode_request(bytes, self.config.auth.as_ref()).ok()?;
         if message.kind != Kind::NonConfirmable || !message.request.is_safe() {
             return None;
         }
@@ -454,14 +466,20 @@ mod tests {
             step in 0u64..30,
         ) {
             let mut mote = mote();
+            let mut keyed = keyed(false);
             for (i, (request, message_id, confirmable)) in requests.into_iter().enumerate() {
                 let kind = if confirmable { Kind::Confirmable } else { Kind::NonConfirmable };
                 let bytes = encode_request(&RequestMessage { kind, message_id, token: vec![i as u8], request });
                 let now = step * i as u64;
                 assert_well_formed(mote.handle(now, robot(1), &bytes))?;
+                let signed = signed(&bytes, &KEY);
+                assert_well_formed(keyed.handle(now, robot(1), &signed))?;
                 let mutated = mutate(bytes, &mutations);
                 assert_well_formed(mote.handle(now, robot(2), &mutated))?;
                 assert_well_formed(mote.handle_multicast(now, robot(3), &mutated))?;
+                let mutated = mutate(signed, &mutations);
+                assert_well_formed(keyed.handle(now, robot(2), &mutated))?;
+                assert_well_formed(keyed.handle_multicast(now, robot(3), &mutated))?;
             }
         }
 
@@ -490,6 +508,176 @@ mod tests {
             05 fb c0 00 00 00 00 00 00 00 06 00 09 00 0a f4 0c 19 04 65";
         let expected: Vec<u8> = expected.split_whitespace().map(|byte| u8::from_str_radix(byte, 16).unwrap()).collect();
         assert_eq!(mote.handle(0, robot(1), &request), Some(expected));
+    }
+
+    const KEY: [u8; codec::KEY_LEN] = [0x5a; codec::KEY_LEN];
+
+    fn keyed(open_reads: bool) -> Mote {
+        let mut config = MoteConfig::new(BeaconId(42), BeaconKind::Regular, CONFIG);
+        config.auth = Some(Auth { key: KEY, open_reads });
+        Mote::new(config, BeaconMemory::new(Status::Deployed, START, 0))
+    }
+
+    fn signed(bytes: &[u8], key: &[u8; codec::KEY_LEN]) -> Vec<u8> {
+        codec::sign(bytes, key).expect("an encoded request is CoAP")
+    }
+
+    /// The code and diagnostic of an error answer.
+    fn error(bytes: &[u8]) -> (ResponseType, String) {
+        match codec::decode_response(bytes).expect("a reply the protocol defines").response {
+            Response::Error { code, diagnostic } => (code, diagnostic),
+            other => panic!("expected an error, got {other:?}"),
+        }
+    }
+
+    fn lock(holder: u32) -> Request {
+        Request::Lock { holder: RobotId(holder), lease: 30 }
+    }
+
+    #[test]
+    fn a_signed_write_is_applied_once_and_its_replays_change_nothing() {
+        let mut mote = keyed(true);
+        let request = signed(&con(5, write(0, 0.75)), &KEY);
+        let first = mote.handle(1, robot(1), &request).unwrap();
+        assert_eq!(parse(&first).0, ResponseType::Changed);
+        assert_eq!(mote.state().version(), 1);
+        assert_eq!(mote.handle(2, robot(1), &request).unwrap(), first, "a retransmission is answered from the table");
+        let (code, tag, _) = parse(&mote.handle(2, robot(9), &request).unwrap());
+        assert_eq!((code, tag), (ResponseType::PreconditionFailed, Some(1)), "a replay from elsewhere fails the compare-and-set");
+        assert_eq!(mote.state().version(), 1);
+    }
+
+    #[test]
+    fn every_unsafe_request_without_a_tag_gets_unauthorized_and_changes_nothing() {
+        let retire = Request::SetStatus { status: Status::Inactive, fence: None, expected_version: None };
+        for (id, request) in [write(0, 0.75), Request::Touch, lock(1), Request::Unlock { fence: 1 }, retire].into_iter().enumerate() {
+            let mut mote = keyed(true);
+            let (code, diagnostic) = error(&mote.handle(3, robot(1), &con(id as u16, request.clone())).unwrap());
+            assert_eq!(code, ResponseType::Unauthorized, "{request:?}");
+            assert_eq!(diagnostic, "this beacon needs a swarm-key tag (option 65001)");
+            let (_, _, state) = parse(&mote.handle(3, robot(1), &con(100, Request::Read)).unwrap());
+            assert_eq!((state.version, state.status, state.holder, state.since_last_use), (Some(0), Some(1), None, Some(3)), "{request:?}");
+            assert!((state.foraging.unwrap() - START.foraging * CONFIG.decay.powi(3)).abs() < 1e-12, "{request:?} wrote");
+        }
+    }
+
+    #[test]
+    fn a_tag_made_with_another_key_or_over_other_bytes_is_refused() {
+        let mut mote = keyed(true);
+        let wrong_key = signed(&con(1, lock(1)), &[0xa5; codec::KEY_LEN]);
+        let (code, diagnostic) = error(&mote.handle(0, robot(1), &wrong_key).unwrap());
+        assert_eq!((code, diagnostic.as_str()), (ResponseType::Unauthorized, "the swarm-key tag (option 65001) is not valid for this request"));
+        let mut tampered = signed(&con(2, lock(1)), &KEY);
+        *tampered.last_mut().unwrap() += 1; // the lease, the payload's last byte: 30 -> 31
+        assert_eq!(error(&mote.handle(0, robot(1), &tampered).unwrap()).0, ResponseType::Unauthorized);
+        let mut packet = Packet::from_bytes(&signed(&con(3, lock(1)), &KEY)).unwrap();
+        packet.header.message_id = 4; // the message id is covered too, so a replay cannot pick a fresh one
+        assert_eq!(error(&mote.handle(0, robot(1), &packet.to_bytes().unwrap()).unwrap()).0, ResponseType::Unauthorized);
+        assert_eq!(mote.state().clone().read(0).1, None, "no lock was taken");
+    }
+
+    #[test]
+    fn a_tag_must_be_exactly_eight_bytes_and_alone() {
+        let mut mote = keyed(true);
+        let good = Packet::from_bytes(&signed(&con(1, lock(1)), &KEY)).unwrap();
+        let tag = good.get_first_option(CoapOption::Unknown(codec::HMAC_OPTION)).unwrap().clone();
+        let with_tags = |id: u16, tags: &[&[u8]]| {
+            let mut packet = good.clone();
+            packet.header.message_id = id;
+            packet.clear_option(CoapOption::Unknown(codec::HMAC_OPTION));
+            for tag in tags {
+                packet.add_option(CoapOption::Unknown(codec::HMAC_OPTION), tag.to_vec());
+            }
+            packet.to_bytes().unwrap()
+        };
+        // Only the full 8 bytes: a shorter prefix of the right tag would be easy to guess.
+        let (code, diagnostic) = error(&mote.handle(0, robot(1), &with_tags(1, &[&tag[..4]])).unwrap());
+        assert_eq!((code, diagnostic.as_str()), (ResponseType::Unauthorized, "the swarm-key tag (option 65001) must be 8 bytes"));
+        let (code, diagnostic) = error(&mote.handle(0, robot(1), &with_tags(1, &[&tag, &tag])).unwrap());
+        assert_eq!((code, diagnostic.as_str()), (ResponseType::Unauthorized, "more than one swarm-key tag (option 65001)"));
+        assert_eq!(parse(&mote.handle(0, robot(1), &good.to_bytes().unwrap()).unwrap()).0, ResponseType::Created);
+    }
+
+    #[test]
+    fn reads_are_open_but_a_tag_on_a_read_is_still_checked() {
+        let mut mote = keyed(true);
+        assert_eq!(parse(&mote.handle(0, robot(1), &con(1, Request::Read)).unwrap()).0, ResponseType::Content);
+        let discover = con(2, Request::Discover { resource_type: None });
+        assert_eq!(parse(&mote.handle(0, robot(1), &discover).unwrap()).0, ResponseType::Content);
+        let wrong_key = signed(&con(3, Request::Read), &[0xa5; codec::KEY_LEN]);
+        assert_eq!(error(&mote.handle(0, robot(1), &wrong_key).unwrap()).0, ResponseType::Unauthorized, "a robot with the wrong key learns it at once");
+        assert_eq!(parse(&mote.handle(0, robot(1), &signed(&con(4, Request::Read), &KEY)).unwrap()).0, ResponseType::Content);
+    }
+
+    #[test]
+    fn closed_reads_need_a_tag_too_by_unicast_and_by_multicast() {
+        let mut mote = keyed(false);
+        for request in [Request::Read, Request::Discover { resource_type: None }] {
+            assert_eq!(error(&mote.handle(0, robot(1), &con(1, request.clone())).unwrap()).0, ResponseType::Unauthorized);
+            assert_eq!(mote.handle_multicast(0, robot(1), &non(2, request.clone())), None, "a refusal by multicast is silence");
+            assert_eq!(parse(&mote.handle(0, robot(1), &signed(&con(3, request.clone()), &KEY)).unwrap()).0, ResponseType::Content);
+            let answer = mote.handle_multicast(0, robot(1), &signed(&non(4, request), &KEY)).expect("a signed multicast read is answered");
+            assert_eq!(parse(&answer).0, ResponseType::Content);
+        }
+        let mut open = keyed(true);
+        assert!(open.handle_multicast(0, robot(1), &non(1, Request::Read)).is_some(), "open reads are open by multicast");
+        assert_eq!(open.handle_multicast(0, robot(1), &signed(&non(2, Request::Read), &[0xa5; codec::KEY_LEN])), None);
+    }
+
+    #[test]
+    fn an_unknown_method_needs_a_tag_before_it_learns_it_is_unknown() {
+        let mut packet = Packet::from_bytes(&con(1, Request::Touch)).unwrap();
+        packet.header.code = MessageClass::Reserved(0x08);
+        let unsigned = packet.to_bytes().unwrap();
+        assert_eq!(error(&keyed(true).handle(0, robot(1), &unsigned).unwrap()).0, ResponseType::Unauthorized);
+        assert_eq!(error(&keyed(true).handle(0, robot(1), &signed(&unsigned, &KEY)).unwrap()).0, ResponseType::MethodNotAllowed);
+    }
+
+    #[test]
+    fn an_unauthorized_answer_is_not_remembered_so_a_forgery_cannot_block_the_real_request() {
+        let mut mote = keyed(true);
+        let forged = con(7, lock(66));
+        assert_eq!(error(&mote.handle(0, robot(1), &forged).unwrap()).0, ResponseType::Unauthorized);
+        let real = signed(&con(7, lock(1)), &KEY);
+        let (code, _, granted) = parse(&mote.handle(0, robot(1), &real).unwrap());
+        assert_eq!((code, granted.fence), (ResponseType::Created, Some(1)), "same sender, same message id, served");
+    }
+
+    #[test]
+    fn a_mote_without_a_key_refuses_a_signed_request_as_an_unknown_critical_option() {
+        let mut mote = mote();
+        let (code, diagnostic) = error(&mote.handle(0, robot(1), &signed(&con(1, lock(1)), &KEY)).unwrap());
+        assert_eq!((code, diagnostic.as_str()), (ResponseType::BadOption, "unrecognized critical option"));
+        assert_eq!(mote.state().version(), 0);
+    }
+
+    proptest! {
+        #[test]
+        fn random_tags_never_authenticate(tag in proptest::collection::vec(any::<u8>(), 0..40), message_id in any::<u16>(), open_reads in any::<bool>()) {
+            let mut mote = keyed(open_reads);
+            let mut packet = Packet::from_bytes(&con(message_id, lock(1))).unwrap();
+            packet.add_option(CoapOption::Unknown(codec::HMAC_OPTION), tag);
+            let (code, _) = error(&mote.handle(0, robot(1), &packet.to_bytes().unwrap()).unwrap());
+            prop_assert_eq!(code, ResponseType::Unauthorized);
+            prop_assert_eq!(mote.state().version(), 0);
+        }
+    }
+
+    #[test]
+    fn the_signed_lock_in_the_protocol_document_is_granted_as_the_document_says() {
+        // docs/protocol.md section 9.6: key 00 01 .. 1f, beacon 42 at its tick 0.
+        let key: [u8; codec::KEY_LEN] = core::array::from_fn(|i| i as u8);
+        let mut config = MoteConfig::new(BeaconId(42), BeaconKind::Regular, CONFIG);
+        config.auth = Some(Auth::new(key));
+        let mut mote = Mote::new(config, BeaconMemory::new(Status::Deployed, START, 0));
+        let hex = |text: &str| -> Vec<u8> { text.split_whitespace().map(|byte| u8::from_str_radix(byte, 16).unwrap()).collect() };
+        let request = hex("41 02 12 34 7a b1 62 04 6c 6f 63 6b 11 3c e8 fc d0 b7 4a 15 0d 67 57 c3 fa ff a2 07 07 08 18 3c");
+        let granted = hex("61 41 12 34 7a 48 00 00 00 00 00 00 00 01 81 3c ff a2 08 18 3c 0b 01");
+        assert_eq!(mote.handle(0, robot(1), &request), Some(granted));
+        let unsigned = hex("41 02 12 34 7a b1 62 04 6c 6f 63 6b 11 3c ff a2 07 07 08 18 3c");
+        let mut refused = hex("61 81 12 34 7a ff");
+        refused.extend_from_slice(b"this beacon needs a swarm-key tag (option 65001)");
+        assert_eq!(mote.handle(0, robot(2), &unsigned), Some(refused));
     }
 
     #[test]
