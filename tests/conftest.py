@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -170,18 +171,18 @@ def _read_lines(process: subprocess.Popen[bytes], count: int, timeout: float) ->
     return data.decode().splitlines()[:count]
 
 
-@pytest.fixture(scope="module")
-def motes() -> Iterator[int]:
-    """`beaconforage mote serve`: three motes on a free port range for 20 s, one set per test
-    module; yields mote 0's port. Stopping them with SIGINT (Ctrl-C) must end the command
-    cleanly."""
-    base = _free_udp_ports(MOTE_COUNT)
-    serve = [*command(), "mote", "serve", "--count", str(MOTE_COUNT), "--bind", f"127.0.0.1:{base}", "--seconds", "20"]
+@contextmanager
+def serving(count: int, *options: str | Path, guard: str = "") -> Iterator[int]:
+    """`beaconforage mote serve` with `options`: `count` motes on a free port range for 20 s;
+    yields mote 0's port. Its "serving" line ends in `guard`. Stopping the motes with
+    SIGINT (Ctrl-C) must end the command cleanly."""
+    base = _free_udp_ports(count)
+    serve = [*command(), "mote", "serve", "--count", str(count), "--bind", f"127.0.0.1:{base}", "--seconds", "20", *map(str, options)]
     process = subprocess.Popen(serve, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
     try:
-        lines = _read_lines(process, MOTE_COUNT + 1, timeout=30)
-        expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(MOTE_COUNT)]
-        assert lines == [*expected, f"serving {MOTE_COUNT} motes for 20 s"], (lines, process.poll())
+        lines = _read_lines(process, count + 1, timeout=30)
+        expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(count)]
+        assert lines == [*expected, f"serving {count} motes for 20 s{guard}"], (lines, process.poll())
         yield base
         assert process.poll() is None, "the motes stopped before their 20 s"
         process.send_signal(signal.SIGINT)
@@ -192,3 +193,10 @@ def motes() -> Iterator[int]:
         if process.poll() is None:
             process.kill()
             process.communicate(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def motes() -> Iterator[int]:
+    """Three motes without a key, one set per test module; yields mote 0's port."""
+    with serving(MOTE_COUNT) as base:
+        yield base

@@ -1,8 +1,10 @@
 """`beaconforage mote serve` as a firmware author's foreign client meets it: libcoap's
-`coap-client` reads a beacon and takes and releases its lock, per docs/protocol.md."""
+`coap-client` reads a beacon and takes and releases its lock, per docs/protocol.md; with a
+swarm key, its unsigned requests are refused and a request Python signs is granted."""
 
 from __future__ import annotations
 
+import hmac
 import os
 import shutil
 import socket
@@ -12,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import MOTE_COUNT, STATE_KEYS, assert_one_error_line, beaconforage
+from conftest import MOTE_COUNT, STATE_KEYS, assert_one_error_line, beaconforage, serving
 
 pytestmark = pytest.mark.core
 
@@ -21,13 +23,17 @@ pytestmark = pytest.mark.core
 COAP_CLIENT = shutil.which("coap-client") or shutil.which("coap-client-notls")
 
 
-@pytest.fixture(scope="module")
-def motes(motes: int) -> int:
-    """conftest's motes, for tests that reach them through coap-client, which must be installed."""
+def _require_coap_client() -> None:
     if COAP_CLIENT is None:
         if os.environ.get("BEACONFORAGE_REQUIRE_CORE") or os.environ.get("CI"):
             pytest.fail("coap-client is missing (make test installs Debian's libcoap3-bin)")
         pytest.skip("coap-client is not installed (Debian: libcoap3-bin)")
+
+
+@pytest.fixture(scope="module")
+def motes(motes: int) -> int:
+    """conftest's motes, for tests that reach them through coap-client, which must be installed."""
+    _require_coap_client()
     return motes
 
 
@@ -104,3 +110,85 @@ def test_coap_client_writes_pheromones_against_the_version_it_read(motes: int, t
     stale = coap("-m", "put", "-O", if_match, "-t", "60", "-f", body, f"coap://127.0.0.1:{port}/b/ph")
     assert stale.stderr.decode().startswith("4.12"), "coap-client exits 0 and prints an error code on stderr"
     assert read_state(port, tmp_path)[6] == version + 1, "a stale If-Match writes nothing"
+
+
+# The swarm key of the tests below, as a key file holds it (docs/protocol.md section 9).
+KEY = bytes(range(0x40, 0x60))
+UNAUTHORIZED = "4.01 this beacon needs a swarm-key tag (option 65001)"
+
+
+def _signed_lock(message_id: int, token: bytes, holder: int, lease: int) -> bytes:
+    """A signed CON POST /b/lock, built from docs/protocol.md section 9 with Python's hmac
+    alone: an implementation of the tag independent of the mote's."""
+    import cbor2
+
+    payload = cbor2.dumps({7: holder, 8: lease})
+    header = bytes([0x40 | len(token), 0x02]) + message_id.to_bytes(2, "big")  # CON, POST
+    options = [(11, b"b"), (11, b"lock"), (12, bytes([60]))]  # Uri-Path b, lock; Content-Format 60
+    mac_input = header + token + len(payload).to_bytes(2, "big")
+    mac_input += b"".join(n.to_bytes(2, "big") + len(v).to_bytes(2, "big") + v for n, v in options) + payload
+    tag = hmac.new(KEY, mac_input, "sha256").digest()[:8]
+    # RFC 7252 section 3.1: option deltas; 65001 - 12 takes the 2-byte extension (nibble 14, minus 269).
+    wire = b"\xb1b" + b"\x04lock" + b"\x11\x3c" + b"\xe8" + (65001 - 12 - 269).to_bytes(2, "big") + tag
+    return header + token + wire + b"\xff" + payload
+
+
+def test_a_keyed_mote_reads_to_coap_client_but_refuses_its_unsigned_lock(tmp_path: Path) -> None:
+    import cbor2
+
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY.hex() + "\n")
+    _require_coap_client()
+    with serving(1, "--key-file", key_file, guard=f"; swarm key from {key_file}, reads open") as port:
+        state = read_state(port, tmp_path)
+        assert (state[0], state[6]) == (0, 0), "reads are open: coap-client gets the state"
+        lock = tmp_path / "lock.cbor"
+        lock.write_bytes(cbor2.dumps({7: 7, 8: 60}))
+        refused = coap("-m", "post", "-t", "60", "-f", lock, f"coap://127.0.0.1:{port}/b/lock")
+        assert refused.stderr.decode().strip() == UNAUTHORIZED, "coap-client prints the code and the diagnostic"
+        state = read_state(port, tmp_path)
+        assert 7 not in state and state[6] == 0, "the unsigned lock changed nothing"
+
+        # The key the file holds is the one the mote checks: a request signed with it is granted.
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as robot:
+            robot.settimeout(5)
+            robot.sendto(_signed_lock(0x1234, b"\x7a", holder=7, lease=60), ("127.0.0.1", port))
+            reply = robot.recv(1280)
+        assert reply[:5] == bytes([0x61, 0x41, 0x12, 0x34, 0x7A]), f"an ACK 2.01 Created, got {reply.hex(' ')}"
+        granted = cbor2.loads(reply[reply.index(0xFF, 5) + 1 :])
+        assert granted == {8: 60, 11: 1}, granted
+        state = read_state(port, tmp_path)
+        assert (state[7], state[6]) == (7, 1), "robot 7 holds the lock"
+
+
+def test_a_mote_with_closed_reads_refuses_coap_clients_unsigned_read(tmp_path: Path) -> None:
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY.hex())
+    guard = f"; swarm key from {key_file}, reads closed"
+    _require_coap_client()
+    with serving(1, "--key-file", key_file, "--closed-reads", guard=guard) as port:
+        out = tmp_path / "state.cbor"
+        refused = coap("-m", "get", "-o", out, f"coap://127.0.0.1:{port}/b")
+        assert refused.stderr.decode().strip() == UNAUTHORIZED
+        assert not out.exists(), "no state for an unsigned read"
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (None, "no such file"),
+        ("abc\n", "must hold a swarm key as 64 hex digits (32 bytes), nothing else"),
+        (KEY.hex()[:-1] + "g", "must hold a swarm key as 64 hex digits (32 bytes), nothing else"),
+    ],
+)
+def test_a_bad_key_file_is_one_error_line_naming_it(tmp_path: Path, content: str | None, problem: str) -> None:
+    key_file = tmp_path / "swarm.key"
+    if content is not None:
+        key_file.write_text(content)
+    process = beaconforage("mote", "serve", "--key-file", key_file, "--seconds", "1")
+    assert_one_error_line(process, f"error: --key-file {key_file}: {problem}")
+
+
+def test_closed_reads_without_a_key_is_one_error_line() -> None:
+    process = beaconforage("mote", "serve", "--closed-reads", "--seconds", "1")
+    assert_one_error_line(process, "error: --closed-reads needs --key-file: without a key every request is served")

@@ -93,6 +93,8 @@ def serve_motes(
     ready: Callable[[list[str]], object],
     seconds: float | None = None,
     tick_ms: int | None = None,
+    key: bytes | None = None,
+    open_reads: bool = True,
 ) -> None:
     """Serve `count` virtual beacon motes (docs/protocol.md) on consecutive UDP ports
     from `bind` ("HOST:PORT", or "HOST" for port 5683; port 0 gives each a free port).
@@ -103,7 +105,12 @@ def serve_motes(
     until interrupted), without holding the GIL; a signal's exception (KeyboardInterrupt)
     stops the motes and is raised. A port in use or an address not of this machine
     raises OSError naming it; a malformed `bind`, ValueError. `tick_ms` is the beacon
-    tick (default 1125 ms)."""
+    tick (default 1125 ms).
+
+    `key` (32 bytes) is the swarm key of docs/protocol.md section 9: every mote then
+    answers a write, lock, release, status or touch without a valid tag with 4.01, and
+    reads too when `open_reads` is False. A key of another length, or `open_reads=False`
+    without a key, raises ValueError."""
 
 
 def run_campaign(

@@ -15,17 +15,19 @@
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
+                            [--key-file PATH [--closed-reads]]
     beaconforage mote campaign [--robots N] [--beacons N] [--rounds N] [--loss P]
                                [--duplication P] [--delay MS] [--double-send] [--seed S]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
 output extension, a scenario the simulator cannot set up, a file that is no recording, a
-port in use)
+port in use, a key file that holds no key)
 prints one line `error: ...` on stderr and exits with status 2.
 """
 
 from __future__ import annotations
 
+import string
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -438,6 +440,18 @@ def mote_serve_command(
         typer.Option("--seconds", min=0, help="Stop after this long (default: until Ctrl-C).", show_default=False),
     ] = None,
     tick_ms: Annotated[int, typer.Option("--tick-ms", min=1, help="One beacon tick in milliseconds.")] = 1125,
+    key_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--key-file",
+            metavar="PATH",
+            help="The swarm key, 64 hex digits: writes and locks then need its tag (docs/protocol.md section 9).",
+            show_default=False,
+        ),
+    ] = None,
+    closed_reads: Annotated[
+        bool, typer.Option("--closed-reads", help="With --key-file: reads need the tag too.")
+    ] = False,
 ) -> None:
     """Serve N beacon motes on consecutive UDP ports (0 the nest, 1 the food, the rest regular)."""
     from beaconforage._core import serve_motes  # ModuleNotFoundError is a user error (make build)
@@ -446,14 +460,33 @@ def mote_serve_command(
         for beacon, address in enumerate(addresses):
             typer.echo(f"beacon {beacon} at coap://{address}/b")  # Rust writes IPv6 as [::1]:port
         until = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
-        typer.echo(f"serving {len(addresses)} motes {until}")
+        guard = "" if key_file is None else f"; swarm key from {key_file}, reads {'closed' if closed_reads else 'open'}"
+        typer.echo(f"serving {len(addresses)} motes {until}{guard}")
         sys.stdout.flush()
 
     with _user_errors():
+        if closed_reads and key_file is None:
+            raise ValueError("--closed-reads needs --key-file: without a key every request is served")
+        key = _read_key_file(key_file) if key_file is not None else None
         try:
-            serve_motes(count, bind, ready, seconds, tick_ms)
+            serve_motes(count, bind, ready, seconds, tick_ms, key, not closed_reads)
         except KeyboardInterrupt:
             typer.echo("motes stopped", err=True)
+
+
+def _read_key_file(path: Path) -> bytes:
+    """The swarm key in `path`: 64 hex digits (32 bytes), whitespace around them allowed,
+    as `openssl rand -hex 32` or `python3 -c 'import secrets; print(secrets.token_hex(32))'`
+    write it."""
+    try:
+        text = path.read_bytes().decode("ascii", errors="replace").strip()
+    except FileNotFoundError:
+        raise ValueError(f"--key-file {path}: no such file") from None
+    except OSError as error:
+        raise ValueError(f"--key-file {path}: {error.strerror or error}") from None
+    if len(text) != 64 or any(digit not in string.hexdigits for digit in text):
+        raise ValueError(f"--key-file {path}: must hold a swarm key as 64 hex digits (32 bytes), nothing else")
+    return bytes.fromhex(text)
 
 
 _CAMPAIGN_CHECKS = {

@@ -26,6 +26,7 @@ use std::{format, string::ToString};
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Pheromones, Status, Tick};
 
+use crate::codec::Auth;
 use crate::radio::Wire;
 use crate::timing::DEFAULT_TICK_MS;
 use crate::{Mote, MoteConfig};
@@ -47,6 +48,9 @@ pub struct HostConfig {
     pub beacon: BeaconConfig,
     /// How long one receive waits before the loop looks at the stop flag and deadline.
     pub poll: Duration,
+    /// The swarm key the motes of [`Host::spawn`] check (docs/protocol.md section 9); None:
+    /// no authentication.
+    pub auth: Option<Auth>,
 }
 
 impl Default for HostConfig {
@@ -57,6 +61,7 @@ impl Default for HostConfig {
             tick_ms: DEFAULT_TICK_MS,
             beacon: BeaconConfig { decay: 0.99, disuse_period: 270 },
             poll: Duration::from_millis(50),
+            auth: None,
         }
     }
 }
@@ -113,6 +118,7 @@ impl Host {
                 };
                 let mut config = MoteConfig::new(BeaconId(id), kind, self.config.beacon);
                 config.tick_ms = self.config.tick_ms;
+                config.auth = self.config.auth;
                 config.first_message_id = random_u16(&seeds, id); // RFC 7252 4.4: start at random
                 let memory = BeaconMemory::new(Status::Deployed, Pheromones::default(), 0);
                 Arc::new(Mutex::new(Mote::new(config, memory)))

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use forage_hil::{BeaconsOnNetwork, NetworkOptions};
+use forage_mote::codec::{Auth, KEY_LEN};
 use forage_mote::host::{Host, HostConfig, COAP_PORT};
 use forage_mote::campaign::{self, CampaignConfig};
 use forage_mote::radio::Faults;
@@ -160,14 +161,32 @@ impl Simulation {
 /// ports), call `ready` with their addresses, and serve until `seconds` pass (None:
 /// forever) or a signal raises (Ctrl-C), without the GIL between signal checks.
 #[pyfunction]
-#[pyo3(signature = (count, bind, ready, seconds=None, tick_ms=None))]
-fn serve_motes(py: Python<'_>, count: u32, bind: &str, ready: &Bound<'_, PyAny>, seconds: Option<f64>, tick_ms: Option<u32>) -> PyResult<()> {
+#[pyo3(signature = (count, bind, ready, seconds=None, tick_ms=None, key=None, open_reads=true))]
+#[allow(clippy::too_many_arguments)] // the keyword arguments of one Python function
+fn serve_motes(
+    py: Python<'_>,
+    count: u32,
+    bind: &str,
+    ready: &Bound<'_, PyAny>,
+    seconds: Option<f64>,
+    tick_ms: Option<u32>,
+    key: Option<&[u8]>,
+    open_reads: bool,
+) -> PyResult<()> {
     let base = bind
         .parse::<SocketAddr>()
         .or_else(|_| bind.parse::<IpAddr>().map(|ip| SocketAddr::new(ip, COAP_PORT)))
         .map_err(|_| PyValueError::new_err(format!("--bind {bind}: not an address like 127.0.0.1:5683")))?;
+    let auth = match key {
+        None if !open_reads => return Err(PyValueError::new_err("open_reads=False needs a key: without one every request is served")),
+        None => None,
+        Some(key) => {
+            let key = key.try_into().map_err(|_| PyValueError::new_err(format!("a swarm key is {KEY_LEN} bytes, not {}", key.len())))?;
+            Some(Auth { key, open_reads })
+        }
+    };
     let defaults = HostConfig::default();
-    let config = HostConfig { count, base, tick_ms: tick_ms.unwrap_or(defaults.tick_ms), ..defaults };
+    let config = HostConfig { count, base, tick_ms: tick_ms.unwrap_or(defaults.tick_ms), auth, ..defaults };
     let host = Host::bind(config).map_err(|e| PyOSError::new_err(e.to_string()))?;
     let addresses: Vec<String> = host.addresses()?.iter().map(ToString::to_string).collect();
     ready.call1((addresses,))?;
