@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -131,6 +132,8 @@ def assert_one_error_line(process: subprocess.CompletedProcess[str], expected: s
 
 MOTE_COUNT = 3
 STATE_KEYS = {0, 1, 2, 3, 4, 5, 6, 9, 10, 12}  # docs/protocol.md section 3.4: always present
+ALL_COAP_NODES = "224.0.1.187"  # RFC 7252 section 12.8
+TOKENS_WITHOUT_STATE = "fencing tokens start at 1 again at every start (no --state)"
 
 
 def _free_udp_ports(count: int) -> int:
@@ -170,18 +173,27 @@ def _read_lines(process: subprocess.Popen[bytes], count: int, timeout: float) ->
     return data.decode().splitlines()[:count]
 
 
-@pytest.fixture(scope="module")
-def motes() -> Iterator[int]:
-    """`beaconforage mote serve`: three motes on a free port range for 20 s, one set per test
-    module; yields mote 0's port. Stopping them with SIGINT (Ctrl-C) must end the command
-    cleanly."""
-    base = _free_udp_ports(MOTE_COUNT)
-    serve = [*command(), "mote", "serve", "--count", str(MOTE_COUNT), "--bind", f"127.0.0.1:{base}", "--seconds", "20"]
-    process = subprocess.Popen(serve, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+def group_port(base: int, count: int = MOTE_COUNT) -> int:
+    """The multicast group's port of `serving(count)` whose mote 0 is on `base`: the one
+    after the motes'."""
+    return base + count
+
+
+@contextmanager
+def serving(count: int, *options: str | Path, tokens: str = TOKENS_WITHOUT_STATE) -> Iterator[int]:
+    """`beaconforage mote serve` with `options`: `count` motes on a free port range for 20 s,
+    their multicast group on loopback at `group_port`; yields mote 0's port. It must say
+    `tokens` of the fencing tokens. Stopping the motes with SIGINT (Ctrl-C) must end the
+    command cleanly."""
+    base = _free_udp_ports(count + 1)
+    group = f"{ALL_COAP_NODES}:{group_port(base, count)}"
+    serve = [*command(), "mote", "serve", "--count", str(count), "--bind", f"127.0.0.1:{base}", "--group", group, "--seconds", "20"]
+    process = subprocess.Popen([*serve, *map(str, options)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
     try:
-        lines = _read_lines(process, MOTE_COUNT + 1, timeout=30)
-        expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(MOTE_COUNT)]
-        assert lines == [*expected, f"serving {MOTE_COUNT} motes for 20 s"], (lines, process.poll())
+        lines = _read_lines(process, count + 3, timeout=30)
+        expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(count)]
+        expected += [f"multicast group {group} joined on 127.0.0.1", tokens, f"serving {count} motes for 20 s"]
+        assert lines == expected, (lines, process.poll())
         yield base
         assert process.poll() is None, "the motes stopped before their 20 s"
         process.send_signal(signal.SIGINT)
@@ -192,3 +204,39 @@ def motes() -> Iterator[int]:
         if process.poll() is None:
             process.kill()
             process.communicate(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def motes() -> Iterator[int]:
+    """Three motes, one set per test module; yields mote 0's port."""
+    with serving(MOTE_COUNT) as base:
+        yield base
+
+
+def loopback_multicast_missing() -> str | None:
+    """Why this machine does not deliver a multicast datagram on loopback (sent from
+    127.0.0.1 to the group joined on 127.0.0.1), or None."""
+    listener, sender = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    with listener, sender:
+        try:
+            listener.bind((ALL_COAP_NODES, 0))
+            membership = socket.inet_aton(ALL_COAP_NODES) + socket.inet_aton("127.0.0.1")
+            listener.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+            listener.settimeout(2)
+            sender.bind(("127.0.0.1", 0))
+            sender.sendto(b"probe", listener.getsockname())
+            listener.recv(16)
+        except OSError as error:
+            return f"this machine delivers no multicast on loopback ({ALL_COAP_NODES} joined on 127.0.0.1): {error!r}"
+    return None
+
+
+@pytest.fixture(scope="module")
+def group(motes: int) -> str:
+    """The motes' multicast group, "ADDR:PORT". A robot reaches it from a socket bound to
+    127.0.0.1: the kernel sends a multicast from a bound address out of that address's
+    interface, loopback, where the motes joined it; nothing leaves the machine."""
+    missing = loopback_multicast_missing()
+    if missing is not None:
+        pytest.skip(missing)
+    return f"{ALL_COAP_NODES}:{group_port(motes)}"

@@ -1,5 +1,6 @@
 """`beaconforage mote serve` as aiocoap, a Python CoAP library we did not write, meets it:
-discovery, a read, the lock and a pheromone write, per docs/protocol.md."""
+discovery (by unicast and by multicast), a read, the lock and a pheromone write, per
+docs/protocol.md."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from aiocoap import (
     DELETE,
     DELETED,
     GET,
+    NON,
     POST,
     PRECONDITION_FAILED,
     PUT,
@@ -36,9 +38,15 @@ class Client:
     """aiocoap's client context on an event loop of its own, so that plain tests can make
     one request after another."""
 
-    def __init__(self) -> None:
+    def __init__(self, bind: tuple[str, int] | None = None) -> None:
+        """A client on every address, or on `bind` only (aiocoap binds a client's socket
+        through a server context, here one that serves nothing)."""
         self.loop = asyncio.new_event_loop()
-        self.context = self.loop.run_until_complete(Context.create_client_context())
+        if bind is None:
+            self.context = self.loop.run_until_complete(Context.create_client_context())
+        else:
+            server = Context.create_server_context(None, bind=bind, transports=["udp6"])
+            self.context = self.loop.run_until_complete(server)
 
     def request(self, code: Code, uri: str, body: dict[int, object] | None = None, if_match: bytes | None = None) -> Message:
         """One CON request, with `body` as a CBOR payload; aiocoap would retransmit for up
@@ -59,6 +67,14 @@ class Client:
 @pytest.fixture(scope="module")
 def client() -> Iterator[Client]:
     client = Client()
+    yield client
+    client.close()
+
+
+@pytest.fixture(scope="module")
+def loopback_client() -> Iterator[Client]:
+    """A client on 127.0.0.1, whose multicast requests leave by loopback (conftest's `group`)."""
+    client = Client(bind=("127.0.0.1", 0))
     yield client
     client.close()
 
@@ -141,3 +157,21 @@ def test_aiocoap_writes_pheromones_against_the_etag_it_read(motes: int, client: 
     state, etag = read_state(client, port)
     assert etag == written.opt.etag, "a stale If-Match writes nothing"
     assert 0.4 < state[3] <= 0.5 and 0.2 < state[4] <= 0.25 and state[5] < -1.5, state
+
+
+def test_aiocoap_discovers_a_beacon_by_multicast_and_reads_it_by_unicast(motes: int, group: str, loopback_client: Client) -> None:
+    # aiocoap 0.4 hands back the first answer to a multicast request and drops the others (its
+    # token manager stops listening), so it finds one of the beacons; coap-client finds all
+    # of them (test_mote.py).
+    beacons = {f"coap://127.0.0.1:{motes + i}/b": i for i in range(MOTE_COUNT)}
+    found = loopback_client.request(GET, f"coap://{group}/.well-known/core?rt=forage.beacon")
+    assert (found.mtype, found.code, found.opt.content_format) == (NON, CONTENT, ContentFormat.LINKFORMAT)
+    [link] = linkformat.parse(found.payload.decode()).links
+    beacon = link.get_target(found.get_request_uri())
+    assert beacon in beacons, "the link resolves against the answering beacon's own address"
+    state = cbor2.loads(loopback_client.request(GET, beacon).payload)
+    assert state[0] == beacons[beacon], "key 0 names the beacon that answered"
+
+    read = loopback_client.request(GET, f"coap://{group}/b")
+    assert (read.mtype, read.code) == (NON, CONTENT)
+    assert cbor2.loads(read.payload)[0] == beacons[f"coap://{read.remote.hostinfo}/b"], "a multicast read pairs by key 0"

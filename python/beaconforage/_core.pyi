@@ -5,6 +5,7 @@ returns the measurements as a DataFrame.
 """
 
 from collections.abc import Callable
+from os import PathLike
 from typing import Any, Final
 
 MEASUREMENT_COLUMNS: Final[list[str]]
@@ -90,20 +91,29 @@ class Simulation:
 def serve_motes(
     count: int,
     bind: str,
-    ready: Callable[[list[str]], object],
+    ready: Callable[[list[str], str | None, int | None], object],
     seconds: float | None = None,
     tick_ms: int | None = None,
+    group: str | None = None,
+    join_group: bool = True,
+    state: str | PathLike[str] | None = None,
 ) -> None:
     """Serve `count` virtual beacon motes (docs/protocol.md) on consecutive UDP ports
     from `bind` ("HOST:PORT", or "HOST" for port 5683; port 0 gives each a free port).
 
     Beacon i listens on port PORT + i: 0 is the nest, 1 the food, the rest regular, all
-    deployed with zero pheromones. `ready` is called with the addresses ("HOST:PORT",
-    in beacon id order) once every socket is bound. Serves until `seconds` pass (None:
-    until interrupted), without holding the GIL; a signal's exception (KeyboardInterrupt)
-    stops the motes and is raised. A port in use or an address not of this machine
-    raises OSError naming it; a malformed `bind`, ValueError. `tick_ms` is the beacon
-    tick (default 1125 ms)."""
+    deployed with zero pheromones. With `join_group` the motes also answer discovery on
+    the IPv4 multicast `group` ("ADDR:PORT", or "ADDR" for port 5683; None: 224.0.1.187:5683,
+    or no group when `bind` is IPv6), joined on the interface of `bind`'s address. With a
+    `state` file, its epoch goes up by one before serving and the fencing tokens are
+    `epoch << 32 | counter`; without one they start at 1. `ready` is called with the
+    addresses ("HOST:PORT", in beacon id order), the group's ("ADDR:PORT", or None) and
+    the epoch (None without `state`) once every socket is bound. Serves until `seconds`
+    pass (None: until interrupted), without holding the GIL; a signal's exception
+    (KeyboardInterrupt) stops the motes and is raised. A port in use, an address not of
+    this machine, a group that cannot be joined or a state file that cannot be read or
+    holds no epoch raises OSError naming it; a malformed `bind` or `group`, ValueError.
+    `tick_ms` is the beacon tick (default 1125 ms)."""
 
 
 def run_campaign(

@@ -15,12 +15,13 @@
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
+                            [--group ADDR:PORT | --no-group] [--state FILE]
     beaconforage mote campaign [--robots N] [--beacons N] [--rounds N] [--loss P]
                                [--duplication P] [--delay MS] [--double-send] [--seed S]
 
 A user's mistake (a missing file, bad TOML, an invalid value, a bad `--set`, an unknown
 output extension, a scenario the simulator cannot set up, a file that is no recording, a
-port in use)
+port in use, a state file that holds no epoch)
 prints one line `error: ...` on stderr and exits with status 2.
 """
 
@@ -433,6 +434,26 @@ def mote_serve_command(
         str,
         typer.Option("--bind", metavar="ADDR", help="HOST:PORT of mote 0; mote i gets PORT + i (port 0: free ports)."),
     ] = "127.0.0.1:5683",
+    group: Annotated[
+        str | None,
+        typer.Option(
+            "--group",
+            metavar="ADDR:PORT",
+            help="The multicast group for discovery, joined on the interface of --bind "
+            "(default: 224.0.1.187:5683, none with an IPv6 --bind).",
+            show_default=False,
+        ),
+    ] = None,
+    no_group: Annotated[bool, typer.Option("--no-group", help="Join no multicast group: unicast only.")] = False,
+    state: Annotated[
+        Path | None,
+        typer.Option(
+            "--state",
+            metavar="FILE",
+            help="Keep the epoch of the fencing tokens in FILE, so that a restart never reissues a token.",
+            show_default=False,
+        ),
+    ] = None,
     seconds: Annotated[
         float | None,
         typer.Option("--seconds", min=0, help="Stop after this long (default: until Ctrl-C).", show_default=False),
@@ -442,16 +463,25 @@ def mote_serve_command(
     """Serve N beacon motes on consecutive UDP ports (0 the nest, 1 the food, the rest regular)."""
     from beaconforage._core import serve_motes  # ModuleNotFoundError is a user error (make build)
 
-    def ready(addresses: list[str]) -> None:
+    def ready(addresses: list[str], joined: str | None, epoch: int | None) -> None:
         for beacon, address in enumerate(addresses):
             typer.echo(f"beacon {beacon} at coap://{address}/b")  # Rust writes IPv6 as [::1]:port
+        if joined is None:
+            typer.echo("no multicast group: reach the motes by unicast")
+        else:
+            interface = addresses[0].rsplit(":", 1)[0]
+            typer.echo(f"multicast group {joined} joined on {interface}")
+        if epoch is None:
+            typer.echo("fencing tokens start at 1 again at every start (no --state)")
+        else:
+            typer.echo(f"fencing tokens from {epoch << 32 | 1} (epoch {epoch}, kept in {state})")
         until = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
         typer.echo(f"serving {len(addresses)} motes {until}")
         sys.stdout.flush()
 
     with _user_errors():
         try:
-            serve_motes(count, bind, ready, seconds, tick_ms)
+            serve_motes(count, bind, ready, seconds, tick_ms, group=group, join_group=not no_group, state=state)
         except KeyboardInterrupt:
             typer.echo("motes stopped", err=True)
 

@@ -1,13 +1,14 @@
 //! beaconforage._core: the Python face of forage-sim, of forage-hil (beacons on the network) and of forage-mote's UDP
 //! host. Thin by design: convert arguments, call the engine, convert back. The API is documented once, in `_core.pyi`.
 
-use std::net::{IpAddr, SocketAddr};
+use std::net::{IpAddr, SocketAddr, SocketAddrV4};
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use forage_hil::{BeaconsOnNetwork, NetworkOptions};
-use forage_mote::host::{Host, HostConfig, COAP_PORT};
+use forage_mote::host::{next_epoch, Host, HostConfig, ALL_COAP_NODES, COAP_PORT};
 use forage_mote::campaign::{self, CampaignConfig};
 use forage_mote::radio::Faults;
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -157,20 +158,46 @@ impl Simulation {
 }
 
 /// Serve `count` virtual motes on consecutive UDP ports from `bind` (a port of 0: free
-/// ports), call `ready` with their addresses, and serve until `seconds` pass (None:
-/// forever) or a signal raises (Ctrl-C), without the GIL between signal checks.
+/// ports) and on the multicast `group` (None: 224.0.1.187:5683 with an IPv4 `bind`, no
+/// group with IPv6), call `ready` with their addresses, the group's and the epoch, and
+/// serve until `seconds` pass (None: forever) or a signal raises (Ctrl-C), without the
+/// GIL between signal checks.
 #[pyfunction]
-#[pyo3(signature = (count, bind, ready, seconds=None, tick_ms=None))]
-fn serve_motes(py: Python<'_>, count: u32, bind: &str, ready: &Bound<'_, PyAny>, seconds: Option<f64>, tick_ms: Option<u32>) -> PyResult<()> {
+#[pyo3(signature = (count, bind, ready, seconds=None, tick_ms=None, group=None, join_group=true, state=None))]
+#[allow(clippy::too_many_arguments)] // the keyword arguments of one Python function
+fn serve_motes(
+    py: Python<'_>,
+    count: u32,
+    bind: &str,
+    ready: &Bound<'_, PyAny>,
+    seconds: Option<f64>,
+    tick_ms: Option<u32>,
+    group: Option<&str>,
+    join_group: bool,
+    state: Option<PathBuf>,
+) -> PyResult<()> {
     let base = bind
         .parse::<SocketAddr>()
         .or_else(|_| bind.parse::<IpAddr>().map(|ip| SocketAddr::new(ip, COAP_PORT)))
         .map_err(|_| PyValueError::new_err(format!("--bind {bind}: not an address like 127.0.0.1:5683")))?;
+    let group = match (join_group, group) {
+        (false, Some(_)) => return Err(PyValueError::new_err("--group and --no-group exclude each other")),
+        (false, None) => None,
+        (true, None) => base.is_ipv4().then_some(ALL_COAP_NODES),
+        (true, Some(group)) => Some(
+            group
+                .parse::<SocketAddrV4>()
+                .or_else(|_| group.parse().map(|ip| SocketAddrV4::new(ip, COAP_PORT)))
+                .map_err(|_| PyValueError::new_err(format!("--group {group}: not an IPv4 address like 224.0.1.187:5683")))?,
+        ),
+    };
+    // Before serving, so that no token of this run was issued by an earlier one.
+    let epoch = state.as_deref().map(next_epoch).transpose()?;
     let defaults = HostConfig::default();
-    let config = HostConfig { count, base, tick_ms: tick_ms.unwrap_or(defaults.tick_ms), ..defaults };
+    let config = HostConfig { count, base, tick_ms: tick_ms.unwrap_or(defaults.tick_ms), group, epoch: epoch.unwrap_or(0), ..defaults };
     let host = Host::bind(config).map_err(|e| PyOSError::new_err(e.to_string()))?;
     let addresses: Vec<String> = host.addresses()?.iter().map(ToString::to_string).collect();
-    ready.call1((addresses,))?;
+    ready.call1((addresses, host.group()?.map(|group| group.to_string()), epoch))?;
     let deadline = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
     let running = host.spawn(Arc::new(AtomicBool::new(false)), deadline)?;
     let mut signal = Ok(());
