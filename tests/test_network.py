@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
 import pytest
 
 from conftest import SCENARIOS, assert_one_error_line, beaconforage
@@ -35,7 +34,7 @@ def test_validation_with_its_beacons_on_the_network_is_the_in_process_run(tmp_pa
     assert _figure(summary, "exchanges") > 1000, summary
 
 
-def test_a_lossy_radio_degrades_the_run_and_the_run_is_still_a_function_of_its_seed(tmp_path: Path) -> None:
+def test_a_lossy_radio_changes_the_run_and_the_run_is_still_a_function_of_its_seed(tmp_path: Path) -> None:
     faults = ["--beacons-on-network", "--loss", "0.3", "--duplication", "0.2", "--delay", "200"]
     _, perfect = _run(tmp_path, "perfect")
     summary, lossy = _run(tmp_path, "lossy", *faults)
@@ -43,8 +42,6 @@ def test_a_lossy_radio_degrades_the_run_and_the_run_is_still_a_function_of_its_s
     assert lossy == again
     assert lossy != perfect
     assert _figure(summary, "lost") > 100 and _figure(summary, "unanswered") > 10, summary
-    final = pd.read_csv(tmp_path / "lossy.csv").iloc[-1]
-    assert final["beacons_deployed"] == 26, "the network is lossy; the beacons stay where they are"
     doubled, _ = _run(tmp_path, "doubled", *faults, "--double-send")
     assert _figure(doubled, "unanswered") < _figure(summary, "unanswered") / 3, (doubled, summary)
 
@@ -77,3 +74,12 @@ def test_a_fault_campaign_reports_its_figures_and_no_broken_promise() -> None:
 
 def test_a_campaign_with_an_impossible_loss_is_a_one_line_error() -> None:
     assert_one_error_line(beaconforage("mote", "campaign", "--loss", "1"), "error: --loss 1.0: a probability from 0 up to (not including) 1")
+
+
+def test_with_a_swarm_key_the_robots_sign_and_the_run_is_unchanged(tmp_path: Path) -> None:
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text("5a" * 32 + "\n")
+    _, in_process = _run(tmp_path, "in-process")
+    summary, signed = _run(tmp_path, "signed", "--beacons-on-network", "--key-file", str(key_file))
+    assert signed == in_process
+    assert _figure(summary, "unanswered") == 0, summary

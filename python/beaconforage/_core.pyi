@@ -33,7 +33,7 @@ class Simulation:
         """Set the world up from a complete scenario dict (`Scenario.to_core()`).
 
         With `network` (`Network.to_core()`: `loss`, `duplication`, `max_delay_ms`,
-        `double_send`) the beacons' memory lives in motes on UDP sockets of this machine
+        `double_send`, `key`: the swarm key's 32 bytes or None) the beacons' memory lives in motes on UDP sockets of this machine
         and every robot's controller reaches them with its own CoAP client, through a
         radio with those faults (hardware in the loop, crates/forage-hil). The motes stop
         when the Simulation is dropped.

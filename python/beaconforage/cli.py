@@ -3,7 +3,7 @@
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
                               [--out FILE.csv|FILE.parquet] [--record FILE [--record-every K]]
                               [--beacons-on-network [--loss P] [--duplication P] [--delay MS]
-                                                    [--double-send]]
+                                                    [--double-send] [--key-file PATH]]
     beaconforage view SCENARIO [--seed S] [--set KEY=VALUE ...] [--host H] [--port P]
                                [--speed STEPS] [--no-browser]
     beaconforage view --replay FILE [--host H] [--port P] [--speed STEPS] [--no-browser]
@@ -121,14 +121,24 @@ def run_command(
     double_send: Annotated[
         bool, typer.Option("--double-send", help="With --beacons-on-network: send every datagram twice.")
     ] = False,
+    key_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--key-file",
+            metavar="PATH",
+            help="With --beacons-on-network: the swarm key (64 hex digits); motes check tags, robots sign.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Run one scenario with one seed; print a one-line summary."""
     from beaconforage.record import Recorder
 
     with _user_errors():
-        network = Network(loss, duplication, delay, double_send)
+        key = _read_key_file(key_file) if key_file is not None else None
+        network = Network(loss, duplication, delay, double_send, key)
         if not beacons_on_network and network != Network():
-            raise ValueError("--loss, --duplication, --delay and --double-send need --beacons-on-network")
+            raise ValueError("--loss, --duplication, --delay, --double-send and --key-file need --beacons-on-network")
         loaded = load_scenario(scenario, _overrides(settings, robots, steps))
         if out is not None:
             output_format(out)  # refuse a bad extension before a long run, not after
@@ -530,9 +540,11 @@ _CAMPAIGN_CHECKS = {
 
 @mote_app.command("campaign")
 def mote_campaign_command(
-    robots: Annotated[int, typer.Option("--robots", min=1, help="Robots contending.")] = 8,
-    beacons: Annotated[int, typer.Option("--beacons", min=1, help="Beacons they contend for.")] = 3,
-    rounds: Annotated[int, typer.Option("--rounds", min=1, help="Stop after this many granted locks.")] = 10_000,
+    robots: Annotated[int, typer.Option("--robots", min=1, max=10_000, help="Robots contending.")] = 8,
+    beacons: Annotated[int, typer.Option("--beacons", min=1, max=100_000, help="Beacons they contend for.")] = 3,
+    rounds: Annotated[
+        int, typer.Option("--rounds", min=1, max=10**12, help="Stop after this many granted locks.")
+    ] = 10_000,
     loss: Annotated[float, typer.Option("--loss", metavar="P", help="Datagram loss.")] = 0.4,
     duplication: Annotated[float, typer.Option("--duplication", metavar="P", help="Datagram duplication.")] = 0.2,
     delay: Annotated[int, typer.Option("--delay", metavar="MS", min=0, help="Longest datagram delay.")] = 40,

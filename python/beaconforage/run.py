@@ -44,12 +44,15 @@ class Network:
         max_delay_ms: Longest delay of a datagram (uniform from 0), so datagrams overtake
             each other; on the radio's own clock, which costs the simulation no steps.
         double_send: Send every datagram twice, as the paper's robots do.
+        key: The swarm key (32 bytes; docs/protocol.md section 9): the motes check tags
+            and every robot signs its requests.
     """
 
     loss: float = 0.0
     duplication: float = 0.0
     max_delay_ms: int = 0
     double_send: bool = False
+    key: bytes | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.loss < 1.0:
@@ -58,8 +61,10 @@ class Network:
             raise ValueError(f"--duplication {self.duplication}: a probability from 0 to 1")
         if not 0 <= self.max_delay_ms <= 2**32 - 1:
             raise ValueError(f"--delay {self.max_delay_ms}: milliseconds from 0 to 2**32 - 1")
+        if self.key is not None and len(self.key) != 32:
+            raise ValueError(f"a swarm key is 32 bytes, not {len(self.key)}")
 
-    def to_core(self) -> dict[str, float | int | bool]:
+    def to_core(self) -> dict[str, float | int | bool | bytes | None]:
         """The dict `beaconforage._core.Simulation` takes."""
         return dataclasses.asdict(self)
 

@@ -23,6 +23,7 @@ use forage_core::{rng_stream, Controller};
 use forage_mote::client::{ClientConfig, LinkStats, MoteLink};
 use forage_mote::host::{Clock, Host, HostConfig, Running, UdpWire};
 use forage_mote::radio::{BeaconClock, Faults, Radio, RadioPort, RadioStats, SharedRadio};
+use forage_mote::codec::{Auth, KEY_LEN};
 use forage_mote::{Mote, MoteConfig};
 use forage_sim::world::RemoteBeacons;
 use forage_sim::{Scenario, SetupError, Simulation, World};
@@ -37,12 +38,14 @@ pub struct NetworkOptions {
     pub double_send: bool,
     /// Where the motes and the robots' sockets listen.
     pub ip: IpAddr,
+    /// The swarm key: the motes check tags and the robots sign (docs/protocol.md section 9).
+    pub key: Option<[u8; KEY_LEN]>,
 }
 
 impl Default for NetworkOptions {
     /// A perfect radio on loopback, no double send.
     fn default() -> Self {
-        NetworkOptions { faults: Faults::NONE, double_send: false, ip: IpAddr::V4(Ipv4Addr::LOCALHOST) }
+        NetworkOptions { faults: Faults::NONE, double_send: false, ip: IpAddr::V4(Ipv4Addr::LOCALHOST), key: None }
     }
 }
 
@@ -150,6 +153,7 @@ impl BeaconsOnNetwork {
                 let beacon = BeaconId(id as u32);
                 let mut mote = MoteConfig::new(beacon, beacons[id].kind, config);
                 mote.first_message_id = draws.random();
+                mote.auth = options.key.map(Auth::new);
                 Arc::new(Mutex::new(Mote::new(mote, world.beacons.memory(beacon))))
             })
             .collect();
@@ -162,13 +166,15 @@ impl BeaconsOnNetwork {
         let addresses = host.addresses()?;
         let clock = Arc::new(AtomicU64::new(world.step));
         let running = host.spawn_motes(motes.clone(), Clock::Shared(Arc::clone(&clock)), Arc::new(AtomicBool::new(false)), None)?;
-        // A live mote on this machine answers in microseconds; a second means it is gone.
-        let wire = UdpWire::bind(options.ip, robots, addresses.clone(), Duration::from_secs(1))?;
+        // A live mote on this machine answers in microseconds; ten seconds means it is gone
+        // (waiting less would make a loaded machine's run depend on its load).
+        let wire = UdpWire::bind(options.ip, robots, addresses.clone(), Duration::from_secs(10))?;
         let radio = Radio::shared(wire, robots, faults, BeaconClock::Shared(Arc::clone(&clock)), rng_stream(seed, u64::from(robots) + 1));
         let client = ClientConfig {
             double_send: options.double_send,
             // D50: leases as long as the disuse period; the link renews them at half.
-            lease: scenario.beacons.disuse_period.max(2),
+            lease: scenario.beacons.disuse_period,
+            key: options.key,
             ..ClientConfig::default()
         };
         let links = (0..robots).map(|i| MoteLink::new(RobotId(i), Radio::port(&radio, i), client, draws.random())).collect();
@@ -182,10 +188,8 @@ impl BeaconsOnNetwork {
 
     /// What went over the network so far.
     pub fn stats(&self) -> NetworkStats {
-        NetworkStats {
-            radio: self.radio.lock().expect("radio poisoned by an earlier panic").stats(),
-            links: self.links.iter().map(MoteLink::stats).sum(),
-        }
+        let radio = self.radio.lock().expect("radio poisoned by an earlier panic").stats();
+        NetworkStats { radio, links: self.links.iter().map(MoteLink::stats).sum() }
     }
 
     fn mote(&self, beacon: BeaconId) -> std::sync::MutexGuard<'_, Mote> {
@@ -195,14 +199,20 @@ impl BeaconsOnNetwork {
 
 impl RemoteBeacons for BeaconsOnNetwork {
     fn tick(&self, now: Tick) {
-        self.clock.store(now, Ordering::Relaxed);
+        // Nothing sent in an earlier step arrives later: the motes' duplicate tables count
+        // steps, and a copy held back for many would be taken for a new request.
+        self.radio.lock().expect("radio poisoned by an earlier panic").settle();
+        self.clock.store(now, Ordering::SeqCst);
         for link in &self.links {
             link.maintain();
         }
     }
 
     fn memory(&self, beacon: BeaconId) -> BeaconMemory {
-        self.mote(beacon).state().memory().clone()
+        // An ended lease frees the lock now, as the mote's next request would notice.
+        let mut mote = self.mote(beacon);
+        mote.state_mut().read(self.clock.load(Ordering::SeqCst));
+        mote.state().memory().clone()
     }
 
     fn retire(&self, beacon: BeaconId, now: Tick) {
@@ -282,17 +292,29 @@ mod tests {
     #[test]
     fn faults_degrade_the_run_and_it_stays_a_function_of_its_seed() {
         let scenario = validation();
-        let options = NetworkOptions { faults: Faults { loss: 0.4, duplication: 0.2, max_delay_ms: 500 }, ..NetworkOptions::default() };
-        let run = || {
-            let (mut simulation, network) = simulation(&scenario, 1, &options).unwrap();
+        let lossy = NetworkOptions { faults: Faults { loss: 0.6, duplication: 0.2, max_delay_ms: 500 }, ..NetworkOptions::default() };
+        let run = |seed| {
+            let (mut simulation, network) = simulation(&scenario, seed, &lossy).unwrap();
             simulation.run_to_end();
             (simulation.measurements().to_vec(), network.stats())
         };
-        let (first, stats) = run();
-        assert_eq!(first, run().0, "same scenario, seed and faults: same run");
+        let (first, stats) = run(1);
+        assert_eq!(first, run(1).0, "same scenario, seed and faults: same run");
         assert!(stats.radio.lost > 0 && stats.links.no_replies > 0, "{stats:?}");
-        let perfect = in_process(&scenario, 1);
-        assert_ne!(first, perfect.measurements(), "40% loss changed nothing");
+        let pellets = |rows: &[forage_sim::Measurement]| rows.last().unwrap().pellets_delivered;
+        let perfect: u64 = (1..=4).map(|seed| pellets(in_process(&scenario, seed).measurements())).sum();
+        let faulty: u64 = (1..=4).map(|seed| pellets(&run(seed).0)).sum();
+        assert!(2 * faulty <= perfect, "60% loss should cost at least half the pellets: {faulty} of {perfect}");
+    }
+
+    #[test]
+    fn with_a_swarm_key_every_robot_signs_and_the_run_is_unchanged() {
+        let scenario = validation();
+        let options = NetworkOptions { key: Some([9; KEY_LEN]), ..NetworkOptions::default() };
+        let (mut simulation, network) = simulation(&scenario, 2, &options).unwrap();
+        simulation.run_to_end();
+        assert_eq!(simulation.measurements(), in_process(&scenario, 2).measurements());
+        assert_eq!(network.stats().links.no_replies, 0, "no request was refused");
     }
 
     #[test]

@@ -19,7 +19,7 @@ use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Beac
 use forage_core::{rand_with, rng_stream, BeaconLink};
 use rand::Rng;
 
-use crate::client::{complete, ClientConfig, LinkStats, MoteLink};
+use crate::client::{complete, ClientConfig, HeldLock, LinkStats, MoteLink};
 use crate::codec::{decode_request, Request};
 use crate::radio::{BeaconClock, Faults, LocalMotes, Radio, RadioPort, RadioStats, SharedRadio, Wire};
 use crate::{Mote, MoteConfig};
@@ -116,15 +116,13 @@ struct RecordingMotes {
 
 impl Wire for RecordingMotes {
     fn deliver(&mut self, now: Tick, robot: u32, beacon: BeaconId, datagram: &[u8]) -> Option<Vec<u8>> {
-        // A write applied when the beacon's wandering pheromone turns into its id (a
-        // version change alone could be a lease ending during the request).
-        let wandering = |motes: &LocalMotes| {
-            motes.0.get(beacon.0 as usize).map(|mote| mote.state().clone().read(now).0.pheromones.wandering)
-        };
-        let before = wandering(&self.motes);
+        // A write applied when it moved the version. A lease ending moves it too, so let
+        // the beacon notice an ended lease first, as the request would.
+        let version = |motes: &mut LocalMotes| motes.0.get_mut(beacon.0 as usize).map(|mote| mote.state_mut().read(now).0.version);
+        let before = version(&mut self.motes);
         let answer = self.motes.deliver(now, robot, beacon, datagram);
         if let Ok(Request::WritePheromones { pheromones, .. }) = decode_request(datagram, None).map(|message| message.request) {
-            if before != Some(pheromones.wandering) && wandering(&self.motes) == Some(pheromones.wandering) {
+            if version(&mut self.motes) != before {
                 self.applied.push((beacon.0, write_id(pheromones)));
             }
         }
@@ -154,6 +152,12 @@ struct Robot {
 
 /// Run a campaign.
 pub fn run(config: &CampaignConfig) -> CampaignReport {
+    run_until(config, || false)
+}
+
+/// Run a campaign, or as much of it as passes before `stop` says so (it is asked every
+/// thousand robot steps).
+pub fn run_until(config: &CampaignConfig, mut stop: impl FnMut() -> bool) -> CampaignReport {
     // No decay and no disuse: the foraging pheromone counts the writes applied.
     let beacon = BeaconConfig { decay: 1.0, disuse_period: 1_000_000 };
     let motes = (0..config.beacons)
@@ -177,7 +181,9 @@ pub fn run(config: &CampaignConfig) -> CampaignReport {
     let mut acknowledged: Vec<(u32, u64)> = Vec::new();
     let mut next_write = 1u64;
     let clock_ms = || radio.lock().expect("radio").now_ms();
-    while report.locks_granted < config.rounds {
+    let mut steps = 0u64;
+    while report.locks_granted < config.rounds && !(steps % 1000 == 0 && steps > 0 && stop()) {
+        steps += 1;
         let started = clock_ms();
         let robot = &mut robots[rng.random_range(0..config.robots as usize)];
         robot.stage = match robot.stage {
@@ -263,18 +269,19 @@ fn write(
 
 /// Count robots that believe they hold a lock they do not hold.
 fn check_holders(radio: &SharedRadio<RecordingMotes>, robots: &[Robot], report: &mut CampaignReport) {
+    // Beliefs first: a link takes its own lock, then the radio's, never the other way.
+    let beliefs: Vec<Vec<HeldLock>> = robots.iter().map(|robot| robot.link.held()).collect();
     let mut radio = radio.lock().expect("radio");
     let now = radio.beacon_now();
     let motes = &radio.wire().motes.0;
     for (id, mote) in motes.iter().enumerate() {
         let beacon = BeaconId(id as u32);
         let lease = mote.state().clone().read(now).1;
-        let believers: Vec<(u32, u64)> = robots
+        let believers: Vec<(u32, u64)> = beliefs
             .iter()
             .enumerate()
-            .flat_map(|(i, robot)| {
-                let held = robot.link.held();
-                held.into_iter().filter(|held| held.beacon == beacon && now < held.expires_at).map(move |held| (i as u32, held.fence))
+            .flat_map(|(i, held)| {
+                held.iter().filter(|held| held.beacon == beacon && now < held.expires_at).map(move |held| (i as u32, held.fence))
             })
             .collect();
         if believers.len() > 1 {

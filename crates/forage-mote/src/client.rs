@@ -12,10 +12,12 @@
 //! unanswered, so it never renews a lock the controller let go and never claims one it
 //! may have lost.
 //!
+//! With a swarm key every request carries its tag (docs/protocol.md section 9).
+//!
 //! Datagrams go through a [`Transport`], which knows beacons by id (the robot paired the
 //! barcodes its camera read with the motes that answered discovery) and blocks until an
-//! answer comes or the wait is over: a UDP socket, or the simulated radio of
-//! [`crate::radio`].
+//! answer comes or the wait is over: the radio of [`crate::radio`], in front of motes in
+//! this process or of mote threads on UDP ([`crate::host::UdpWire`]).
 
 use std::future::Future;
 use std::pin::pin;
@@ -27,7 +29,7 @@ use forage_core::BeaconLink;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::codec::{decode_response, encode_request, Kind, Request, RequestMessage, Response};
+use crate::codec::{decode_response, encode_request, sign, Kind, Request, RequestMessage, Response, KEY_LEN};
 use crate::timing::{ACK_RANDOM_FACTOR, ACK_TIMEOUT_MS, MAX_RETRANSMIT};
 
 /// How datagrams reach beacon motes and come back.
@@ -56,6 +58,8 @@ pub struct ClientConfig {
     pub lease: Tick,
     /// Ticks a lease is taken to end early, for clock drift between robot and beacon.
     pub lease_margin: Tick,
+    /// The swarm key, when the beacons check tags.
+    pub key: Option<[u8; KEY_LEN]>,
 }
 
 impl Default for ClientConfig {
@@ -67,6 +71,7 @@ impl Default for ClientConfig {
             double_send: false,
             lease: 270,
             lease_margin: 1,
+            key: None,
         }
     }
 }
@@ -108,6 +113,8 @@ pub struct HeldLock {
     /// The beacon tick before which the lease surely runs (the robot's estimate, early
     /// rather than late: it counts from the first transmission of the request).
     pub expires_at: Tick,
+    /// The lease granted, in ticks.
+    pub lease: Tick,
 }
 
 struct Endpoint<T> {
@@ -154,7 +161,7 @@ impl<T: Transport> MoteLink<T> {
     /// Renew leases that are half gone and forget those that ran out. Call it regularly
     /// while the robot carries beacons (every link call does it too).
     pub fn maintain(&self) {
-        self.open().renew_leases();
+        self.open().renew_leases(None);
     }
 
     /// The locks this robot holds, as far as it knows.
@@ -173,10 +180,10 @@ impl<T: Transport> MoteLink<T> {
         self.endpoint.lock().expect("beacon link poisoned by an earlier panic")
     }
 
-    /// One call of the controller: renew what is due, then `operation`.
-    fn call<R>(&self, operation: impl FnOnce(&mut Endpoint<T>) -> R) -> R {
+    /// One call of the controller about `beacon`: renew what else is due, then `operation`.
+    fn call<R>(&self, beacon: BeaconId, operation: impl FnOnce(&mut Endpoint<T>) -> R) -> R {
         let mut endpoint = self.open();
-        endpoint.renew_leases();
+        endpoint.renew_leases(Some(beacon));
         operation(&mut endpoint)
     }
 }
@@ -188,7 +195,11 @@ impl<T: Transport> Endpoint<T> {
         let token = self.next_token.to_be_bytes().to_vec();
         self.next_message_id = message_id.wrapping_add(1);
         self.next_token = self.next_token.wrapping_add(1);
-        let datagram = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id, token: token.clone(), request });
+        let mut datagram = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id, token: token.clone(), request });
+        if let Some(key) = &self.config.key {
+            // Signed once: retransmissions repeat the same bytes.
+            datagram = sign(&datagram, key).expect("a request of this protocol is far below the size limit");
+        }
         self.stats.exchanges += 1;
         // RFC 7252 section 4.8: the first wait is random in [ACK_TIMEOUT, ACK_TIMEOUT x 1.5].
         let (numerator, denominator) = ACK_RANDOM_FACTOR;
@@ -236,22 +247,33 @@ impl<T: Transport> Endpoint<T> {
         }
     }
 
-    /// Acquire or renew; a refusal means the lock is someone else's now.
+    /// Acquire, or renew a lock held; a refusal means the lock is someone else's now.
     fn lock(&mut self, beacon: BeaconId) -> Result<bool, LinkError> {
         let sent_at = self.transport.beacon_now();
         let held_before = self.held.iter().any(|held| held.beacon == beacon);
-        match self.exchange(beacon, Request::Lock { holder: self.robot, lease: self.config.lease }) {
+        // Room for a renewal between the half and the margin, however short the lease.
+        let lease = self.config.lease.max(2 * (self.config.lease_margin + 1));
+        match self.exchange(beacon, Request::Lock { holder: self.robot, lease }) {
+            Some(Response::Granted { new: true, fence, .. }) if held_before => {
+                // The lease ran out at the beacon before this renewal arrived, and others
+                // may have held it since: the lock was lost. Let the new one go too.
+                self.forget(beacon);
+                self.stats.leases_lost += 1;
+                let _ = self.exchange(beacon, Request::Unlock { fence });
+                Ok(false)
+            }
             Some(Response::Granted { new, fence, lease, .. }) => {
-                let expires_at = (sent_at + lease).saturating_sub(self.config.lease_margin);
-                self.held.retain(|held| held.beacon != beacon);
-                self.held.push(HeldLock { beacon, fence, expires_at });
-                if held_before && !new {
-                    self.stats.renewals += 1;
-                }
+                let expires_at = sent_at.saturating_add(lease).saturating_sub(self.config.lease_margin);
+                self.forget(beacon);
+                self.held.push(HeldLock { beacon, fence, expires_at, lease });
+                self.stats.renewals += u64::from(!new);
                 Ok(true)
             }
             Some(Response::Held { .. }) => {
-                self.forget(beacon);
+                if held_before {
+                    self.forget(beacon);
+                    self.stats.leases_lost += 1;
+                }
                 Ok(false)
             }
             other => Err(link_error(other)),
@@ -275,18 +297,21 @@ impl<T: Transport> Endpoint<T> {
         self.changed(beacon, Request::SetStatus { status, fence, expected_version: None })
     }
 
-    fn renew_leases(&mut self) {
+    /// Forget the locks whose lease ran out and renew those half gone, but `except` (the
+    /// beacon the call at hand is about: a release needs no renewal first).
+    fn renew_leases(&mut self, except: Option<BeaconId>) {
         let now = self.transport.beacon_now();
         let before = self.held.len();
         self.held.retain(|held| now < held.expires_at);
         self.stats.leases_lost += (before - self.held.len()) as u64;
-        let half = self.config.lease / 2;
-        let due: Vec<BeaconId> =
-            self.held.iter().filter(|held| held.expires_at - now <= half).map(|held| held.beacon).collect();
+        let due: Vec<BeaconId> = self
+            .held
+            .iter()
+            .filter(|held| Some(held.beacon) != except && held.expires_at - now <= held.lease / 2)
+            .map(|held| held.beacon)
+            .collect();
         for beacon in due {
-            if self.lock(beacon) == Ok(false) {
-                self.stats.leases_lost += 1;
-            }
+            let _ = self.lock(beacon); // a lost lock is counted there
         }
     }
 
@@ -317,7 +342,7 @@ fn link_error(response: Option<Response>) -> LinkError {
 
 impl<T: Transport> BeaconLink for MoteLink<T> {
     async fn read(&mut self, beacon: BeaconId) -> Result<BeaconReading, LinkError> {
-        self.call(|endpoint| endpoint.read(beacon))
+        self.call(beacon, |endpoint| endpoint.read(beacon))
     }
     async fn write_pheromones(
         &mut self,
@@ -325,44 +350,56 @@ impl<T: Transport> BeaconLink for MoteLink<T> {
         pheromones: Pheromones,
         expected_version: u64,
     ) -> Result<(), LinkError> {
-        self.call(|endpoint| endpoint.changed(beacon, Request::WritePheromones { pheromones, expected_version }))
+        self.call(beacon, |endpoint| endpoint.changed(beacon, Request::WritePheromones { pheromones, expected_version }))
     }
     async fn touch(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
-        self.call(|endpoint| endpoint.changed(beacon, Request::Touch))
+        self.call(beacon, |endpoint| endpoint.changed(beacon, Request::Touch))
     }
     async fn lock(&mut self, beacon: BeaconId) -> Result<bool, LinkError> {
-        self.call(|endpoint| endpoint.lock(beacon))
+        self.call(beacon, |endpoint| endpoint.lock(beacon))
     }
     async fn unlock(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
-        self.call(|endpoint| endpoint.unlock(beacon))
+        self.call(beacon, |endpoint| endpoint.unlock(beacon))
     }
     async fn set_status(&mut self, beacon: BeaconId, status: Status) -> Result<(), LinkError> {
-        self.call(|endpoint| endpoint.set_status(beacon, status))
+        self.call(beacon, |endpoint| endpoint.set_status(beacon, status))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::radio::{BeaconClock, Faults, LocalMotes, Radio, RadioPort, SharedRadio};
+    use crate::codec::Auth;
+    use crate::radio::{BeaconClock, Faults, LocalMotes, Radio, RadioPort, SharedRadio, Wire};
     use crate::{Mote, MoteConfig};
     use forage_core::beacon::{BeaconConfig, BeaconKind, BeaconMemory};
     use forage_core::rng_stream;
 
     const TICK_MS: u32 = 100;
 
-    /// Two beacons behind a perfect radio, clocked in virtual time.
-    fn radio(robots: u32) -> SharedRadio<LocalMotes> {
+    /// Two beacons, guarded by `auth`.
+    fn motes(auth: Option<Auth>) -> LocalMotes {
         let beacon = BeaconConfig { decay: 0.5, disuse_period: 100 };
         let motes = (0..2)
             .map(|id| {
                 let mut config = MoteConfig::new(BeaconId(id), BeaconKind::Regular, beacon);
                 config.tick_ms = TICK_MS;
+                config.auth = auth;
                 let pheromones = Pheromones { foraging: 1.0, ferrying: 2.0, wandering: -1.0 };
                 Mote::new(config, BeaconMemory::new(Status::Deployed, pheromones, 0))
             })
             .collect();
-        Radio::shared(LocalMotes(motes), robots, Faults::NONE, BeaconClock::Virtual { tick_ms: TICK_MS }, rng_stream(1, 0))
+        LocalMotes(motes)
+    }
+
+    /// `wire` behind a perfect radio, clocked in virtual time.
+    fn radio_to<W: Wire>(wire: W, robots: u32) -> SharedRadio<W> {
+        Radio::shared(wire, robots, Faults::NONE, BeaconClock::Virtual { tick_ms: TICK_MS }, rng_stream(1, 0))
+    }
+
+    /// Two beacons behind a perfect radio.
+    fn radio(robots: u32) -> SharedRadio<LocalMotes> {
+        radio_to(motes(None), robots)
     }
 
     fn link(radio: &SharedRadio<LocalMotes>, robot: u32, config: ClientConfig) -> MoteLink<RadioPort<LocalMotes>> {
@@ -446,6 +483,51 @@ mod tests {
         assert!((62_000..=93_000).contains(&waited), "waited {waited} ms");
         assert_eq!(robot.stats().datagrams, 10, "five transmissions, each sent twice");
         assert_eq!(robot.stats().no_replies, 1);
+    }
+
+    /// Motes behind a wire that drops the next `drop` datagrams to them.
+    struct Dropping {
+        motes: LocalMotes,
+        drop: usize,
+    }
+
+    impl Wire for Dropping {
+        fn deliver(&mut self, now: Tick, robot: u32, beacon: BeaconId, datagram: &[u8]) -> Option<Vec<u8>> {
+            if self.drop > 0 {
+                self.drop -= 1;
+                return None;
+            }
+            self.motes.deliver(now, robot, beacon, datagram)
+        }
+    }
+
+    #[test]
+    fn a_renewal_that_arrives_after_the_lease_ran_out_gives_the_lock_up() {
+        let radio = radio_to(Dropping { motes: motes(None), drop: 0 }, 2);
+        let config = ClientConfig { lease: 10, ..ClientConfig::default() };
+        let a = MoteLink::new(RobotId(0), Radio::port(&radio, 0), config, 0);
+        let mut b = MoteLink::new(RobotId(1), Radio::port(&radio, 1), config, 1);
+        assert_eq!(complete(a.clone().lock(BeaconId(0))), Ok(true));
+        let mut idle = Radio::port(&radio, 9);
+        assert!(idle.receive(idle.now_ms() + 5 * u64::from(TICK_MS)).is_none());
+        radio.lock().unwrap().wire().drop = 1; // the renewal's first transmission is lost
+        a.maintain(); // its retransmission, seconds later, finds the lease ended
+        assert!(a.held().is_empty(), "{:?}", a.held());
+        assert_eq!(a.stats().leases_lost, 1);
+        assert_eq!(complete(b.lock(BeaconId(0))), Ok(true), "the lock a got back unasked was let go");
+        assert_eq!(b.held()[0].fence, 3, "fence 2 was a's second acquisition");
+    }
+
+    #[test]
+    fn with_the_swarm_key_a_link_is_served_and_without_it_refused() {
+        let key = [7u8; KEY_LEN];
+        let radio = radio_to(motes(Some(Auth::new(key))), 2);
+        let mut signed = MoteLink::new(RobotId(0), Radio::port(&radio, 0), ClientConfig { key: Some(key), ..ClientConfig::default() }, 0);
+        let mut unsigned = MoteLink::new(RobotId(1), Radio::port(&radio, 1), ClientConfig::default(), 1);
+        assert!(complete(unsigned.read(BeaconId(0))).is_ok(), "reads are open");
+        assert_eq!(complete(unsigned.lock(BeaconId(0))), Err(LinkError::NoReply), "4.01: the beacon did not do it");
+        assert_eq!(complete(signed.lock(BeaconId(0))), Ok(true));
+        assert_eq!(complete(signed.read(BeaconId(0))).unwrap().lock, Some(RobotId(0)));
     }
 
     #[test]

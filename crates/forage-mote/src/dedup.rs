@@ -1,7 +1,9 @@
 //! Duplicate detection as RFC 7252 section 4.5 asks: a message is a duplicate when the same
 //! sender sent the same message id within the exchange lifetime. A duplicate gets the
 //! response cached for the first copy, byte for byte, and is not applied again; this also
-//! makes the paper's double send harmless.
+//! makes the paper's double send harmless. The token must match too: a retransmission
+//! repeats it, so a new request whose message id came round again (a busy client's 16-bit
+//! counter wrapping within the lifetime) is served rather than answered from the table.
 //!
 //! The table is bounded: when it is full the entry closest to expiry is dropped, so its
 //! size must cover the requests one beacon sees in an exchange lifetime (a few robots
@@ -15,6 +17,7 @@ use forage_core::beacon::Tick;
 struct Entry {
     sender: SocketAddr,
     message_id: u16,
+    token: Vec<u8>,
     expires_at: Tick,
     response: Option<Vec<u8>>,
 }
@@ -34,16 +37,16 @@ impl DuplicateTable {
 
     /// The cached answer if this message was seen before and has not expired at `now`:
     /// `Some(None)` when the first copy got no reply.
-    pub fn lookup(&mut self, now: Tick, sender: SocketAddr, message_id: u16) -> Option<Option<Vec<u8>>> {
+    pub fn lookup(&mut self, now: Tick, sender: SocketAddr, message_id: u16, token: &[u8]) -> Option<Option<Vec<u8>>> {
         self.entries.retain(|entry| entry.expires_at > now);
         self.entries
             .iter()
-            .find(|entry| entry.sender == sender && entry.message_id == message_id)
+            .find(|entry| entry.sender == sender && entry.message_id == message_id && entry.token == token)
             .map(|entry| entry.response.clone())
     }
 
     /// Remember the answer to a message for `lifetime` ticks from `now`.
-    pub fn insert(&mut self, now: Tick, lifetime: Tick, sender: SocketAddr, message_id: u16, response: Option<Vec<u8>>) {
+    pub fn insert(&mut self, now: Tick, lifetime: Tick, sender: SocketAddr, message_id: u16, token: &[u8], response: Option<Vec<u8>>) {
         self.entries.retain(|entry| entry.expires_at > now && !(entry.sender == sender && entry.message_id == message_id));
         if self.entries.len() >= self.capacity {
             let soonest = (0..self.entries.len()).min_by_key(|&i| self.entries[i].expires_at);
@@ -51,7 +54,7 @@ impl DuplicateTable {
                 self.entries.remove(i);
             }
         }
-        self.entries.push(Entry { sender, message_id, expires_at: now.saturating_add(lifetime), response });
+        self.entries.push(Entry { sender, message_id, token: token.to_vec(), expires_at: now.saturating_add(lifetime), response });
     }
 
     /// Messages remembered now.
@@ -76,27 +79,35 @@ mod tests {
     #[test]
     fn a_message_is_remembered_for_its_lifetime_only() {
         let mut table = DuplicateTable::new(8);
-        table.insert(0, 10, robot(1), 7, Some(vec![1, 2]));
-        assert_eq!(table.lookup(9, robot(1), 7), Some(Some(vec![1, 2])));
-        assert_eq!(table.lookup(10, robot(1), 7), None, "expired at tick 10");
+        table.insert(0, 10, robot(1), 7, &[7], Some(vec![1, 2]));
+        assert_eq!(table.lookup(9, robot(1), 7, &[7]), Some(Some(vec![1, 2])));
+        assert_eq!(table.lookup(10, robot(1), 7, &[7]), None, "expired at tick 10");
     }
 
     #[test]
     fn the_same_message_id_from_another_sender_is_not_a_duplicate() {
         let mut table = DuplicateTable::new(8);
-        table.insert(0, 10, robot(1), 7, None);
-        assert_eq!(table.lookup(1, robot(2), 7), None);
-        assert_eq!(table.lookup(1, robot(1), 7), Some(None), "a message that got no reply is still a duplicate");
+        table.insert(0, 10, robot(1), 7, &[7], None);
+        assert_eq!(table.lookup(1, robot(2), 7, &[7]), None);
+        assert_eq!(table.lookup(1, robot(1), 7, &[7]), Some(None), "a message that got no reply is still a duplicate");
+    }
+
+    #[test]
+    fn a_new_token_under_a_message_id_seen_before_is_a_new_message() {
+        let mut table = DuplicateTable::new(8);
+        table.insert(0, 10, robot(1), 7, &[1, 1], Some(vec![1]));
+        assert_eq!(table.lookup(1, robot(1), 7, &[2, 2]), None, "the id came round again with another request");
+        assert_eq!(table.lookup(1, robot(1), 7, &[1, 1]), Some(Some(vec![1])), "a retransmission repeats its token");
     }
 
     #[test]
     fn a_full_table_drops_the_entry_closest_to_expiry() {
         let mut table = DuplicateTable::new(2);
-        table.insert(0, 5, robot(1), 1, None);
-        table.insert(0, 9, robot(1), 2, None);
-        table.insert(1, 9, robot(1), 3, None);
+        table.insert(0, 5, robot(1), 1, &[1], None);
+        table.insert(0, 9, robot(1), 2, &[2], None);
+        table.insert(1, 9, robot(1), 3, &[3], None);
         assert_eq!(table.len(), 2);
-        assert_eq!(table.lookup(2, robot(1), 1), None, "the soonest to expire went first");
-        assert!(table.lookup(2, robot(1), 2).is_some() && table.lookup(2, robot(1), 3).is_some());
+        assert_eq!(table.lookup(2, robot(1), 1, &[1]), None, "the soonest to expire went first");
+        assert!(table.lookup(2, robot(1), 2, &[2]).is_some() && table.lookup(2, robot(1), 3, &[3]).is_some());
     }
 }

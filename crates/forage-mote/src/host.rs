@@ -212,7 +212,8 @@ impl Clock {
     pub fn now(&self) -> Tick {
         match self {
             Clock::Monotonic { start, tick_ms } => tick_at(start.elapsed(), *tick_ms),
-            Clock::Shared(tick) => tick.load(Ordering::Relaxed),
+            // SeqCst: the tick set for a step is seen by the datagrams sent in it.
+            Clock::Shared(tick) => tick.load(Ordering::SeqCst),
         }
     }
 }
@@ -429,15 +430,22 @@ impl Wire for UdpWire {
         if self.silenced[index] || socket.send_to(datagram, mote).is_err() {
             return None;
         }
+        let sent = exchange_of(datagram);
         let mut buffer = [0u8; 1280];
         loop {
             match socket.recv_from(&mut buffer) {
-                Ok((len, from)) if from == mote => return Some(buffer[..len].to_vec()),
-                Ok(_) => continue, // a late reply from a mote that was given up on
+                Ok((len, from)) if from == mote && exchange_of(&buffer[..len]) == sent => return Some(buffer[..len].to_vec()),
+                Ok(_) => continue, // a late reply to a datagram given up on
                 Err(_) => return None,
             }
         }
     }
+}
+
+/// The message id and token of a CoAP message: what pairs a reply with its request.
+fn exchange_of(bytes: &[u8]) -> Option<(u16, Vec<u8>)> {
+    let packet = coap_lite::Packet::from_bytes(bytes).ok()?;
+    Some((packet.header.message_id, packet.get_token().to_vec()))
 }
 
 fn random_u16(seeds: &RandomState, id: u32) -> u16 {

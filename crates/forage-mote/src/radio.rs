@@ -96,8 +96,6 @@ pub struct RadioStats {
     pub lost: u64,
     /// Extra copies delivered.
     pub duplicated: u64,
-    /// Datagrams that reached a mote.
-    pub delivered_to_motes: u64,
 }
 
 #[derive(Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -144,9 +142,22 @@ impl<W: Wire> Radio<W> {
         }))
     }
 
-    /// Robot `robot`'s end of the radio.
+    /// Robot `robot`'s end of the radio (robots are numbered from 0; a port past them
+    /// hears nothing, a clock to wait on).
     pub fn port(radio: &SharedRadio<W>, robot: u32) -> RadioPort<W> {
         RadioPort { radio: Arc::clone(radio), robot }
+    }
+
+    /// Deliver every datagram still in flight, whenever due, and drop the answers nobody
+    /// waits for: after this no delayed copy of an earlier exchange is left to arrive
+    /// later. With the beacons' clock outside the radio (hardware in the loop) call it
+    /// each step, or a copy could outlive the beacons' duplicate table.
+    pub fn settle(&mut self) {
+        while let Some(Reverse(next)) = self.in_flight.peek() {
+            let until = next.at_ms;
+            let _ = self.run_until(u32::MAX, until);
+        }
+        self.inboxes.iter_mut().for_each(VecDeque::clear);
     }
 
     /// What went over the radio so far.
@@ -168,7 +179,7 @@ impl<W: Wire> Radio<W> {
     pub fn beacon_now(&self) -> Tick {
         match &self.clock {
             BeaconClock::Virtual { tick_ms } => self.now_ms / u64::from((*tick_ms).max(1)),
-            BeaconClock::Shared(tick) => tick.load(Ordering::Relaxed),
+            BeaconClock::Shared(tick) => tick.load(Ordering::SeqCst),
         }
     }
 
@@ -202,7 +213,6 @@ impl<W: Wire> Radio<W> {
             let Reverse(datagram) = self.in_flight.pop().expect("peeked");
             self.now_ms = self.now_ms.max(datagram.at_ms);
             if datagram.to_mote {
-                self.stats.delivered_to_motes += 1;
                 let now = self.beacon_now();
                 if let Some(answer) = self.wire.deliver(now, datagram.robot, datagram.beacon, &datagram.bytes) {
                     self.transmit(datagram.robot, datagram.beacon, false, answer);

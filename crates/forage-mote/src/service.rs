@@ -99,7 +99,7 @@ impl Mote {
             Err(DecodeError::Reject { reply_to, code, diagnostic }) => (reply_to, Err(Response::Error { code, diagnostic: diagnostic.into() })),
             Ok(message) => (reply_to(&message), Ok(message.request)),
         };
-        if let Some(cached) = self.dedup.lookup(now, sender, reply_to.message_id) {
+        if let Some(cached) = self.dedup.lookup(now, sender, reply_to.message_id, &reply_to.token) {
             return cached;
         }
         let response = match response {
@@ -117,7 +117,7 @@ impl Mote {
             Kind::NonConfirmable => NON_LIFETIME_MS,
         };
         let lifetime = ms_to_ticks(lifetime, self.config.tick_ms);
-        self.dedup.insert(now, lifetime, sender, reply_to.message_id, Some(bytes.clone()));
+        self.dedup.insert(now, lifetime, sender, reply_to.message_id, &reply_to.token, Some(bytes.clone()));
         Some(bytes)
     }
 
@@ -130,14 +130,14 @@ impl Mote {
         if message.kind != Kind::NonConfirmable || !message.request.is_safe() {
             return None;
         }
-        if let Some(cached) = self.dedup.lookup(now, sender, message.message_id) {
+        if let Some(cached) = self.dedup.lookup(now, sender, message.message_id, &message.token) {
             return cached;
         }
         let response = self.apply(now, &message.request);
         let filtered_out = matches!(&response, Response::Links(links) if links.is_empty());
         let reply = (!filtered_out).then(|| self.encode(&reply_to(&message), &response));
         let lifetime = ms_to_ticks(NON_LIFETIME_MS, self.config.tick_ms);
-        self.dedup.insert(now, lifetime, sender, message.message_id, reply.clone());
+        self.dedup.insert(now, lifetime, sender, message.message_id, &message.token, reply.clone());
         reply
     }
 

@@ -46,6 +46,7 @@ impl Simulation {
                 max_delay_ms: item("max_delay_ms")?.extract()?,
             },
             double_send: item("double_send")?.extract()?,
+            key: item("key")?.extract::<Option<Vec<u8>>>()?.map(|key| swarm_key(&key)).transpose()?,
             ..NetworkOptions::default()
         };
         let (inner, network) = forage_hil::simulation(&scenario, seed, &options).map_err(|e| match e {
@@ -158,6 +159,10 @@ impl Simulation {
     }
 }
 
+fn swarm_key(key: &[u8]) -> PyResult<[u8; KEY_LEN]> {
+    key.try_into().map_err(|_| PyValueError::new_err(format!("a swarm key is {KEY_LEN} bytes, not {}", key.len())))
+}
+
 /// Serve `count` virtual motes on consecutive UDP ports from `bind` (a port of 0: free
 /// ports) and on the multicast `group` (None: 224.0.1.187:5683 with an IPv4 `bind`, no
 /// group with IPv6), call `ready` with their addresses, the group's and the epoch, and
@@ -186,10 +191,7 @@ fn serve_motes(
     let auth = match key {
         None if !open_reads => return Err(PyValueError::new_err("open_reads=False needs a key: without one every request is served")),
         None => None,
-        Some(key) => {
-            let key = key.try_into().map_err(|_| PyValueError::new_err(format!("a swarm key is {KEY_LEN} bytes, not {}", key.len())))?;
-            Some(Auth { key, open_reads })
-        }
+        Some(key) => Some(Auth { key: swarm_key(key)?, open_reads }),
     };
     let group = match (join_group, group) {
         (false, Some(_)) => return Err(PyValueError::new_err("--group and --no-group exclude each other")),
@@ -245,7 +247,14 @@ fn run_campaign<'py>(
     }
     let mut config = CampaignConfig { robots, beacons, rounds, faults, seed, ..CampaignConfig::default() };
     config.client.double_send = double_send;
-    let report = py.detach(|| campaign::run(&config));
+    // Ctrl-C: the campaign asks every thousand steps, and stops.
+    let mut interrupted = None;
+    let report = py.detach(|| {
+        campaign::run_until(&config, || Python::attach(|py| py.check_signals()).map_err(|error| interrupted = Some(error)).is_err())
+    });
+    if let Some(error) = interrupted {
+        return Err(error);
+    }
     let figures = PyDict::new(py);
     for (name, value) in [
         ("lock_requests", report.lock_requests),

@@ -3,7 +3,9 @@
 
 use crate::scenario::*;
 
-/// The paper's simulation defaults (SPEC section 6), as Python resolves them.
+/// The paper's simulation defaults (SPEC section 6), as Python resolves them, but with
+/// every robot released together (the tests were written before D46 staggered them in
+/// scenarios/defaults.toml).
 pub fn defaults() -> Scenario {
     Scenario {
         name: "defaults".into(),

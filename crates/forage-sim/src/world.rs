@@ -402,6 +402,7 @@ impl World {
                 Reply::Flag(delivered)
             }
             Request::Read(beacon) => {
+                debug_assert!(self.beacons.remote.is_none(), "a simulated radio read while the memory is remote");
                 // P_unreliable: the beacon does not answer. Only reads are unreliable here,
                 // so an update fails exactly when its read of c does (D27).
                 let unreliable = self.constants.p_unreliable;
@@ -435,6 +436,8 @@ impl World {
         beacon: BeaconId,
         operation: impl FnOnce(&mut BeaconMemory) -> T,
     ) -> Result<T, forage_core::LinkError> {
+        // With the beacons on the network the robots' own links reach them, not this one.
+        debug_assert!(self.beacons.remote.is_none(), "a simulated radio message while the memory is remote");
         let b = self.beacons.get_mut(beacon);
         if b.place == Place::Removed {
             Err(forage_core::LinkError::NoReply)
