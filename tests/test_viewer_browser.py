@@ -118,7 +118,8 @@ def test_a_changed_probability_restarts_the_run_with_it(page: Any) -> None:
 def test_new_seed_and_hovering_a_robot_shows_its_state(page: Any) -> None:
     page.click("#new-seed")
     page.wait_for_function("viewer.hello.seed === 2")
-    page.wait_for_function("viewer.frame.robots.released.filter(Boolean).length >= 3")
+    # A new run's hello clears the frame until its first frame comes.
+    page.wait_for_function("viewer.frame !== null && viewer.frame.robots.released.filter(Boolean).length >= 3")
     page.click("#play")  # pause, so the robot stays under the mouse
     page.wait_for_function("!viewer.state.playing")
     x, y = page.evaluate(
