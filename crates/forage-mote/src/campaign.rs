@@ -305,7 +305,7 @@ mod tests {
         let lost = report.radio.lost as f64 / report.radio.sent as f64;
         assert!((0.38..0.42).contains(&lost), "loss {lost}");
         assert!(report.radio.duplicated > 1_000 && report.locks_refused > 1_000, "{report:#?}");
-        assert!(report.links.no_replies > 100 && report.links.leases_lost > 10, "{report:#?}");
+        assert!(report.links.no_replies > 100 && report.links.leases_lost > 10 && report.links.renewals > 100, "{report:#?}");
         assert!(report.writes_applied > report.writes_acknowledged, "some applied writes lost their answer: {report:#?}");
     }
 

@@ -180,10 +180,10 @@ impl<T: Transport> MoteLink<T> {
         self.endpoint.lock().expect("beacon link poisoned by an earlier panic")
     }
 
-    /// One call of the controller about `beacon`: renew what else is due, then `operation`.
-    fn call<R>(&self, beacon: BeaconId, operation: impl FnOnce(&mut Endpoint<T>) -> R) -> R {
+    /// One call of the controller: renew what is due but `except`, then `operation`.
+    fn call<R>(&self, except: Option<BeaconId>, operation: impl FnOnce(&mut Endpoint<T>) -> R) -> R {
         let mut endpoint = self.open();
-        endpoint.renew_leases(Some(beacon));
+        endpoint.renew_leases(except);
         operation(&mut endpoint)
     }
 }
@@ -298,7 +298,7 @@ impl<T: Transport> Endpoint<T> {
     }
 
     /// Forget the locks whose lease ran out and renew those half gone, but `except` (the
-    /// beacon the call at hand is about: a release needs no renewal first).
+    /// beacon about to be locked, which renews it, or released, which needs no renewal).
     fn renew_leases(&mut self, except: Option<BeaconId>) {
         let now = self.transport.beacon_now();
         let before = self.held.len();
@@ -342,7 +342,7 @@ fn link_error(response: Option<Response>) -> LinkError {
 
 impl<T: Transport> BeaconLink for MoteLink<T> {
     async fn read(&mut self, beacon: BeaconId) -> Result<BeaconReading, LinkError> {
-        self.call(beacon, |endpoint| endpoint.read(beacon))
+        self.call(None, |endpoint| endpoint.read(beacon))
     }
     async fn write_pheromones(
         &mut self,
@@ -350,19 +350,19 @@ impl<T: Transport> BeaconLink for MoteLink<T> {
         pheromones: Pheromones,
         expected_version: u64,
     ) -> Result<(), LinkError> {
-        self.call(beacon, |endpoint| endpoint.changed(beacon, Request::WritePheromones { pheromones, expected_version }))
+        self.call(None, |endpoint| endpoint.changed(beacon, Request::WritePheromones { pheromones, expected_version }))
     }
     async fn touch(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
-        self.call(beacon, |endpoint| endpoint.changed(beacon, Request::Touch))
+        self.call(None, |endpoint| endpoint.changed(beacon, Request::Touch))
     }
     async fn lock(&mut self, beacon: BeaconId) -> Result<bool, LinkError> {
-        self.call(beacon, |endpoint| endpoint.lock(beacon))
+        self.call(Some(beacon), |endpoint| endpoint.lock(beacon))
     }
     async fn unlock(&mut self, beacon: BeaconId) -> Result<(), LinkError> {
-        self.call(beacon, |endpoint| endpoint.unlock(beacon))
+        self.call(Some(beacon), |endpoint| endpoint.unlock(beacon))
     }
     async fn set_status(&mut self, beacon: BeaconId, status: Status) -> Result<(), LinkError> {
-        self.call(beacon, |endpoint| endpoint.set_status(beacon, status))
+        self.call(None, |endpoint| endpoint.set_status(beacon, status))
     }
 }
 
