@@ -285,7 +285,7 @@ impl<T: Transport> Endpoint<T> {
             return Ok(()); // nothing of ours to release
         };
         // D50: forgotten whatever the answer; an unanswered release lapses with its lease.
-        self.held.retain(|other| other.beacon != beacon);
+        self.forget(beacon);
         match self.exchange(beacon, Request::Unlock { fence: held.fence }) {
             Some(Response::Released) => Ok(()),
             other => Err(link_error(other)),
