@@ -207,7 +207,8 @@ class ControllerSpec(_Table):
         explore_countdown: EXPLORE_COUNTDOWN (D16).
         deploy_fraction: Deploy distance as a fraction of beacon range (D11).
         deploy_min_spacing: A newly seen beacon this close to the deploy spot (as a
-            fraction of range) fails the deployment (D12).
+            fraction of range) fails the deployment (D12, revised: "very close" is 0.1 x
+            range; its first reading was 0.5).
     """
 
     reward: float = Field(1.0, gt=0)
@@ -215,7 +216,7 @@ class ControllerSpec(_Table):
     epsilon: float = Field(1e-9, ge=0)
     explore_countdown: int = Field(1, ge=0, le=_U32_MAX)
     deploy_fraction: float = Field(0.9, gt=0, le=1)
-    deploy_min_spacing: float = Field(0.5, ge=0, le=1)
+    deploy_min_spacing: float = Field(0.1, ge=0, le=1)
 
 
 class ProbabilitySpec(_Table):
@@ -257,6 +258,15 @@ class WorldSpec(_Table):
             None means 2 x the robot radius (D25).
         arrive_on_beacon: GoTo ends on a regular beacon (true) or at interaction
             distance from it (D28).
+        occlusion_in_travel: D21's first reading: a travelling robot's sight checks
+            draw occlusion and unreliability again (false: they only check that the
+            target is still in the field within range, as revised).
+        occlusion_per_robot: D14: each robot next to a beacon hides it with P_occlude
+            (true), or one draw per look hides it when any robot is next to it.
+        walk_gives_up: D30's first reading: a deploy walk or MoveBeacon's carry ends
+            when the robot gives up after a bump (P_give_up), as GoTo does (false:
+            robots on the way are gone around, as revised).
+        walk_max_steps: Steps after which a walk that has not arrived ends (D51).
     """
 
     sight_check_interval: int = Field(10, ge=1, le=_U64_MAX)
@@ -264,6 +274,10 @@ class WorldSpec(_Table):
     panic_max_steps: int = Field(1000, ge=1, le=_U64_MAX)
     detour_distance: float | None = Field(None, gt=0)
     arrive_on_beacon: bool = True
+    occlusion_in_travel: bool = False
+    occlusion_per_robot: bool = True
+    walk_gives_up: bool = False
+    walk_max_steps: int = Field(1000, ge=1, le=_U64_MAX)
 
 
 class StripRemoval(_Table):

@@ -10,11 +10,13 @@ use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
 
 use crate::beacon::{BeaconId, BeaconKind, BeaconReading, LinkError, Mode, Pheromones, RobotId, Status};
+use crate::counters::Counters;
 use crate::geometry::{wrap_angle, Vec2};
 use crate::interfaces::{BeaconLink, Body, Sighting, Travel, Walk};
 use crate::params::ControllerParams;
 
-/// The robot's variables (SPEC section 2), plus two telemetry counters.
+/// The robot's variables (SPEC section 2), plus telemetry: its loop iterations and the
+/// algorithm's counters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RobotState {
     /// Lock holder id of this robot.
@@ -40,6 +42,8 @@ pub struct RobotState {
     pub food: bool,
     /// Completed iterations of the top-level loop (telemetry, for the calibration).
     pub loop_iterations: u64,
+    /// What the algorithm did so far (telemetry).
+    pub counters: Counters,
 }
 
 impl RobotState {
@@ -58,6 +62,7 @@ impl RobotState {
             carrying: Vec::new(),
             food: false,
             loop_iterations: 0,
+            counters: Counters::default(),
         }
     }
 }
@@ -221,28 +226,35 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     /// (then `c` is unknown); with none in sight, take one from the nest's dispenser.
     pub async fn try_to_acquire_beacon(&mut self) {
         if self.survey.inactive.is_empty() {
+            let mut acquired = false;
             if let Some(beacon) = self.body.take_from_dispenser().await {
-                if self.link.lock(beacon).await == Ok(true) {
+                acquired = self.link.lock(beacon).await == Ok(true);
+                if acquired {
                     self.state.carrying.push(beacon);
                     self.state.c = self.nest;
                 } else {
                     self.body.return_to_dispenser(beacon).await;
                 }
             }
+            let counters = &mut self.state.counters;
+            *if acquired { &mut counters.acquired_from_dispenser } else { &mut counters.acquire_failed } += 1;
             return;
         }
         let pick = self.rng.random_range(0..self.survey.inactive.len());
         let beacon = self.survey.inactive[pick].id;
         // D33: a carried beacon stays locked by its carrier until deployed or returned.
         if self.link.lock(beacon).await != Ok(true) {
+            self.state.counters.acquire_failed += 1;
             return;
         }
         self.body.report(&self.state);
         let picked = self.body.travel_to(beacon).await == Travel::Arrived && self.body.pick_up(beacon).await;
         if picked {
             self.state.carrying.push(beacon);
+            self.state.counters.acquired_in_field += 1;
         } else {
             let _ = self.link.unlock(beacon).await;
+            self.state.counters.acquire_failed += 1;
         }
         self.state.c = None;
     }
@@ -261,10 +273,14 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     pub async fn update_current_beacon(&mut self) {
         self.update_pheromones().await;
         self.state.n = self.next_beacon(&self.survey.neighbors, self.state.mode);
-        if self.can_move_beacon(&self.survey.neighbors).is_ok() && self.rand(self.params.p_optimize) {
+        let can_move = self.can_move_beacon(&self.survey.neighbors);
+        self.state.counters.tally_can_move(can_move);
+        if can_move.is_ok() && self.rand(self.params.p_optimize) {
             self.move_beacon().await;
         }
-        if self.can_remove_beacon(&self.survey.neighbors).is_ok() && self.rand(self.params.p_remove) {
+        let can_remove = self.can_remove_beacon(&self.survey.neighbors);
+        self.state.counters.tally_can_remove(can_remove);
+        if can_remove.is_ok() && self.rand(self.params.p_remove) {
             self.remove_beacon().await;
             return; // D7: c is gone, nothing to mark as used.
         }
@@ -370,6 +386,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         let mut locked = [None; 3];
         for (slot, beacon) in [c, p.id, n.id].into_iter().enumerate() {
             if self.link.lock(beacon).await != Ok(true) {
+                self.state.counters.move_locks_refused += 1;
                 self.release(&locked).await;
                 return;
             }
@@ -377,6 +394,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         }
         if self.body.pick_up(c).await {
             self.state.carrying.push(c);
+            self.state.counters.moves += 1;
             self.body.report(&self.state);
             let _ = self.body.walk_to(midpoint).await; // Blocked or not, c goes down here.
             self.body.put_down(c).await;
@@ -440,13 +458,13 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     /// otherwise it stays in the field for later robots. Then `c` is unknown (D7).
     pub async fn remove_beacon(&mut self) {
         let Some(c) = self.state.c else { return };
+        let retired = self.link.set_status(c, Status::Inactive).await.is_ok();
+        self.state.counters.removes += u64::from(retired);
         // D33: taking c along means locking it, as any acquired beacon.
-        if self.link.set_status(c, Status::Inactive).await.is_ok()
-            && self.can_carry_another()
-            && self.link.lock(c).await == Ok(true)
-        {
+        if retired && self.can_carry_another() && self.link.lock(c).await == Ok(true) {
             if self.body.pick_up(c).await {
                 self.state.carrying.push(c);
+                self.state.counters.removes_taken_along += 1;
             } else {
                 let _ = self.link.unlock(c).await;
             }
@@ -501,7 +519,15 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     /// with the food or the nest handled as the paper says. On failure `c` and `n` are lost.
     pub async fn go_to(&mut self, beacon: BeaconId) {
         self.body.report(&self.state);
-        if self.body.travel_to(beacon).await != Travel::Arrived {
+        let outcome = self.body.travel_to(beacon).await;
+        let counters = &mut self.state.counters;
+        *match outcome {
+            Travel::Arrived => &mut counters.goto_arrived,
+            Travel::LostSight => &mut counters.goto_lost_sight,
+            Travel::GaveUp => &mut counters.goto_gave_up,
+            Travel::TargetGone => &mut counters.goto_target_gone,
+        } += 1;
+        if outcome != Travel::Arrived {
             self.state.c = None;
             self.state.n = None;
             return;
@@ -523,6 +549,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
                 let returned = self.state.carrying.pop().expect("checked non-empty");
                 let _ = self.link.unlock(returned).await; // D33: the carrier's lock ends here
                 self.body.return_to_dispenser(returned).await;
+                self.state.counters.beacons_returned += 1;
             }
         }
     }
@@ -556,8 +583,19 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
             largest_gap(&self.survey.neighbors).0
         };
         let spot = Vec2::from_angle(direction) * (self.params.deploy.fraction * self.params.beacon_range);
+        self.state.counters.deploy_tries += 1;
         self.body.report(&self.state);
-        let placed = self.body.walk_to(spot).await == Walk::Arrived && self.spot_is_clear().await;
+        let walk = self.body.walk_to(spot).await;
+        let placed = walk == Walk::Arrived && self.spot_is_clear().await;
+        let counters = &mut self.state.counters;
+        *match walk {
+            Walk::Arrived if placed => &mut counters.deploys,
+            Walk::Arrived => &mut counters.deploy_failed_spot_check,
+            Walk::RobotOnSpot => &mut counters.deploy_failed_robot_on_spot,
+            Walk::Wall => &mut counters.deploy_failed_wall,
+            Walk::GaveUp => &mut counters.deploy_failed_gave_up,
+            Walk::TooLong => &mut counters.deploy_failed_too_long,
+        } += 1;
         let beacon = self.state.carrying.last().copied();
         match beacon {
             Some(beacon) if placed => {
@@ -578,6 +616,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     /// The deploy check (D12, D31): look again from the spot; a beacon not in the survey's
     /// sightings within `min_spacing` of range means the place was misjudged.
     async fn spot_is_clear(&mut self) -> bool {
+        self.body.report(&self.state);
         self.body.look(&mut self.looked).await;
         let too_close = self.params.deploy.min_spacing * self.params.beacon_range;
         let seen_before = &self.survey.seen;
@@ -597,7 +636,9 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     pub async fn panic(&mut self) {
         self.state.p = None;
         self.body.report(&self.state);
-        self.body.spiral_search(self.state.c).await;
+        let found = self.body.spiral_search(self.state.c).await;
+        let counters = &mut self.state.counters;
+        *if found { &mut counters.panics_found_network } else { &mut counters.panics_gave_up } += 1;
         self.state.c = None;
     }
 

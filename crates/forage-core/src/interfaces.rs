@@ -28,14 +28,24 @@ pub enum Travel {
     LostSight,
     /// Gave up after bumping into a robot (P_give_up).
     GaveUp,
+    /// The beacon is no longer in the field within range: carried off, removed or moved
+    /// away (D21).
+    TargetGone,
 }
 
-/// How a straight walk to a point ended.
+/// How a walk to a point ended; every way but `Arrived` leaves the robot where it
+/// stopped, short of the point (D30).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Walk {
     Arrived,
-    /// An obstacle (robot, wall, landmark) was in the way; the robot stopped there.
-    Blocked,
+    /// A robot stands on the point.
+    RobotOnSpot,
+    /// A wall or a landmark is in the way.
+    Wall,
+    /// Gave up after bumping into a robot on the way (P_give_up, in D30's first reading).
+    GaveUp,
+    /// Not there after the walk's longest time (D51).
+    TooLong,
 }
 
 /// The robot's motors, gripper and eyes.
@@ -45,7 +55,8 @@ pub trait Body {
     async fn look(&mut self, seen: &mut Vec<Sighting>);
     /// Travel to within interaction distance of `beacon`, going around robots in the way.
     async fn travel_to(&mut self, beacon: BeaconId) -> Travel;
-    /// Walk straight to `offset` (robot frame, as of the call); stop at the first obstacle.
+    /// Walk to `offset` (robot frame, as of the call), going around robots on the way;
+    /// stop where an obstacle blocks the point.
     async fn walk_to(&mut self, offset: Vec2) -> Walk;
     /// Spiral outwards until a deployed beacon other than `ignore` is in sight (D13);
     /// false if the search gave up.

@@ -7,6 +7,7 @@
 
 pub mod beacon;
 pub mod controller;
+pub mod counters;
 pub mod geometry;
 pub mod interfaces;
 pub mod params;
@@ -15,6 +16,7 @@ pub use beacon::{
     BeaconConfig, BeaconId, BeaconKind, BeaconMemory, BeaconReading, LinkError, Mode, Pheromones, RobotId,
     Status, Tick,
 };
+pub use counters::Counters;
 pub use controller::{rand_with, rng_stream, Controller, Neighbor, RobotState, Survey, Unmet};
 pub use geometry::Vec2;
 pub use interfaces::{BeaconLink, Body, Sighting, Travel, Walk};

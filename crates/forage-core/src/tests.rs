@@ -140,7 +140,7 @@ fn params() -> ControllerParams {
         p_follow: 1.0,
         explore: ExploreParams { p_explore: 0.0, countdown: 1 },
         acquire: AcquireParams { p_acquire: 1.0, p_return: 1.0 },
-        deploy: DeployParams { p_deploy: 1.0, fraction: 0.9, min_spacing: 0.5 },
+        deploy: DeployParams { p_deploy: 1.0, fraction: 0.9, min_spacing: 0.1 },
         p_optimize: 1.0,
         p_remove: 1.0,
     }
@@ -679,6 +679,10 @@ fn update_current_beacon_updates_then_marks_c_as_used() {
     assert_eq!(memory.pheromones.foraging, 0.9 * 0.8);
     assert!(!memory.disused);
     assert_eq!(ctl.state.n, Some(N));
+    // No p, so no path to straighten; one neighbor and c in use, so maybe an occluded path.
+    let counters = ctl.state.counters;
+    assert_eq!((counters.can_move_unmet_2, counters.can_remove_unmet_3), (1, 1), "{counters:?}");
+    assert_eq!(counters.values().iter().sum::<u64>(), 2, "each check is counted once: {counters:?}");
 }
 
 // ---- Going places --------------------------------------------------------------------
@@ -694,6 +698,18 @@ fn go_to_makes_the_target_current_and_the_old_current_previous() {
     ctl.body.travel = Some(Travel::LostSight);
     run(ctl.go_to(P));
     assert_eq!((ctl.state.c, ctl.state.n), (None, None), "a failed GoTo loses c and n");
+}
+
+#[test]
+fn go_to_counts_each_outcome() {
+    let mut ctl = controller();
+    for outcome in [Travel::Arrived, Travel::Arrived, Travel::LostSight, Travel::GaveUp, Travel::TargetGone] {
+        ctl.body.travel = Some(outcome);
+        run(ctl.go_to(N));
+    }
+    let counters = ctl.state.counters;
+    let counted = (counters.goto_arrived, counters.goto_lost_sight, counters.goto_gave_up, counters.goto_target_gone);
+    assert_eq!(counted, (2, 1, 1, 1));
 }
 
 fn knowing_landmarks() -> TestController {
@@ -755,7 +771,7 @@ fn deploy_places_the_beacon_in_the_largest_gap_and_makes_it_current() {
 fn deploy_fails_when_blocked_and_keeps_the_beacon() {
     let mut ctl = deployable();
     ctl.state.c = Some(C);
-    ctl.body.walk = Some(Walk::Blocked);
+    ctl.body.walk = Some(Walk::RobotOnSpot);
     run(ctl.deploy());
     assert_eq!(ctl.state.carrying, vec![BeaconId(20)]);
     assert_eq!(ctl.state.c, None);
@@ -763,18 +779,40 @@ fn deploy_fails_when_blocked_and_keeps_the_beacon() {
 }
 
 #[test]
+fn deploy_counts_its_tries_and_each_failure_by_its_reason() {
+    let mut ctl = deployable();
+    let walks = [Walk::Arrived, Walk::RobotOnSpot, Walk::Wall, Walk::Wall, Walk::GaveUp, Walk::TooLong];
+    for walk in walks {
+        ctl.state.c = Some(C);
+        ctl.body.walk = Some(walk);
+        ctl.body.looks = vec![vec![sighting(BeaconId(50), BeaconKind::Regular, 1.0, 0.0)]]; // fails D12
+        run(ctl.deploy());
+    }
+    let c = ctl.state.counters;
+    assert_eq!(c.deploy_tries, 6);
+    let failures = (c.deploy_failed_spot_check, c.deploy_failed_robot_on_spot, c.deploy_failed_wall, c.deploy_failed_gave_up, c.deploy_failed_too_long);
+    assert_eq!((c.deploys, failures), (0, (1, 1, 2, 1, 1)));
+}
+
+#[test]
 fn deploy_fails_when_an_unseen_beacon_is_close_to_the_spot() {
     let mut ctl = deployable();
     ctl.state.c = Some(C);
-    ctl.body.looks = vec![vec![sighting(BeaconId(50), BeaconKind::Regular, 2.0, 0.0)]];
+    ctl.body.looks = vec![vec![sighting(BeaconId(50), BeaconKind::Regular, 1.0, 0.0)]];
     run(ctl.deploy());
-    assert!(ctl.state.deploy_failed, "D12: a beacon 2 units from the spot, not seen before");
+    assert!(ctl.state.deploy_failed, "D12: a beacon 1 unit from the spot (under 0.1 x 15), not seen before");
     let mut known = deployable();
     known.state.c = Some(C);
     known.survey.seen = vec![sighting(BeaconId(50), BeaconKind::Regular, 15.0, 0.0)];
-    known.body.looks = vec![vec![sighting(BeaconId(50), BeaconKind::Regular, 2.0, 0.0)]];
+    known.body.looks = vec![vec![sighting(BeaconId(50), BeaconKind::Regular, 1.0, 0.0)]];
     run(known.deploy());
     assert!(!known.state.deploy_failed, "a beacon seen in the survey does not fail the deployment");
+    let mut farther = deployable();
+    farther.state.c = Some(C);
+    farther.body.looks = vec![vec![sighting(BeaconId(50), BeaconKind::Regular, 2.0, 0.0)]];
+    run(farther.deploy());
+    assert!(!farther.state.deploy_failed, "D12 revised: a new beacon 2 units away is not very close");
+    assert_eq!(farther.state.counters.deploys, 1);
 }
 
 #[test]
@@ -785,6 +823,7 @@ fn panic_forgets_p_spirals_and_loses_c() {
     run(ctl.panic());
     assert_eq!(ctl.body.log, vec!["spiral ignoring Some(10)"]);
     assert_eq!((ctl.state.p, ctl.state.c), (None, None));
+    assert_eq!((ctl.state.counters.panics_found_network, ctl.state.counters.panics_gave_up), (1, 0));
 }
 
 #[test]

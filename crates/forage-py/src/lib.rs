@@ -17,7 +17,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use forage_sim::snapshot::{PLACES, PROGRAMS};
-use forage_sim::{Scenario, COLUMNS};
+use forage_sim::{columns, Scenario};
 
 /// One run of a scenario with a seed.
 #[pyclass(module = "beaconforage._core")]
@@ -149,13 +149,12 @@ impl Simulation {
 
     /// The measurement series as columns, in `MEASUREMENT_COLUMNS` order.
     fn measurements<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let rows = self.inner.measurements();
-        let columns = PyDict::new(py);
-        for (k, name) in COLUMNS.iter().enumerate() {
-            let values: Vec<u64> = rows.iter().map(|row| row.values()[k]).collect();
-            columns.set_item(name, values)?;
+        let rows: Vec<Vec<u64>> = self.inner.measurements().iter().map(|row| row.values()).collect();
+        let table = PyDict::new(py);
+        for (k, name) in columns().into_iter().enumerate() {
+            table.set_item(name, rows.iter().map(|row| row[k]).collect::<Vec<_>>())?;
         }
-        Ok(columns)
+        Ok(table)
     }
 }
 
@@ -289,6 +288,6 @@ fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<Simulation>()?;
     module.add_function(wrap_pyfunction!(serve_motes, module)?)?;
     module.add_function(wrap_pyfunction!(run_campaign, module)?)?;
-    module.add("MEASUREMENT_COLUMNS", COLUMNS.to_vec())?;
+    module.add("MEASUREMENT_COLUMNS", columns())?;
     Ok(())
 }

@@ -37,7 +37,7 @@ pub fn defaults() -> Scenario {
             epsilon: 1e-9,
             explore_countdown: 1,
             deploy_fraction: 0.9,
-            deploy_min_spacing: 0.5,
+            deploy_min_spacing: 0.1,
         },
         probabilities: ProbabilitySpec {
             p_follow: 0.9,
@@ -57,6 +57,10 @@ pub fn defaults() -> Scenario {
             panic_max_steps: 1000,
             detour_distance: 1.0,
             arrive_on_beacon: true,
+            occlusion_in_travel: false,
+            occlusion_per_robot: true,
+            walk_gives_up: false,
+            walk_max_steps: 1000,
         },
         events: vec![],
     }

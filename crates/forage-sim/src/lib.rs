@@ -19,7 +19,7 @@ pub mod simulation;
 pub mod snapshot;
 pub mod world;
 
-pub use measure::{Measurement, COLUMNS};
+pub use measure::{columns, Measurement, TimeUse};
 pub use scenario::Scenario;
 pub use simulation::Simulation;
 pub use snapshot::{Layout, Snapshot};

@@ -1,11 +1,43 @@
-//! Measurements: the series a run reports (SPEC sections 5 and 6).
+//! Measurements: the series a run reports (SPEC sections 5 and 6), with what the robots
+//! did in each window: the algorithm's own counters and where the robots' time went.
 
-use forage_core::{BeaconId, BeaconKind, Mode, Status};
+use forage_core::{tallies, BeaconId, BeaconKind, Counters, Mode, Status};
 
 use crate::world::{Place, World};
 
-/// The measurement columns, in order; `Measurement::values` follows it.
-pub const COLUMNS: [&str; 13] = [
+tallies! {
+    /// Where the robots' time went, in robot-steps summed over robots, and their trips.
+    pub struct TimeUse {
+        /// Robot-steps waiting in the nest to be released (D37).
+        time_in_nest,
+        /// Robot-steps turning to survey (D3), the deploy spot check included.
+        time_surveying,
+        /// Robot-steps on the way to a beacon (GoTo, or to an inactive beacon to pick up).
+        time_travelling,
+        /// Robot-steps standing, waiting for a lost target to reappear (D9, D21).
+        time_waiting_for_sight,
+        /// Robot-steps walking to a point: a deploy, or MoveBeacon's carry (D30).
+        time_walking,
+        /// Robot-steps in a panic spiral (D13).
+        time_spiralling,
+        /// Robot-steps whose move ran into another robot (a bump, D25).
+        time_bumping,
+        /// Robot-steps within interaction distance of the nest's edge.
+        time_at_nest,
+        /// Robot-steps within interaction distance of the food's edge.
+        time_at_food,
+        /// Pellets picked up at the food.
+        pellets_picked_up,
+        /// Steps from leaving the nest (a delivery, or the release) to picking up a pellet,
+        /// summed over the pellets picked up.
+        trip_steps_to_food,
+        /// Steps from picking up a pellet to delivering it, summed over the pellets delivered.
+        trip_steps_to_nest,
+    }
+}
+
+/// The columns of the series before the time use and the counters.
+const BASE_COLUMNS: [&str; 13] = [
     "step",
     "pellets_delivered",
     "pellets_window",
@@ -20,6 +52,12 @@ pub const COLUMNS: [&str; 13] = [
     "robots_ferrying",
     "loop_iterations",
 ];
+
+/// The measurement columns, in order; [`Measurement::values`] follows it. The time use
+/// and the counters count their window, since the row before.
+pub fn columns() -> Vec<&'static str> {
+    [&BASE_COLUMNS[..], &TimeUse::NAMES[..], &Counters::NAMES[..]].concat()
+}
 
 /// One row of the measurement series. Beacon counts cover regular beacons only; in the
 /// field + carried + in the dispenser + removed is always the scenario's total.
@@ -41,15 +79,37 @@ pub struct Measurement {
     pub robots_ferrying: u64,
     /// Top-level loop iterations completed, summed over robots (for the calibration).
     pub loop_iterations: u64,
+    /// Where the robots' time went since the previous row.
+    pub time_use: TimeUse,
+    /// What the robots' controllers did since the previous row, summed over robots.
+    pub counters: Counters,
+}
+
+/// The running totals a window is the difference of.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Totals {
+    pub pellets_delivered: u64,
+    pub time_use: TimeUse,
+    pub counters: Counters,
+}
+
+impl Totals {
+    /// The world's totals now.
+    pub fn of(world: &World) -> Totals {
+        let counters = world.robots.iter().fold(Counters::default(), |sum, r| sum.plus(&r.telemetry.counters));
+        Totals { pellets_delivered: world.pellets_delivered, time_use: world.time_use, counters }
+    }
 }
 
 impl Measurement {
-    /// The world now; `previous` is the row before (for the window).
-    pub fn of(world: &World, previous: Option<&Measurement>) -> Measurement {
+    /// The world now; `previous` are the totals at the row before (zero for the first).
+    pub fn of(world: &World, totals: &Totals, previous: &Totals) -> Measurement {
         let mut row = Measurement {
             step: world.step,
-            pellets_delivered: world.pellets_delivered,
-            pellets_window: world.pellets_delivered - previous.map_or(0, |p| p.pellets_delivered),
+            pellets_delivered: totals.pellets_delivered,
+            pellets_window: totals.pellets_delivered - previous.pellets_delivered,
+            time_use: totals.time_use.since(&previous.time_use),
+            counters: totals.counters.since(&previous.counters),
             ..Measurement::default()
         };
         for (id, beacon) in world.beacons.list.iter().enumerate().filter(|(_, b)| b.kind == BeaconKind::Regular) {
@@ -73,9 +133,9 @@ impl Measurement {
         row
     }
 
-    /// The row's values in [`COLUMNS`] order.
-    pub fn values(&self) -> [u64; 13] {
-        [
+    /// The row's values in [`columns`] order.
+    pub fn values(&self) -> Vec<u64> {
+        let base = [
             self.step,
             self.pellets_delivered,
             self.pellets_window,
@@ -89,6 +149,7 @@ impl Measurement {
             self.robots_foraging,
             self.robots_ferrying,
             self.loop_iterations,
-        ]
+        ];
+        [&base[..], &self.time_use.values()[..], &self.counters.values()[..]].concat()
     }
 }

@@ -23,8 +23,8 @@ pub enum Program {
     Look { steps_left: u32 },
     Travel(TravelState),
     /// To a point, going around robots; an obstacle at the point, or a wall or landmark
-    /// in the way, stops it.
-    Walk { target: Vec2, route: Route },
+    /// in the way, stops it (D30), and so does its longest time (D51).
+    Walk { target: Vec2, route: Route, steps: u64 },
     Spiral(SpiralState),
     /// A `Look` ended; the sightings are taken when the controller resumes.
     Looked,
@@ -90,13 +90,24 @@ pub struct Contact {
     pub robot: Option<usize>,
 }
 
-/// Stage: every released robot's motor program advances one step.
+/// Stage: every released robot's motor program advances one step, and the step is
+/// booked in the world's time use.
 pub fn advance_programs(world: &mut World) {
     for i in 0..world.robots.len() {
         if !world.robots[i].released {
+            world.time_use.time_in_nest += 1;
             continue;
         }
         let program = world.robots[i].program;
+        let time_use = &mut world.time_use;
+        match program {
+            Program::Look { .. } => time_use.time_surveying += 1,
+            Program::Travel(TravelState { waiting: Some(_), .. }) => time_use.time_waiting_for_sight += 1,
+            Program::Travel(_) => time_use.time_travelling += 1,
+            Program::Walk { .. } => time_use.time_walking += 1,
+            Program::Spiral(_) => time_use.time_spiralling += 1,
+            Program::Idle | Program::Looked | Program::Finished(_) => {}
+        }
         let next = match program {
             Program::Look { steps_left } => {
                 // Turn in place; after the last step the heading is where it started.
@@ -109,9 +120,9 @@ pub fn advance_programs(world: &mut World) {
                 Some(outcome) => Program::Finished(Reply::Travel(outcome)),
                 None => Program::Travel(travel),
             },
-            Program::Walk { target, mut route } => match advance_walk(world, i, target, &mut route) {
+            Program::Walk { target, mut route, mut steps } => match advance_walk(world, i, target, &mut route, &mut steps) {
                 Some(outcome) => Program::Finished(Reply::Walk(outcome)),
-                None => Program::Walk { target, route },
+                None => Program::Walk { target, route, steps },
             },
             Program::Spiral(mut spiral) => {
                 advance_spiral(world, i, &mut spiral);
@@ -120,7 +131,23 @@ pub fn advance_programs(world: &mut World) {
             Program::Idle | Program::Looked | Program::Finished(_) => program,
         };
         world.robots[i].program = next;
+        book_place(world, i);
     }
+}
+
+/// Time use: a step spent at the nest or at the food, within interaction distance of its
+/// edge (where a robot interacts with it).
+fn book_place(world: &mut World, i: usize) {
+    let position = world.robots[i].position;
+    let reach = world.constants.interaction_distance + 1e-6;
+    let at = |landmark| {
+        let b = world.beacons.get(landmark);
+        let limit = b.radius + reach;
+        (position - b.position).length_squared() <= limit * limit
+    };
+    let (at_nest, at_food) = (at(NEST), at(FOOD));
+    world.time_use.time_at_nest += u64::from(at_nest);
+    world.time_use.time_at_food += u64::from(at_food);
 }
 
 /// Turn towards `direction` (a unit vector) at rotation speed; true once facing it.
@@ -169,13 +196,14 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
 }
 
 /// After a move towards the goal that ran into a robot (a bump): give up with
-/// P_give_up (true), or sidestep to the left for one detour distance, then head for the
-/// goal again (D25). Pressing on into a robot that does not move is a bump each time.
-fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>) -> bool {
+/// P_give_up (true) where `may_give_up`, or sidestep to the left for one detour distance,
+/// then head for the goal again (D25). Pressing on into a robot that does not move is a
+/// bump each time.
+fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>, may_give_up: bool) -> bool {
     if contact.is_none_or(|c| c.robot.is_none()) {
         return false;
     }
-    if world.rand(world.constants.p_give_up) {
+    if may_give_up && world.rand(world.constants.p_give_up) {
         return true;
     }
     let direction = world.robots[i].heading.perpendicular();
@@ -192,31 +220,41 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
     if world.arrived_at(i, travel.target, contact.is_some()) {
         return Some(Travel::Arrived);
     }
-    if gives_up_after_bump(world, i, &mut travel.route, contact) {
+    if gives_up_after_bump(world, i, &mut travel.route, contact, true) {
         return Some(Travel::GaveUp);
     }
     None
 }
 
-/// D30: the deploy walk and the carry of MoveBeacon. "An obstacle in the way of deploying at a
-/// given location" (the paper): a wall or landmark touched, or a robot touched while one
-/// occupies the spot, blocks it; robots met on the way are gone around as in GoTo.
-fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route) -> Option<Walk> {
+/// D30: the deploy walk and the carry of MoveBeacon. "An obstacle (such as a robot) in the
+/// way of deploying at a given location" (the paper) is one at the location: a robot
+/// touched while it stands on the spot, or a wall or landmark touched on the straight way
+/// there. Robots met on the way are gone around as in GoTo (D25), without P_give_up, which
+/// the paper defines for GoTo; `walk_gives_up` restores D30's first reading, which gave up
+/// there too. A walk not there after `walk_max_steps` ends (D51).
+fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route, steps: &mut u64) -> Option<Walk> {
     if world.robots[i].position.distance(target) <= SKIN {
         return Some(Walk::Arrived);
     }
-    let contact = drive(world, i, route, target)?;
+    *steps += 1;
+    let Some(contact) = drive(world, i, route, target) else {
+        return (*steps >= world.constants.walk_max_steps).then_some(Walk::TooLong);
+    };
     match contact {
-        Some(Contact { robot: None, .. }) => return Some(Walk::Blocked),
+        Some(Contact { robot: None, .. }) => return Some(Walk::Wall),
         Some(Contact { robot: Some(other), .. })
             if world.robots[other].position.distance(target) < 2.0 * world.constants.robot_radius =>
         {
-            return Some(Walk::Blocked); // the robot touched stands on the spot
+            return Some(Walk::RobotOnSpot);
         }
-        _ if gives_up_after_bump(world, i, route, contact) => return Some(Walk::Blocked),
+        _ if gives_up_after_bump(world, i, route, contact, world.constants.walk_gives_up) => return Some(Walk::GaveUp),
         _ => {}
     }
-    (world.robots[i].position.distance(target) <= SKIN).then_some(Walk::Arrived)
+    if world.robots[i].position.distance(target) <= SKIN {
+        Some(Walk::Arrived)
+    } else {
+        (*steps >= world.constants.walk_max_steps).then_some(Walk::TooLong)
+    }
 }
 
 fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
@@ -249,6 +287,7 @@ pub fn move_robot(world: &mut World, i: usize, displacement: Vec2, slide: bool) 
     }
     world.robot_grid.relocate(i as u32, from, to);
     world.robots[i].position = to;
+    world.time_use.time_bumping += u64::from(contact.is_some_and(|c| c.robot.is_some()));
     contact
 }
 

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::task::Poll;
 
 use forage_core::{
-    BeaconId, BeaconLink, BeaconReading, Body, LinkError, Mode, Pheromones, RobotState, Sighting, Status, Travel,
+    BeaconId, BeaconLink, BeaconReading, Body, Counters, LinkError, Mode, Pheromones, RobotState, Sighting, Status, Travel,
     Vec2, Walk,
 };
 
@@ -64,6 +64,7 @@ pub struct Telemetry {
     pub beacons_carried: u32,
     pub food: bool,
     pub loop_iterations: u64,
+    pub counters: Counters,
 }
 
 impl Telemetry {
@@ -76,6 +77,7 @@ impl Telemetry {
         beacons_carried: 0,
         food: false,
         loop_iterations: 0,
+        counters: Counters::ZERO,
     };
 }
 
@@ -192,6 +194,7 @@ impl Body for SimBody {
             beacons_carried: state.carrying.len() as u32,
             food: state.food,
             loop_iterations: state.loop_iterations,
+            counters: state.counters,
         };
     }
 }

@@ -161,6 +161,17 @@ pub struct WorldSpec {
     pub detour_distance: f64,
     /// GoTo ends on a regular beacon, not at interaction distance from it (D28).
     pub arrive_on_beacon: bool,
+    /// D21's first reading: a travelling robot's sight checks draw occlusion and
+    /// unreliability again (the revised D21 checks only that the target is still there).
+    pub occlusion_in_travel: bool,
+    /// D14: each robot next to a beacon hides it with P_occlude; false: one draw per
+    /// look, when any robot is next to it.
+    pub occlusion_per_robot: bool,
+    /// D30's first reading: a walk (deploy, MoveBeacon's carry) ends when the robot gives
+    /// up after a bump (P_give_up), as GoTo does.
+    pub walk_gives_up: bool,
+    /// Steps after which a walk that has not arrived ends (D51).
+    pub walk_max_steps: u64,
 }
 
 /// An event scheduled at a step.

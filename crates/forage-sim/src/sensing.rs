@@ -1,5 +1,10 @@
 //! Sensing: what a robot sees, with occlusion by other robots (P_occlude, D14) and
 //! motes that fail to answer (P_unreliable, D21).
+//!
+//! D21: occlusion and unreliability are drawn where the paper puts them, when a robot
+//! looks around (a survey, the deploy spot check, the panic spiral's search); a robot on
+//! its way to a target only checks that the target is still there, unless
+//! `world.occlusion_in_travel` (D21's first reading) draws them again on the way.
 
 use forage_core::{BeaconId, Sighting, Status, Travel};
 
@@ -7,9 +12,27 @@ use crate::motion::Program;
 use crate::port::Reply;
 use crate::world::{Place, World, FOOD, NEST};
 
+/// What a travelling robot's sight check found (D21).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Sight {
+    Seen,
+    /// In the field and in range, but occluded or silent (D21's first reading only).
+    Hidden,
+    /// No longer in the field within range: carried off, removed or moved away.
+    Gone,
+}
+
+impl Sight {
+    /// How a GoTo ends when its target stays out of sight.
+    fn failure(self) -> Travel {
+        if self == Sight::Gone { Travel::TargetGone } else { Travel::LostSight }
+    }
+}
+
 impl World {
     /// D14: each other robot next to the beacon (within interaction distance + robot
-    /// radius of its edge) hides it from `observer` with probability P_occlude.
+    /// radius of its edge) hides it from `observer` with probability P_occlude; with
+    /// `occlusion_per_robot` off, one draw hides it when any robot is next to it.
     pub fn occluded(&mut self, observer: usize, beacon: BeaconId) -> bool {
         let p = self.constants.p_occlude;
         if p == 0.0 {
@@ -17,15 +40,19 @@ impl World {
         }
         let b = self.beacons.get(beacon);
         let (center, reach) = (b.position, b.radius + self.constants.interaction_distance + self.constants.robot_radius);
+        let per_robot = self.constants.occlusion_per_robot;
         let World { robot_grid, robots, rng, .. } = self;
-        let mut hidden = false;
+        let (mut hidden, mut next_to) = (false, false);
         robot_grid.for_each_near(center, reach, |j| {
             let j = j as usize;
             if !hidden && j != observer && robots[j].position.distance(center) <= reach {
-                hidden = forage_core::rand_with(rng, p);
+                next_to = true;
+                if per_robot {
+                    hidden = forage_core::rand_with(rng, p);
+                }
             }
         });
-        hidden
+        hidden || (!per_robot && next_to && forage_core::rand_with(rng, p))
     }
 
     /// Another robot within interaction distance of this one's edge: an obstacle its
@@ -45,9 +72,21 @@ impl World {
         self.beacons.get(beacon).place == Place::Field && self.gap_to(robot, beacon) <= self.constants.beacon_range
     }
 
-    /// D21: the travel target is in sight: in range, not occluded, and answering.
+    /// In sight as a look sees it: in range, not occluded, and answering.
     pub fn target_in_sight(&mut self, robot: usize, beacon: BeaconId) -> bool {
         self.in_range(robot, beacon) && !self.occluded(robot, beacon) && !self.rand(self.constants.p_unreliable)
+    }
+
+    /// D21: a travelling robot's check of its target: still in the field within range,
+    /// and, in D21's first reading only, not occluded and answering.
+    fn travel_sight(&mut self, robot: usize, beacon: BeaconId) -> Sight {
+        if !self.in_range(robot, beacon) {
+            Sight::Gone
+        } else if self.constants.occlusion_in_travel && !self.target_in_sight(robot, beacon) {
+            Sight::Hidden
+        } else {
+            Sight::Seen
+        }
     }
 
     /// Beacons lying in the field within range of the robot, landmarks included, in id
@@ -111,12 +150,13 @@ pub fn check_sight(world: &mut World) {
                     }
                     Some(_) => {
                         // The wait is over: one more look, then give up.
-                        if world.target_in_sight(i, travel.target) {
-                            travel.waiting = None;
-                            travel.until_sight_check = constants.sight_check_interval;
-                            None
-                        } else {
-                            Some(Travel::LostSight)
+                        match world.travel_sight(i, travel.target) {
+                            Sight::Seen => {
+                                travel.waiting = None;
+                                travel.until_sight_check = constants.sight_check_interval;
+                                None
+                            }
+                            lost => Some(lost.failure()),
                         }
                     }
                     None if travel.until_sight_check > 1 => {
@@ -125,16 +165,17 @@ pub fn check_sight(world: &mut World) {
                     }
                     None => {
                         travel.until_sight_check = constants.sight_check_interval;
-                        // D43 (the paper, over SPEC's D21): sight lost with a robot sensed
-                        // next to this one means going around it and on; only sight lost
-                        // with nothing in the way means waiting, then failing.
-                        if world.target_in_sight(i, travel.target) || world.robot_alongside(i) {
-                            None
-                        } else if constants.lost_sight_wait == 0 {
-                            Some(Travel::LostSight)
-                        } else {
-                            travel.waiting = Some(constants.lost_sight_wait);
-                            None
+                        match world.travel_sight(i, travel.target) {
+                            Sight::Seen => None,
+                            // D43 (the paper, over SPEC's first D21): where robots can hide the
+                            // target on the way, sight lost with a robot sensed next to this one
+                            // means going around it and on.
+                            _ if constants.occlusion_in_travel && world.robot_alongside(i) => None,
+                            lost if constants.lost_sight_wait == 0 => Some(lost.failure()),
+                            _ => {
+                                travel.waiting = Some(constants.lost_sight_wait);
+                                None
+                            }
                         }
                     }
                 };

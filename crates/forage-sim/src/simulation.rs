@@ -12,7 +12,7 @@ use forage_core::{
 use rand_chacha::ChaCha8Rng;
 
 use crate::events::apply_events;
-use crate::measure::Measurement;
+use crate::measure::{Measurement, Totals};
 use crate::motion::{advance_programs, is_free, Program};
 use crate::port::{open, Exchange, Port, Reply, SimBody, SimLink};
 use crate::scenario::{EventSpec, Scenario};
@@ -53,6 +53,8 @@ pub struct Simulation {
     measure_every: u64,
     events: Vec<EventSpec>,
     measurements: Vec<Measurement>,
+    /// The totals at the last measurement, which the next one's windows count from.
+    measured: Totals,
 }
 
 impl Simulation {
@@ -103,6 +105,7 @@ impl Simulation {
             measure_every: scenario.measure_every,
             events: scenario.events.clone(),
             measurements: Vec::new(),
+            measured: Totals::default(),
         }
     }
 
@@ -190,6 +193,7 @@ impl Simulation {
             robot.position = place;
             robot.heading = (place - nest).normalized_or(Vec2::new(1.0, 0.0)); // D40: away from the nest
             robot.released = true;
+            robot.leg_started = now;
             self.world.robot_grid.insert(i as u32, place);
         }
     }
@@ -215,11 +219,7 @@ impl Simulation {
             let mut started = false;
             for _ in 0..MAX_CALLS_PER_STEP {
                 assert!(driver.coroutine.as_mut().poll(&mut context).is_pending(), "a controller's top level returned");
-                let (request, telemetry) = {
-                    let mut exchange = open(&driver.exchange);
-                    (exchange.request.take(), exchange.telemetry)
-                };
-                self.world.robots[i].telemetry = telemetry;
+                let request = open(&driver.exchange).request.take();
                 let request = request.expect("a controller waited on something other than its body or link");
                 match self.world.handle(i, request) {
                     Answer::Reply(reply) => open(&driver.exchange).reply = Some(reply),
@@ -231,14 +231,17 @@ impl Simulation {
                 }
             }
             assert!(started, "robot {i}'s controller made {MAX_CALLS_PER_STEP} calls in one step without moving");
+            // Every motor program starts with a report (Body::report), so the last one holds.
+            self.world.robots[i].telemetry = open(&driver.exchange).telemetry;
         }
     }
 
     fn record_measurements(&mut self) {
         let now = self.world.step;
         if now % self.measure_every == 0 || now == self.steps {
-            let row = Measurement::of(&self.world, self.measurements.last());
-            self.measurements.push(row);
+            let totals = Totals::of(&self.world);
+            self.measurements.push(Measurement::of(&self.world, &totals, &self.measured));
+            self.measured = totals;
         }
     }
 }

@@ -59,6 +59,35 @@ fn defaults_deploy_beacons_and_conserve_them_at_every_step() {
 }
 
 #[test]
+fn every_robot_step_is_booked_once_and_the_counters_add_up() {
+    let mut scenario = defaults();
+    scenario.steps = 4000;
+    let mut sim = Simulation::new(&scenario, 3).unwrap();
+    sim.run_to_end();
+    let rows = sim.measurements();
+    let mut previous_step = 0;
+    for row in rows {
+        let t = &row.time_use;
+        let booked = t.time_in_nest + t.time_surveying + t.time_travelling + t.time_waiting_for_sight + t.time_walking + t.time_spiralling;
+        assert_eq!(booked, 100 * (row.step - previous_step), "step {}: {t:?}", row.step);
+        previous_step = row.step;
+    }
+    let total = rows.iter().fold(forage_core::Counters::ZERO, |sum, row| sum.plus(&row.counters));
+    let telemetry = sim.world().robots.iter().fold(forage_core::Counters::ZERO, |sum, r| sum.plus(&r.telemetry.counters));
+    assert_eq!(total, telemetry, "the windows do not add up to the robots' own counts");
+    let last = rows.last().unwrap();
+    // Without removal, moves or strips, every beacon deployed is still deployed.
+    assert_eq!(total.deploys, last.beacons_deployed);
+    assert_eq!(total.acquired_from_dispenser - total.beacons_returned, 160 - last.beacons_in_dispenser);
+    let outcomes = total.deploys + total.deploy_failed_robot_on_spot + total.deploy_failed_wall + total.deploy_failed_gave_up
+        + total.deploy_failed_too_long + total.deploy_failed_spot_check;
+    assert!(total.deploy_tries >= outcomes && total.deploy_tries - outcomes <= 100, "{total:?}");
+    assert_eq!(total.deploy_failed_gave_up, 0, "D30 revised: a deploy walk never gives up");
+    let picked: u64 = rows.iter().map(|row| row.time_use.pellets_picked_up).sum();
+    assert!(picked >= last.pellets_delivered && picked - last.pellets_delivered <= 100);
+}
+
+#[test]
 fn validation_delivers_food_along_the_preset_trail() {
     let mut sim = Simulation::new(&validation(), 1).unwrap();
     while !sim.finished() {
@@ -335,14 +364,60 @@ mod rules {
     }
 
     #[test]
-    fn a_target_out_of_sight_is_waited_for_then_given_up() {
+    fn a_target_gone_is_waited_for_then_given_up() {
         let mut world = world_with(&scenario(), &[(30.0, 50.0), (90.0, 10.0)]);
         start(&mut world, 0, Request::TravelTo(BEACON));
         world.beacons.take_from_field(BEACON, Place::Removed);
         steps(&mut world, 19);
         assert!(matches!(world.robots[0].program, Program::Travel(TravelState { waiting: Some(_), .. })));
         steps(&mut world, 1); // sight check at 10, then a wait of 10
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::TargetGone)));
+    }
+
+    /// A trip to the beacon at (50, 50) from (30, 50) with robot 1 parked next to the
+    /// beacon, where it hides the beacon from any look at P_occlude = 1.
+    fn trip_past_an_occluder(occlusion_in_travel: bool) -> World {
+        let mut s = scenario();
+        s.probabilities.p_occlude = 1.0;
+        s.world.occlusion_in_travel = occlusion_in_travel;
+        let mut world = world_with(&s, &[(30.0, 50.0), (50.0, 52.0)]);
+        start(&mut world, 0, Request::TravelTo(BEACON));
+        steps(&mut world, 30);
+        world
+    }
+
+    #[test]
+    fn occlusion_is_not_drawn_again_on_the_way_to_a_target() {
+        // D21 revised: the robot saw its target when it chose it; hiding robots do not stop it.
+        let world = trip_past_an_occluder(false);
+        assert!(matches!(world.robots[0].program, Program::Travel(TravelState { waiting: None, .. })), "{:?}", world.robots[0].program);
+    }
+
+    #[test]
+    fn occlusion_in_travel_restores_the_first_reading_of_d21() {
+        let world = trip_past_an_occluder(true);
         assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::LostSight)));
+    }
+
+    /// How often the beacon is hidden from robot 0 in 2,000 looks, with four robots next
+    /// to it, at P_occlude = 0.5.
+    fn hidden_share(per_robot: bool) -> f64 {
+        let mut s = scenario();
+        s.robots.count = 5;
+        s.probabilities.p_occlude = 0.5;
+        s.world.occlusion_per_robot = per_robot;
+        let mut world = world_with(&s, &[(40.0, 50.0), (51.5, 50.0), (48.5, 50.0), (50.0, 51.5), (50.0, 48.5)]);
+        let looks = 2_000;
+        let hidden = (0..looks).filter(|_| world.occluded(0, BEACON)).count();
+        hidden as f64 / looks as f64
+    }
+
+    #[test]
+    fn each_robot_next_to_a_beacon_draws_occlusion_unless_one_draw_per_look_is_asked() {
+        let each = hidden_share(true);
+        assert!((each - (1.0 - 0.5f64.powi(4))).abs() < 0.03, "four robots at 0.5 each hide it {each} of the time");
+        let once = hidden_share(false);
+        assert!((once - 0.5).abs() < 0.04, "one draw at 0.5 hides it {once} of the time");
     }
 
     #[test]
@@ -371,18 +446,51 @@ mod rules {
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
         start(&mut world, 0, Request::WalkTo(Vec2::new(-45.0, 0.0))); // through the left wall
         steps(&mut world, 400);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Blocked)));
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Wall)));
 
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
         start(&mut world, 0, Request::WalkTo(Vec2::new(20.0, 0.0))); // onto robot 1
         steps(&mut world, 200);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Blocked)));
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::RobotOnSpot)));
 
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
         start(&mut world, 0, Request::WalkTo(Vec2::new(0.0, 15.0))); // 15 to the left: clear
         steps(&mut world, 200);
         assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Arrived)));
         assert!((world.robots[0].position - Vec2::new(40.0, 65.0)).length() < 1e-9);
+    }
+
+    /// A walk 15 units ahead with robot 1 standing half-way, at P_give_up = 1.
+    fn walk_through(walk_gives_up: bool, walk_max_steps: u64) -> World {
+        let mut s = scenario();
+        s.probabilities.p_give_up = 1.0;
+        s.world.walk_gives_up = walk_gives_up;
+        s.world.walk_max_steps = walk_max_steps;
+        let mut world = world_with(&s, &[(40.0, 50.0), (47.5, 50.0)]);
+        start(&mut world, 0, Request::WalkTo(Vec2::new(15.0, 0.0)));
+        steps(&mut world, 300);
+        world
+    }
+
+    #[test]
+    fn a_walk_goes_around_a_robot_on_the_way_and_never_gives_up() {
+        // D30 revised: P_give_up is GoTo's; only an obstacle at the spot blocks a deploy.
+        let world = walk_through(false, 1000);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Arrived)));
+        assert!((world.robots[0].position - Vec2::new(55.0, 50.0)).length() < 1e-9);
+    }
+
+    #[test]
+    fn walk_gives_up_restores_the_first_reading_of_d30() {
+        let world = walk_through(true, 1000);
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::GaveUp)));
+    }
+
+    #[test]
+    fn a_walk_ends_after_its_longest_time() {
+        let world = walk_through(false, 20); // 15 units at 0.2 a step take 75 steps
+        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::TooLong)));
+        assert!((world.robots[0].position - Vec2::new(44.0, 50.0)).length() < 1e-9, "stopped after 20 steps");
     }
 
     #[test]

@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
 use crate::grid::Grid;
+use crate::measure::TimeUse;
 use crate::motion::{Program, Route, SpiralState, TravelState};
 use crate::port::{Reply, Request, Telemetry};
 use crate::scenario::{PlacedStatus, Release, Scenario};
@@ -129,6 +130,9 @@ pub struct Robot {
     pub program: Program,
     pub beacons_carried: u32,
     pub food: bool,
+    /// When the robot's current leg began: its release, its last delivery at the nest, or
+    /// its last pellet picked up at the food.
+    pub leg_started: Tick,
     /// The controller's last report of itself.
     pub telemetry: Telemetry,
 }
@@ -153,6 +157,10 @@ pub struct Constants {
     pub panic_max_steps: u64,
     pub detour_distance: f64,
     pub arrive_on_beacon: bool,
+    pub occlusion_in_travel: bool,
+    pub occlusion_per_robot: bool,
+    pub walk_gives_up: bool,
+    pub walk_max_steps: u64,
     /// Steps of a full-turn survey (D3).
     pub look_steps: u32,
     /// One step's turn at rotation speed, and one step of a survey's turn (cos, sin).
@@ -187,6 +195,8 @@ pub struct World {
     /// The world's own random stream (stream 0 of the run seed).
     pub rng: ChaCha8Rng,
     pub pellets_delivered: u64,
+    /// Where the robots' time went so far, summed over robots.
+    pub time_use: TimeUse,
     /// Reused buffer of beacon ids for surveys.
     pub(crate) scratch: Vec<BeaconId>,
 }
@@ -267,6 +277,7 @@ impl World {
                 program: Program::Idle,
                 beacons_carried: 0,
                 food: false,
+                leg_started: 0,
                 telemetry: Telemetry::START,
             })
             .collect();
@@ -283,6 +294,7 @@ impl World {
             start_places,
             rng: rng_stream(seed, 0),
             pellets_delivered: 0,
+            time_use: TimeUse::default(),
             scratch: Vec::new(),
         })
     }
@@ -336,7 +348,7 @@ impl World {
                 } else {
                     let r = &self.robots[robot];
                     let target = r.position + r.heading * offset.x + r.heading.perpendicular() * offset.y;
-                    return Answer::Started(Program::Walk { target, route: Route::default() });
+                    return Answer::Started(Program::Walk { target, route: Route::default(), steps: 0 });
                 }
             }
             Request::SpiralSearch(ignore) => return Answer::Started(Program::Spiral(SpiralState::new(ignore))),
@@ -388,16 +400,23 @@ impl World {
             }
             // D39: one pellet per trip; picking up again while carrying one changes nothing.
             Request::PickUpFood => {
-                if self.within_reach(robot, FOOD) {
-                    self.robots[robot].food = true;
+                if !self.robots[robot].food && self.within_reach(robot, FOOD) {
+                    let r = &mut self.robots[robot];
+                    r.food = true;
+                    self.time_use.pellets_picked_up += 1;
+                    self.time_use.trip_steps_to_food += self.step - r.leg_started;
+                    r.leg_started = self.step;
                 }
                 Reply::Done
             }
             Request::DropFood => {
                 let delivered = self.robots[robot].food && self.within_reach(robot, NEST);
                 if delivered {
-                    self.robots[robot].food = false;
+                    let r = &mut self.robots[robot];
+                    r.food = false;
                     self.pellets_delivered += 1;
+                    self.time_use.trip_steps_to_nest += self.step - r.leg_started;
+                    r.leg_started = self.step;
                 }
                 Reply::Flag(delivered)
             }
@@ -479,6 +498,10 @@ fn constants_of(scenario: &Scenario) -> Constants {
         panic_max_steps: world.panic_max_steps,
         detour_distance: world.detour_distance,
         arrive_on_beacon: world.arrive_on_beacon,
+        occlusion_in_travel: world.occlusion_in_travel,
+        occlusion_per_robot: world.occlusion_per_robot,
+        walk_gives_up: world.walk_gives_up,
+        walk_max_steps: world.walk_max_steps,
         look_steps,
         rotation_turn: Vec2::from_angle(robots.rotation_speed.min(core::f64::consts::PI)),
         look_turn: Vec2::from_angle(core::f64::consts::TAU / f64::from(look_steps)),
