@@ -10,9 +10,10 @@
     beaconforage render SCENARIO|FILE --out run.mp4|run.gif|frame.png [--every K] [--step N]
                                       [--seed S] [--set KEY=VALUE ...] [--pheromone NAME ...]
     beaconforage sweep EXPERIMENT [--runs N] [--workers N] [--scheduler ADDRESS] [--slurm]
-                                  [--out DIR]
+                                  [--reading READING] [--out DIR]
     beaconforage report DIR... [--out DIR]
-    beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS] [--out DIR]
+    beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS]
+                           [--readings all|NAME,...] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
                             [--key-file PATH [--closed-reads]]
@@ -40,7 +41,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from beaconforage.experiment import experiment_path, load_experiment
+from beaconforage.experiment import Experiment, experiment_path, load_experiment
 from beaconforage.run import Network, output_format, run
 from beaconforage.scenario import Override, ScenarioError, load_scenario
 from beaconforage.record import RecordingError
@@ -350,17 +351,28 @@ def sweep_command(
     slurm: Annotated[
         bool, typer.Option("--slurm", help="Start a Dask cluster on SLURM with dask-jobqueue.")
     ] = False,
+    reading: Annotated[
+        str | None,
+        typer.Option(
+            "--reading",
+            metavar="READING",
+            help="Run under another reading of a decision: a file, or a name in scenarios/experiments/readings.",
+            show_default=False,
+        ),
+    ] = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Results directory (default: results/NAME).", show_default=False),
+        typer.Option(
+            "--out", help="Results directory (default: results/NAME, or results/readings/READING/NAME).", show_default=False
+        ),
     ] = None,
 ) -> None:
     """Run every treatment x replicate of an experiment; resumes where a killed sweep stopped."""
     from beaconforage.sweep import dask_client, run_sweep
 
     with _user_errors():
-        loaded = load_experiment(experiment_path(experiment), runs)
-        directory = out or Path("results") / loaded.name
+        loaded = load_experiment(experiment_path(experiment), runs, reading)
+        directory = out or _results_directory(Path("results"), loaded)
         client = dask_client(scheduler, slurm, workers) if scheduler or slurm else None
         started = time.perf_counter()
         with _sweep_progress(loaded.name) as progress:
@@ -389,31 +401,59 @@ def report_command(
     typer.echo(f"report: {written}")
 
 
+def _results_directory(out: Path, experiment: Experiment) -> Path:
+    """`out/NAME` for the defaults, `out/readings/READING/NAME` under a reading."""
+    if experiment.reading is None:
+        return out / experiment.name
+    return out / "readings" / experiment.reading.name / experiment.name
+
+
 @app.command("reproduce")
 def reproduce_command(
     runs: RunsOption = None,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
+    readings: Annotated[
+        str | None,
+        typer.Option(
+            "--readings",
+            metavar="all|NAME,...",
+            help="Also run the experiments each of these readings can change, and compare the "
+            "findings across readings (the sensitivity study).",
+            show_default=False,
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("results"),
 ) -> None:
     """Every experiment of the paper, then one report of them all."""
-    from beaconforage.experiment import PAPER_EXPERIMENTS
+    from beaconforage.experiment import PAPER_EXPERIMENTS, PAPER_READINGS, load_reading, reading_path
     from beaconforage.report import build_report
     from beaconforage.sweep import dask_client, run_sweep
 
     with _user_errors():
         experiments = [load_experiment(experiment_path(name), runs) for name in PAPER_EXPERIMENTS]
+        names = PAPER_READINGS if readings == "all" else [n.strip() for n in (readings or "").split(",") if n.strip()]
+        variants = []
+        for name in names:
+            reading = load_reading(reading_path(name))
+            variants += [load_experiment(experiment_path(e), runs, reading.source) for e in reading.experiments]
         client = dask_client(scheduler) if scheduler else None
         started = time.perf_counter()
-        directories = []
-        for experiment in experiments:
-            directory = out / experiment.name
-            with _sweep_progress(experiment.name) as progress:
+        directories: dict[str | None, list[Path]] = {}
+        for experiment in experiments + variants:
+            directory = _results_directory(out, experiment)
+            reading_name = None if experiment.reading is None else experiment.reading.name
+            title = experiment.name if reading_name is None else f"{reading_name}/{experiment.name}"
+            with _sweep_progress(title) as progress:
                 run_sweep(experiment, directory, workers, client, progress)
-            typer.echo(f"{experiment.name}: done ({time.perf_counter() - started:.0f} s so far)", err=True)
-            directories.append(directory)
-        written = build_report(directories, out / "report")
-    typer.echo(f"reproduced {len(experiments)} experiments in {time.perf_counter() - started:.0f} s; report: {written}")
+            typer.echo(f"{title}: done ({time.perf_counter() - started:.0f} s so far)", err=True)
+            directories.setdefault(reading_name, []).append(directory)
+        defaults = directories.pop(None)
+        for reading_name, reading_directories in directories.items():
+            build_report(reading_directories, out / "readings" / reading_name / "report")
+        written = build_report(defaults, out / "report", readings=[d for ds in directories.values() for d in ds])
+    count = len(experiments) + len(variants)
+    typer.echo(f"reproduced {count} experiments in {time.perf_counter() - started:.0f} s; report: {written}")
 
 
 @app.command("bench")

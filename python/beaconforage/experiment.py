@@ -5,6 +5,11 @@ last factor varying fastest), each run `runs` times with seeds derived from (exp
 name, treatment, replicate) alone, so results never depend on order, batching or the
 number of workers. The files live in `scenarios/experiments/`.
 
+A reading (`scenarios/experiments/readings/`) is another reading of one of the paper's
+ambiguous passages, as a set of overrides; `load_experiment(..., reading=...)` runs an
+experiment under it. The seeds stay those of the experiment, so a reading and the
+defaults are compared on the same random streams.
+
 Example:
     >>> from beaconforage.experiment import load_experiment
     >>> experiment = load_experiment("scenarios/experiments/occlusion.toml")
@@ -26,7 +31,19 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from beaconforage.scenario import Override, Scenario, ScenarioError, _translate, load_scenario
 
-__all__ = ["Experiment", "Factor", "Treatment", "experiment_path", "load_experiment", "replicate_seed"]
+__all__ = [
+    "Experiment",
+    "Factor",
+    "PAPER_EXPERIMENTS",
+    "PAPER_READINGS",
+    "Reading",
+    "Treatment",
+    "experiment_path",
+    "load_experiment",
+    "load_reading",
+    "reading_path",
+    "replicate_seed",
+]
 
 _SEED_MASK = 2**63 - 1  # seeds fit a signed 64-bit column
 
@@ -56,6 +73,29 @@ class Factor(_Table):
         return self.label or self.name
 
 
+class Reading(_Table):
+    """Another reading of a passage of the paper that SPEC.md decides one way (D-numbers).
+
+    Attributes:
+        name: Short name, also the results directory's (`d12-first`).
+        decision: The decision it reads otherwise (`D12`).
+        label: How reports name it, in a few words.
+        description: The reading, and the paper's words it reads.
+        experiments: The paper's experiments the decision can change; `reproduce` runs
+            these under the reading.
+        set: The overrides that make the reading, applied after the experiment's own.
+        source: The reading file's path (filled in by `load_reading`).
+    """
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9-]*$")
+    decision: str = Field(pattern=r"^D[0-9]+$")
+    label: str = Field(min_length=1)
+    description: str = ""
+    experiments: list[str] = Field(min_length=1)
+    set: dict[str, Any] = Field(min_length=1)
+    source: str = ""
+
+
 class Experiment(_Table):
     """A whole experiment of the paper, as its file says.
 
@@ -68,6 +108,7 @@ class Experiment(_Table):
         metric: The measurement the paper plots and tests.
         set: Overrides applied to the base scenario in every treatment.
         factors: What varies; treatments are their cross product.
+        reading: The reading it runs under, if any (`load_experiment(..., reading=...)`).
         source: The experiment file's path (filled in by `load_experiment`).
     """
 
@@ -79,6 +120,7 @@ class Experiment(_Table):
     metric: Literal["pellets_delivered", "pellets_window"] = "pellets_window"
     set: dict[str, Any] = Field(default_factory=dict)
     factors: list[Factor] = Field(min_length=1)
+    reading: Reading | None = None
     source: str = ""
 
     @model_validator(mode="after")
@@ -87,6 +129,15 @@ class Experiment(_Table):
         if len(set(names)) != len(names):
             raise ValueError(f"factor names must differ: {names}")
         return self
+
+    def _overrides(self) -> list[Override]:
+        """The experiment's own overrides, then its reading's."""
+        overrides = [Override(key, value, f"{self.source}: set.{key}") for key, value in self.set.items()]
+        if self.reading is not None:
+            overrides += [
+                Override(key, value, f"{self.reading.source}: set.{key}") for key, value in self.reading.set.items()
+            ]
+        return overrides
 
     def base_path(self) -> Path:
         """The base scenario file."""
@@ -98,7 +149,7 @@ class Experiment(_Table):
         for index, levels in enumerate(itertools.product(*(f.values for f in self.factors))):
             values = {factor.name: level for factor, level in zip(self.factors, levels)}
             label = ", ".join(f"{factor.title()}={level:g}" for factor, level in zip(self.factors, levels))
-            overrides = [Override(key, value, f"{self.source}: set.{key}") for key, value in self.set.items()]
+            overrides = self._overrides()
             for factor, level in zip(self.factors, levels):
                 overrides += [Override(key, level, f"{self.source}: factor {factor.name}") for key in factor.keys]
             scenario = load_scenario(self.base_path(), overrides)
@@ -108,7 +159,8 @@ class Experiment(_Table):
     def fingerprint(self) -> str:
         """sha256 of what determines the results: everything but `runs`, plus every
         treatment's resolved scenario (so an edited base scenario counts as a change)."""
-        described = self.model_dump(exclude={"runs", "source", "description", "figure"})
+        # A reading's overrides show in every treatment's scenario hash.
+        described = self.model_dump(exclude={"runs", "source", "description", "figure", "reading"})
         described["scenarios"] = [t.scenario.scenario_hash() for t in self.treatments()]
         canonical = json.dumps(described, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()
@@ -143,38 +195,76 @@ def replicate_seed(experiment: str, values: dict[str, float | int], replicate: i
 
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "scenarios" / "experiments"
+READINGS = EXPERIMENTS / "readings"
 
 PAPER_EXPERIMENTS = ["validation", "occlusion", "removal", "reliability", "strip-removal"]
 """The paper's experiments, in its order (sections 5.1 to 6.3)."""
+
+PAPER_READINGS = ["d12-first", "d14-per-look", "d21-first", "d30-first", "d46-together"]
+"""The other readings of the decisions issue 9 revisited, in D-number order."""
 
 
 def experiment_path(name_or_path: str | Path) -> Path:
     """An experiment file given as a path, or by name (`occlusion`) from
     scenarios/experiments."""
+    return _named(name_or_path, EXPERIMENTS)
+
+
+def reading_path(name_or_path: str | Path) -> Path:
+    """A reading file given as a path, or by name (`d12-first`) from
+    scenarios/experiments/readings."""
+    return _named(name_or_path, READINGS)
+
+
+def _named(name_or_path: str | Path, folder: Path) -> Path:
     path = Path(name_or_path)
     if path.suffix or path.exists():
         return path
-    return EXPERIMENTS / f"{name_or_path}.toml"
+    return folder / f"{name_or_path}.toml"
 
 
-def load_experiment(path: str | Path, runs: int | None = None) -> Experiment:
+def _read_toml(path: str | Path) -> dict[str, Any]:
+    source = str(path)
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as error:
+        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise ScenarioError(source, f"invalid TOML: {error}") from None
+
+
+def load_reading(path: str | Path) -> Reading:
+    """Read and validate a reading file.
+
+    Raises:
+        ScenarioError: If the file or a key is invalid; one line naming the file, the key
+            and the value.
+    """
+    source = str(path)
+    data = _read_toml(path)
+    try:
+        return Reading.model_validate({**data, "source": source})
+    except ValidationError as error:
+        first, *rest = error.errors(include_url=False)
+        raise _translate(first, data, source, {}, len(rest)) from None
+
+
+def load_experiment(path: str | Path, runs: int | None = None, reading: str | Path | None = None) -> Experiment:
     """Read and validate an experiment file, and every treatment's scenario.
 
     Args:
         path: A TOML experiment file.
         runs: Replicates per treatment instead of the file's.
+        reading: A reading file (or the name of one in scenarios/experiments/readings)
+            whose overrides every treatment takes on top of the experiment's own.
 
     Raises:
         ScenarioError: If the file, a key, a factor value or a resulting scenario is
-            invalid; one line naming the file, the key and the value.
+            invalid, or the reading sets a key one of the factors varies; one line naming
+            the file, the key and the value.
     """
     source = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as error:
-        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-        raise ScenarioError(source, f"invalid TOML: {error}") from None
+    data = _read_toml(path)
     if runs is not None:
         if runs < 1:
             raise ScenarioError(f"--runs {runs}", "must be at least 1")
@@ -186,5 +276,14 @@ def load_experiment(path: str | Path, runs: int | None = None) -> Experiment:
         raise _translate(first, data, source, {}, len(rest)) from None
     if not experiment.base_path().is_file():
         raise ScenarioError(source, "no such scenario file", "scenario", repr(experiment.scenario))
+    if reading is not None:
+        loaded = load_reading(reading_path(reading))
+        varied = {key for factor in experiment.factors for key in factor.keys}
+        for key in loaded.set:
+            if key in varied:
+                raise ScenarioError(
+                    loaded.source, f"experiment {experiment.name} varies this key itself", f"set.{key}"
+                )
+        experiment = experiment.model_copy(update={"reading": loaded})
     experiment.treatments()  # every treatment must be a valid scenario: fail now, not mid-sweep
     return experiment

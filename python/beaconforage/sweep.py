@@ -107,6 +107,7 @@ def manifest_of(experiment: Experiment) -> dict[str, Any]:
         "hash": experiment.fingerprint(),
         "version": package_version("beaconforage"),
         "factors": [factor.model_dump() for factor in experiment.factors],
+        "reading": None if experiment.reading is None else experiment.reading.model_dump(exclude={"source"}),
         "treatments": [
             {
                 "index": t.index,
@@ -137,6 +138,12 @@ def prepare(experiment: Experiment, out: Path) -> dict[str, Any]:
             raise SweepError(
                 f"{out}: holds the results of experiment '{existing.get('name')}', not "
                 f"'{manifest['name']}'; use another --out"
+            )
+        reading = lambda m: (m.get("reading") or {}).get("name", "none")  # noqa: E731
+        if reading(existing) != reading(manifest):
+            raise SweepError(
+                f"{out}: holds the results of {manifest['name']} under reading '{reading(existing)}', "
+                f"not '{reading(manifest)}'; use another --out"
             )
         if existing.get("hash") != manifest["hash"]:
             raise SweepError(
