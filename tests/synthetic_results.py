@@ -11,14 +11,34 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-MEASUREMENT_COLUMNS = [
+BASE_COLUMNS = [
     "step", "pellets_delivered", "pellets_window", "beacons_deployed", "beacons_inactive_in_field",
     "beacons_in_field", "beacons_carried", "beacons_in_dispenser", "beacons_removed", "robots_released",
     "robots_foraging", "robots_ferrying", "loop_iterations",
 ]
+"""The measurement columns of results made before the counters (version 0.1 of the format)."""
+
+MEASUREMENT_COLUMNS = [
+    *BASE_COLUMNS,
+    # where the robots' time went in the window (robot-steps), and their trips
+    "time_in_nest", "time_surveying", "time_travelling", "time_waiting_for_sight", "time_walking",
+    "time_spiralling", "time_bumping", "time_at_nest", "time_at_food", "pellets_picked_up",
+    "trip_steps_to_food", "trip_steps_to_nest",
+    # the algorithm's own counters in the window (issue 9)
+    "acquired_from_dispenser", "acquired_in_field", "acquire_failed", "beacons_returned",
+    "deploy_tries", "deploys", "deploy_failed_robot_on_spot", "deploy_failed_wall", "deploy_failed_gave_up",
+    "deploy_failed_too_long", "deploy_failed_spot_check",
+    "can_move_ok", *(f"can_move_unmet_{condition}" for condition in range(6)), "move_locks_refused", "moves",
+    "can_remove_ok", *(f"can_remove_unmet_{condition}" for condition in range(6)), "removes", "removes_taken_along",
+    "goto_arrived", "goto_lost_sight", "goto_gave_up", "goto_target_gone",
+    "panics_found_network", "panics_gave_up",
+]
+"""Every measurement column, in the simulator's order (docs/results-format.md)."""
 
 # (treatment values by factor name, replicate, step) -> pellets in that window
 Window = Callable[[dict[str, float], int, int], int]
+# (treatment values, replicate, step) -> counts of other window columns in that window
+Activity = Callable[[dict[str, float], int, int], dict[str, int]]
 
 
 def write_results(
@@ -31,6 +51,7 @@ def write_results(
     measure_every: int = 800,
     metric: str = "pellets_window",
     extra: dict[str, Any] | None = None,
+    activity: Activity | None = None,
 ) -> Path:
     """Write experiment.json and one Parquet file per run; return `directory`.
 
@@ -39,6 +60,8 @@ def write_results(
             the last factor varying fastest.
         window: Pellets delivered in the window ending at a step.
         extra: More top-level manifest fields.
+        activity: The counters and time use of each window; without it the runs have only
+            the columns of results made before the counters.
     """
     treatments = []
     for index, levels in enumerate(itertools.product(*(values for _, _, values in factors))):
@@ -67,18 +90,30 @@ def write_results(
     (directory / "runs").mkdir(exist_ok=True)
     for treatment in treatments:
         for replicate in range(runs):
-            _write_run(directory, name, treatment, replicate, window, steps, measure_every)
+            _write_run(directory, name, treatment, replicate, window, steps, measure_every, activity)
     return directory
 
 
 def _write_run(
-    directory: Path, name: str, treatment: dict[str, Any], replicate: int, window: Window, steps: int, every: int
+    directory: Path,
+    name: str,
+    treatment: dict[str, Any],
+    replicate: int,
+    window: Window,
+    steps: int,
+    every: int,
+    activity: Activity | None,
 ) -> None:
     measured = list(range(every, steps + 1, every))
     windows = [window(treatment["values"], replicate, step) for step in measured]
     delivered = list(itertools.accumulate(windows))
     rows = len(measured)
-    measurements = {column: [0] * rows for column in MEASUREMENT_COLUMNS}
+    names = BASE_COLUMNS if activity is None else MEASUREMENT_COLUMNS
+    measurements = {column: [0] * rows for column in names}
+    if activity is not None:
+        for row, step in enumerate(measured):
+            for column, count in activity(treatment["values"], replicate, step).items():
+                measurements[column][row] = count
     measurements.update(
         step=measured,
         pellets_window=windows,
@@ -93,7 +128,7 @@ def _write_run(
         **{factor: pa.array([value] * rows, pa.float64()) for factor, value in treatment["values"].items()},
         "replicate": pa.array([replicate] * rows, pa.int64()),
         "seed": pa.array([1000 * treatment["index"] + replicate] * rows, pa.int64()),
-        **{column: pa.array(measurements[column], pa.int64()) for column in MEASUREMENT_COLUMNS},
+        **{column: pa.array(measurements[column], pa.int64()) for column in names},
         "scenario_hash": pa.array([treatment["scenario_hash"]] * rows, pa.string()),
         "version": pa.array(["0.1.0"] * rows, pa.string()),
         "wall_time": pa.array([0.5] * rows, pa.float64()),

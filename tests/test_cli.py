@@ -10,64 +10,12 @@ import pytest
 
 from beaconforage import load_scenario, run
 from conftest import SCENARIOS, assert_one_error_line, beaconforage
+from synthetic_results import MEASUREMENT_COLUMNS
 
 DEFAULTS = SCENARIOS / "defaults.toml"
 VALIDATION = SCENARIOS / "validation.toml"
 
-COLUMNS = [
-    "step",
-    "pellets_delivered",
-    "pellets_window",
-    "beacons_deployed",
-    "beacons_inactive_in_field",
-    "beacons_in_field",
-    "beacons_carried",
-    "beacons_in_dispenser",
-    "beacons_removed",
-    "robots_released",
-    "robots_foraging",
-    "robots_ferrying",
-    "loop_iterations",
-    # where the robots' time went in the window (robot-steps), and their trips
-    "time_in_nest",
-    "time_surveying",
-    "time_travelling",
-    "time_waiting_for_sight",
-    "time_walking",
-    "time_spiralling",
-    "time_bumping",
-    "time_at_nest",
-    "time_at_food",
-    "pellets_picked_up",
-    "trip_steps_to_food",
-    "trip_steps_to_nest",
-    # the algorithm's own counters in the window (issue 9)
-    "acquired_from_dispenser",
-    "acquired_in_field",
-    "acquire_failed",
-    "beacons_returned",
-    "deploy_tries",
-    "deploys",
-    "deploy_failed_robot_on_spot",
-    "deploy_failed_wall",
-    "deploy_failed_gave_up",
-    "deploy_failed_too_long",
-    "deploy_failed_spot_check",
-    "can_move_ok",
-    *(f"can_move_unmet_{condition}" for condition in range(6)),
-    "move_locks_refused",
-    "moves",
-    "can_remove_ok",
-    *(f"can_remove_unmet_{condition}" for condition in range(6)),
-    "removes",
-    "removes_taken_along",
-    "goto_arrived",
-    "goto_lost_sight",
-    "goto_gave_up",
-    "goto_target_gone",
-    "panics_found_network",
-    "panics_gave_up",
-]
+COLUMNS = MEASUREMENT_COLUMNS
 SUMMARY = re.compile(
     r"pellets delivered \d+, beacons deployed \d+, \d+ steps, [\d.]+(e-\d+)? s, "
     r"[\d.]+[kMG]? robot-steps/s"
@@ -181,6 +129,23 @@ def test_short_defaults_run_conserves_beacons(tmp_path: Path) -> None:
     expected = [160] * len(rows)
     assert result == expected
     assert rows.step.iloc[-1] == 1600
+
+
+@pytest.mark.core
+def test_a_defaults_run_counts_what_the_algorithm_did_in_each_window(tmp_path: Path) -> None:
+    out = tmp_path / "x.csv"
+    process = beaconforage("run", DEFAULTS, "--seed", "3", "--out", out)
+    assert process.returncode == 0, process.stderr
+    frame = pd.read_csv(out)
+    assert list(frame.columns) == COLUMNS
+    total = frame.sum()
+    failures = ["deploy_failed_robot_on_spot", "deploy_failed_wall", "deploy_failed_too_long", "deploy_failed_spot_check"]
+    assert total["deploys"] + total[failures].sum() <= total["deploy_tries"] <= total["deploys"] + total[failures].sum() + 100
+    assert total["deploy_failed_gave_up"] == 0, "D30 revised: a deploy walk never gives up"
+    assert total["deploys"] == frame["beacons_deployed"].iloc[-1], "no removal: every deploy stays"
+    assert total["goto_arrived"] > 10 * total["pellets_window"] > 0
+    assert (frame[["time_in_nest", "time_surveying", "time_travelling", "time_waiting_for_sight", "time_walking",
+                   "time_spiralling"]].sum(axis=1) == 100 * 800).all(), "every robot-step is booked once"
 
 
 @pytest.mark.core

@@ -7,6 +7,7 @@ import re
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from synthetic_results import write_results
 
@@ -154,3 +155,90 @@ def test_time_ticks_label_hours_for_twelve_hours():
     positions, labels = time_ticks(38400)
     assert positions == [0, 6400, 12800, 19200, 25600, 32000, 38400]
     assert labels[2] == "12800\n(4 hours)"
+
+
+# --- what the robots did, and the readings ----------------------------------------------
+
+
+def occlusion_activity(values: dict[str, float], replicate: int, step: int) -> dict[str, int]:
+    """Per window: 10 deploy tries, 2 of them placed, the rest failing the spot check and at
+    walls; 100 robot-steps, a quarter of them surveying; one pellet picked up after 600 steps."""
+    occluded = values["p_occlude"] > 0
+    return {
+        "deploy_tries": 10, "deploys": 2, "deploy_failed_spot_check": 3, "deploy_failed_wall": 5,
+        "can_move_ok": 1, "can_move_unmet_1": 3, "goto_arrived": 9, "goto_target_gone": 1,
+        "time_surveying": 25, "time_travelling": 75, "time_bumping": 10 if occluded else 0,
+        "pellets_picked_up": 1, "trip_steps_to_food": 600,
+    }
+
+
+@pytest.fixture
+def counted_occlusion_dir(tmp_path: Path) -> Path:
+    factors = [("p_occlude", "P_occlude", [0.0, 0.3, 1.0])]
+    return write_results(tmp_path / "occlusion", "occlusion", factors, occlusion_window, activity=occlusion_activity)
+
+
+def _table_after(text: str, heading: str) -> list[str]:
+    lines = text.split(heading, 1)[1].splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| treatment"))
+    return [line for line in lines[start:] if line.startswith("|")][:5]
+
+
+def test_report_shows_what_the_robots_did_per_treatment(counted_occlusion_dir: Path):
+    out = build_report(counted_occlusion_dir)
+    text = (out / "report.md").read_text(encoding="utf-8")
+    deploys = _table_after(text, "#### Deploys and the beacon supply")
+    # Four windows per run: 40 tries, 8 placed, 12 failing the spot check, 20 at walls.
+    assert deploys[2].startswith("| P_occlude=0 | 40 | 8 | 12 | 20 | 0 | 0 | 0 |"), deploys[2]
+    moves = _table_after(text, "#### CanMoveBeacon and MoveBeacon")
+    assert moves[2].startswith("| P_occlude=0 | 16 | 25.0% | 0.0% | 75.0% |"), moves[2]
+    time = _table_after(text, "#### Where the robots' time went")
+    shares = "| P_occlude=0.3 | 25.0% | 75.0% | 0.0% | 0.0% | 0.0% | 0.0% | 10.0% |"
+    assert time[3].startswith(shares), time[3]
+    assert time[3].endswith("| 4 | 600 | 0 |"), "4 pellets picked up, 600 steps each; deliveries took no steps"
+    means = pd.read_csv(out / "occlusion-activity.csv", index_col="label")
+    assert (means.loc["P_occlude=1", "deploy_tries"], means.loc["P_occlude=1", "time_bumping"]) == (40, 40)
+
+
+def test_results_without_counters_say_so(occlusion_dir: Path):
+    text = (build_report(occlusion_dir) / "report.md").read_text(encoding="utf-8")
+    assert "These results have no counters of the algorithm" in text
+    assert not (occlusion_dir / "report" / "occlusion-activity.csv").exists()
+
+
+READING = {"name": "d12-first", "decision": "D12", "label": "D12 first", "description": "Very close is far.",
+           "experiments": ["occlusion"], "set": {"controller.deploy_min_spacing": 0.5}}
+
+
+def test_sensitivity_table_sets_each_finding_beside_each_reading(tmp_path: Path):
+    factors = [("p_occlude", "P_occlude", [0.0, 0.1, 0.3, 0.7, 0.9, 1.0])]
+    # Defaults: 0-30% alike, the rest apart and falling. The reading: every level apart.
+    alike = {0.0: 30, 0.1: 30, 0.3: 30, 0.7: 20, 0.9: 10, 1.0: 5}
+    apart = {0.0: 60, 0.1: 50, 0.3: 40, 0.7: 30, 0.9: 20, 1.0: 10}
+    defaults = write_results(tmp_path / "defaults", "occlusion", factors,
+                             lambda v, r, s: alike[v["p_occlude"]] + r % 2, runs=4)
+    reading = write_results(tmp_path / "reading", "occlusion", factors,
+                            lambda v, r, s: apart[v["p_occlude"]] + r % 2, runs=4, extra={"reading": READING})
+    out = build_report([defaults], tmp_path / "report", readings=[reading])
+    text = (out / "report.md").read_text(encoding="utf-8")
+    assert "## Sensitivity: each finding under each reading" in text
+    assert "| d12-first | D12 | Very close is far. | occlusion |" in text
+    assert "| defaults | 3 of 3 |" in text and "| d12-first | 2 of 3 |" in text
+    sensitivity = text.split("## Sensitivity", 1)[1]
+    row = next(line for line in sensitivity.splitlines() if line.startswith("| 0%, 10% and 30% occlusion"))
+    defaults_cell, reading_cell = row.split(" | ")[1:3]
+    assert defaults_cell.startswith("yes: P_occlude=0 vs P_occlude=0.1"), defaults_cell
+    assert reading_cell.startswith("no: P_occlude=0 vs P_occlude=0.1: p_adj < 0.001, significant"), reading_cell
+
+
+def test_a_reading_report_names_its_reading(tmp_path: Path):
+    factors = [("p_occlude", "P_occlude", [0.0, 1.0])]
+    reading = write_results(tmp_path / "reading", "occlusion", factors, occlusion_window, extra={"reading": READING})
+    text = (build_report(reading) / "report.md").read_text(encoding="utf-8")
+    assert "## occlusion (Figure 0), reading d12-first" in text
+    assert "| reading | D12 first: Very close is far. |" in text
+
+
+def test_readings_must_be_results_of_a_reading(occlusion_dir: Path, removal_dir: Path, tmp_path: Path):
+    with pytest.raises(ResultsError, match="not the results of a reading"):
+        build_report([occlusion_dir], tmp_path / "report", readings=[removal_dir])

@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from beaconforage.experiment import load_experiment, replicate_seed
+from beaconforage.experiment import PAPER_READINGS, load_experiment, load_reading, replicate_seed
 from beaconforage.scenario import ScenarioError
 from beaconforage.results import load_results
 from beaconforage.sweep import SweepError, run_sweep
@@ -97,6 +97,82 @@ def test_a_bad_experiment_file_is_refused_with_file_key_and_value(tmp_path: Path
         load_experiment(path)
     assert str(raised.value).startswith(str(path)), str(raised.value)
     assert message in str(raised.value)
+
+
+# --- readings -------------------------------------------------------------------------------
+
+READINGS = EXPERIMENTS / "readings"
+
+
+@pytest.mark.parametrize("path", sorted(READINGS.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_reading_runs_each_of_its_experiments(path: Path) -> None:
+    reading = load_reading(path)
+    assert reading.name == path.stem
+    for name in reading.experiments:
+        under = load_experiment(EXPERIMENTS / f"{name}.toml", reading=path)
+        plain = load_experiment(EXPERIMENTS / f"{name}.toml")
+        assert under.fingerprint() != plain.fingerprint(), f"{path.stem} changes nothing in {name}"
+        assert [t.values for t in under.treatments()] == [t.values for t in plain.treatments()]
+
+
+def test_paper_readings_lists_every_reading_file() -> None:
+    assert sorted(PAPER_READINGS) == sorted(path.stem for path in READINGS.glob("*.toml"))
+
+
+def test_a_reading_sets_its_keys_on_top_of_the_experiment_and_keeps_its_seeds() -> None:
+    experiment = load_experiment(EXPERIMENTS / "occlusion.toml", reading="d21-first")
+    assert experiment.reading is not None and experiment.reading.decision == "D21"
+    scenarios = [t.scenario for t in experiment.treatments()]
+    assert all(s.world.occlusion_in_travel for s in scenarios)
+    assert [s.probabilities.p_occlude for s in scenarios] == [0.0, 0.1, 0.3, 0.7, 0.9, 1.0]
+    # Seeds come from (experiment, treatment, replicate): the same under every reading.
+    assert experiment.name == "occlusion"
+
+
+def test_a_reading_may_not_set_a_key_the_experiment_varies(tmp_path: Path) -> None:
+    path = tmp_path / "bad-reading.toml"
+    path.write_text(
+        'name = "bad"\ndecision = "D14"\nlabel = "x"\nexperiments = ["occlusion"]\n'
+        '[set]\n"probabilities.p_occlude" = 0.5\n'
+    )
+    with pytest.raises(ScenarioError) as raised:
+        load_experiment(EXPERIMENTS / "occlusion.toml", reading=path)
+    assert str(raised.value) == f"{path}: set.probabilities.p_occlude: experiment occlusion varies this key itself"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('name = "x"\ndecision = "twelve"\nlabel = "x"\nexperiments = ["occlusion"]\n[set]\nsteps = 1\n', "decision"),
+        ('name = "x"\ndecision = "D12"\nlabel = "x"\nexperiments = ["occlusion"]\n[set]\nno_such_key = 1\n', "unknown key"),
+        ('name = "x"\ndecision = "D12"\nlabel = "x"\nexperiments = ["occlusion"]\n', "set: missing key"),
+    ],
+)
+def test_a_bad_reading_file_is_refused_with_file_key_and_value(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "reading.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as raised:
+        load_experiment(EXPERIMENTS / "occlusion.toml", reading=path)
+    assert str(raised.value).startswith(str(path)) and message in str(raised.value), str(raised.value)
+
+
+def test_an_unknown_reading_is_refused_in_one_line() -> None:
+    with pytest.raises(ScenarioError, match="d99-none.toml: cannot read"):
+        load_experiment(EXPERIMENTS / "occlusion.toml", reading="d99-none")
+
+
+@pytest.mark.core
+def test_a_results_directory_of_one_reading_refuses_another(tmp_path: Path) -> None:
+    reading = tmp_path / "d12.toml"
+    reading.write_text(
+        'name = "spacing"\ndecision = "D12"\nlabel = "wide"\nexperiments = ["small"]\n'
+        '[set]\n"controller.deploy_min_spacing" = 0.5\n'
+    )
+    run_sweep(load_experiment(small_experiment(tmp_path, runs=1), reading=reading), tmp_path / "out", workers=1)
+    manifest, _ = load_results(tmp_path / "out")
+    assert (manifest["reading"]["name"], manifest["reading"]["set"]) == ("spacing", {"controller.deploy_min_spacing": 0.5})
+    with pytest.raises(SweepError, match="under reading 'spacing', not 'none'"):
+        run_sweep(load_experiment(small_experiment(tmp_path, runs=1)), tmp_path / "out", workers=1)
 
 
 # --- seeds --------------------------------------------------------------------------------
@@ -198,6 +274,29 @@ def test_sweep_then_report_from_the_command_line(tmp_path: Path) -> None:
     html = (report / "report.html").read_text()
     assert "<svg" in html or "data:image/svg+xml" in html, "the figure is not inline"
     assert "ANOVA" in (report / "report.md").read_text()
+
+
+@pytest.mark.core
+def test_sweep_under_a_reading_then_report_it_beside_the_defaults(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path, runs=2)
+    reading = tmp_path / "wide.toml"
+    reading.write_text(
+        'name = "wide"\ndecision = "D12"\nlabel = "wide spacing"\ndescription = "Half a range."\n'
+        'experiments = ["small"]\n[set]\n"controller.deploy_min_spacing" = 0.5\n'
+    )
+    for extra in ([], ["--reading", reading]):
+        swept = beaconforage("sweep", path, "--workers", "1", *extra, cwd=tmp_path)
+        assert swept.returncode == 0, swept.stderr
+    defaults, under = tmp_path / "results" / "small", tmp_path / "results" / "readings" / "wide" / "small"
+    assert load_results(under)[0]["reading"]["name"] == "wide"
+    reported = beaconforage("report", defaults, under, "--out", tmp_path / "report")
+    assert reported.returncode == 0, reported.stderr
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "## Sensitivity: each finding under each reading" in text
+    assert "| wide | D12 | Half a range. | small |" in text
+    alone = beaconforage("report", under)
+    assert alone.returncode == 0, alone.stderr
+    assert "## small, reading wide" in (under / "report" / "report.md").read_text()
 
 
 def test_report_of_a_directory_without_results_is_one_clear_error(tmp_path: Path) -> None:

@@ -393,11 +393,19 @@ def report_command(
         typer.Option("--out", help="Report directory (default: DIR/report for one DIR).", show_default=False),
     ] = None,
 ) -> None:
-    """Statistics (ANOVA, Tukey HSD), the paper's figures and a report beside the paper's findings."""
+    """Statistics (ANOVA, Tukey HSD), the paper's figures and a report beside the paper's findings.
+
+    Results of readings (`sweep --reading`) given beside the defaults' go into a table of each
+    finding under each reading; given alone, they get the full report.
+    """
     from beaconforage.report import build_report
+    from beaconforage.results import load_manifest
 
     with _user_errors():
-        written = build_report(results if len(results) > 1 else results[0], out)
+        readings = [d for d in results if load_manifest(d).get("reading")]
+        defaults = [d for d in results if d not in readings] or readings
+        readings = [d for d in readings if d not in defaults]
+        written = build_report(defaults if len(defaults) > 1 else defaults[0], out, readings=readings)
     typer.echo(f"report: {written}")
 
 

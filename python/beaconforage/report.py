@@ -31,7 +31,7 @@ from typing import Any
 
 import pandas as pd
 
-from beaconforage import figures, paper
+from beaconforage import activity, figures, paper
 from beaconforage.files import write_atomically
 from beaconforage.results import ResultsError, load_results
 from beaconforage.stats import ALPHA, Comparison, ExperimentStats, analyse
@@ -51,6 +51,7 @@ def build_report(
     *,
     alpha: float = ALPHA,
     paper_omissions: bool = True,
+    readings: Sequence[str | Path] = (),
 ) -> Path:
     """Write `report.md`, `report.html` and the figures (PNG and SVG) of some sweeps.
 
@@ -62,13 +63,17 @@ def build_report(
         alpha: Significance level of the ANOVA and Tukey tests.
         paper_omissions: Leave out of the figures what the paper's figures leave out
             (`FIGURE_OMISSIONS`); the statistics always use every treatment.
+        readings: Results directories of experiments run under other readings
+            (`beaconforage sweep --reading`): the report adds a table of each finding
+            under each reading beside `results_dirs`' own.
 
     Returns:
         The report directory.
 
     Raises:
-        ResultsError: If a directory has no experiment.json or no finished run, or
-            several directories are given without `out_dir`; one line naming it.
+        ResultsError: If a directory has no experiment.json or no finished run, a
+            `readings` directory holds no reading's results, or several directories are
+            given without `out_dir`; one line naming it.
     """
     directories = [Path(results_dirs)] if isinstance(results_dirs, (str, Path)) else [Path(d) for d in results_dirs]
     if not directories:
@@ -78,12 +83,11 @@ def build_report(
             raise ResultsError("a report of several results directories needs an output directory")
         out_dir = directories[0] / "report"
     out = Path(out_dir)
-    loaded = []
-    for directory in directories:
-        manifest, frame = load_results(directory)
-        if frame.empty:
-            raise ResultsError(f"{directory}: no finished runs in {directory / 'runs'} yet")
-        loaded.append((directory, manifest, frame))
+    loaded = [_load(directory) for directory in directories]
+    other_readings = [_load(Path(directory)) for directory in readings]
+    for directory, manifest, _ in other_readings:
+        if not manifest.get("reading"):
+            raise ResultsError(f"{directory}: not the results of a reading (its experiment.json names none)")
     out.mkdir(parents=True, exist_ok=True)
 
     sections: list[_Section] = []
@@ -92,9 +96,18 @@ def build_report(
         stem = _unique(re.sub(r"[^A-Za-z0-9_-]+", "-", str(manifest.get("name", "experiment"))), stems)
         sections.append(_experiment_section(directory, manifest, frame, out, stem, alpha, paper_omissions))
     document = _document(sections, directories)
+    if other_readings:
+        document += _sensitivity(sections, other_readings, alpha)
     write_atomically(out / "report.md", _markdown(document).encode("utf-8"))
     write_atomically(out / "report.html", _html(document).encode("utf-8"))
     return out
+
+
+def _load(directory: Path) -> tuple[Path, dict[str, Any], pd.DataFrame]:
+    manifest, frame = load_results(directory)
+    if frame.empty:
+        raise ResultsError(f"{directory}: no finished runs in {directory / 'runs'} yet")
+    return directory, manifest, frame
 
 
 # --- the document --------------------------------------------------------------------
@@ -135,6 +148,7 @@ class _Section:
     name: str
     blocks: list[_Block]
     tally: dict[str, int]  # agree / disagree / undecided counts
+    verdicts: list[tuple[paper.Finding, paper.Verdict]] = dataclasses.field(default_factory=list)
 
 
 def _document(sections: list[_Section], directories: list[Path]) -> list[_Block]:
@@ -170,7 +184,10 @@ def _experiment_section(
 ) -> _Section:
     name = str(manifest.get("name", "experiment"))
     figure_name = manifest.get("figure")
-    blocks: list[_Block] = [_Heading(2, f"{name} ({figure_name})" if figure_name else name)]
+    title = f"{name} ({figure_name})" if figure_name else name
+    if manifest.get("reading"):
+        title += f", reading {manifest['reading']['name']}"
+    blocks: list[_Block] = [_Heading(2, title)]
     if manifest.get("description"):
         blocks.append(_Text(str(manifest["description"])))
     blocks += _what_was_run(directory, manifest, frame)
@@ -194,6 +211,7 @@ def _experiment_section(
         stats = analyse(manifest, frame, alpha)
     except ValueError as error:
         blocks.append(_Text(f"No statistics: {error}."))
+        blocks += _what_the_robots_did(manifest, frame, out, stem)
         return _Section(name, blocks, tally)
 
     blocks.append(_Heading(3, "Statistics"))
@@ -206,8 +224,47 @@ def _experiment_section(
         blocks += _calibration(stats)
     if name == "strip-removal":
         blocks += _recovery(stats)
-    blocks += _paper_vs_ours(stats, tally)
-    return _Section(name, blocks, tally)
+    entry = paper.PAPER.get(stats.name)
+    verdicts = entry.check(stats) if entry is not None else []
+    blocks += _paper_vs_ours(stats, verdicts, tally)
+    blocks += _what_the_robots_did(manifest, frame, out, stem)
+    return _Section(name, blocks, tally, verdicts)
+
+
+def _what_the_robots_did(manifest: Mapping[str, Any], frame: pd.DataFrame, out: Path, stem: str) -> list[_Block]:
+    """The algorithm's counters and the robots' time use per treatment (beaconforage.activity),
+    and every window column's per-run mean in a CSV file beside the report."""
+    factors = [f["name"] for f in manifest.get("factors", [])]
+    blocks: list[_Block] = [_Heading(3, "What the robots did")]
+    if activity.missing(frame, activity.ACTIVITY_TABLES[0]):
+        blocks.append(_Text(
+            "These results have no counters of the algorithm (they were made before version 0.2 of the "
+            "measurement format); run the sweep again to see what the robots did."
+        ))
+        return blocks
+    totals = activity.run_totals(frame, factors)
+    means = totals.drop(columns=["treatment", "replicate"]).groupby("label", sort=False).mean()
+    csv_name = f"{stem}-activity.csv"
+    write_atomically(out / csv_name, means.to_csv(lineterminator="\n", float_format="%.6g").encode())
+    treatments = manifest.get("treatments") or [{}]
+    scenario = treatments[0].get("scenario")
+    straight = (
+        f" An undisturbed leg between the nest and the food, straight at forward speed with no survey, "
+        f"takes {activity.straight_trip_steps(scenario):,.0f} steps."
+        if scenario else ""
+    )
+    blocks.append(_Text(
+        "Counted by the controllers as they ran (`forage_core::Counters`) and by the world "
+        f"(time use), summed over each run. `{csv_name}` beside this report has every column's "
+        f"per-run mean by treatment.{straight}"
+    ))
+    for table in activity.ACTIVITY_TABLES:
+        if activity.missing(frame, table):
+            continue
+        blocks.append(_Heading(4, table.title))
+        blocks.append(_Text(table.text))
+        blocks.append(_Table(["treatment", *(c.header for c in table.columns)], table.rows(totals)))
+    return blocks
 
 
 def _what_was_run(directory: Path, manifest: Mapping[str, Any], frame: pd.DataFrame) -> list[_Block]:
@@ -228,6 +285,8 @@ def _what_was_run(directory: Path, manifest: Mapping[str, Any], frame: pd.DataFr
         ["treatments", str(len(treatments))],
         ["runs per treatment", f"{planned} planned; {_span(found)} found"],
         ["steps", f"{steps:,} ({_when(steps)}), measured every {every:,} steps" if every else f"{steps:,}"],
+        *([["reading", f"{manifest['reading']['label']}: {manifest['reading']['description']}"]]
+          if manifest.get("reading") else []),
         ["experiment hash", f"`{str(manifest.get('hash', ''))[:16]}`"],
         ["simulator version", str(manifest.get("version", "unknown"))],
     ]
@@ -370,14 +429,19 @@ def _share(value: float) -> str:
     return "-" if math.isnan(value) else f"{value:.0%}"
 
 
-def _paper_vs_ours(stats: ExperimentStats, tally: dict[str, int]) -> list[_Block]:
+_MARKS = {True: "yes", False: "no", None: "undecided"}
+
+
+def _paper_vs_ours(
+    stats: ExperimentStats, verdicts: list[tuple[paper.Finding, paper.Verdict]], tally: dict[str, int]
+) -> list[_Block]:
     entry = paper.PAPER.get(stats.name)
     if entry is None:
         return [_Heading(3, "Paper vs ours"), _Text(f"The paper reports nothing under the name `{stats.name}`.")]
     rows = []
     agreed, disagreed, undecided = [], [], []
-    for finding, verdict in entry.check(stats):
-        mark = {True: "yes", False: "no", None: "undecided"}[verdict.agrees]
+    for finding, verdict in verdicts:
+        mark = _MARKS[verdict.agrees]
         tally[mark] += 1
         {"yes": agreed, "no": disagreed, "undecided": undecided}[mark].append(finding.claim)
         rows.append([finding.claim, verdict.ours, mark, finding.test])
@@ -394,6 +458,77 @@ def _paper_vs_ours(stats: ExperimentStats, tally: dict[str, int]) -> list[_Block
     ]
     if entry.note:
         blocks.append(_Text(entry.note))
+    return blocks
+
+
+def _sensitivity(
+    sections: list[_Section], readings: list[tuple[Path, dict[str, Any], pd.DataFrame]], alpha: float
+) -> list[_Block]:
+    """Each finding of the paper under the defaults and under every other reading that was
+    run: agree or not, and the numbers behind it."""
+    names: list[str] = []  # readings in the order given
+    described: dict[str, dict[str, Any]] = {}
+    verdicts: dict[tuple[str, str], dict[str, paper.Verdict]] = {}  # (experiment, reading) -> claim -> verdict
+    runs: dict[str, list[str]] = {}
+    for directory, manifest, frame in readings:
+        reading = manifest["reading"]
+        if reading["name"] not in described:
+            names.append(reading["name"])
+            described[reading["name"]] = reading
+        experiment = str(manifest.get("name"))
+        runs.setdefault(reading["name"], []).append(experiment)
+        entry = paper.PAPER.get(experiment)
+        try:
+            stats = analyse(manifest, frame, alpha)
+        except ValueError:
+            continue
+        if entry is not None:
+            verdicts[(experiment, reading["name"])] = {f.claim: v for f, v in entry.check(stats)}
+    defaults = "defaults"
+    blocks: list[_Block] = [
+        _Heading(2, "Sensitivity: each finding under each reading"),
+        _Text(
+            "The decisions issue 9 revisited, each run the other way (`scenarios/experiments/readings/`), "
+            "on the same seeds as the defaults above, so every difference between columns is the "
+            "reading's. A reading runs only the experiments its decision can change; the others "
+            "show `-`. Each cell: whether we agree with the paper (yes, no, undecided), then the "
+            "numbers behind it, tested as in the sections above."
+        ),
+        _Table(
+            ["reading", "decision", "what it changes", "experiments"],
+            [[name, described[name]["decision"], described[name]["description"], ", ".join(runs[name])] for name in names],
+        ),
+    ]
+    summary = []
+    for column in [defaults, *names]:
+        row = [column]
+        for section in sections:
+            found = (
+                {f.claim: v for f, v in section.verdicts} if column == defaults
+                else verdicts.get((section.name, column))
+            )
+            if not found:
+                row.append("-")
+                continue
+            agree = sum(v.agrees is True for v in found.values())
+            row.append(f"{agree} of {len(found)}")
+        summary.append(row)
+    blocks += [
+        _Text("Findings we agree on, by experiment and reading:"),
+        _Table(["reading", *(s.name for s in sections)], summary),
+    ]
+    for section in sections:
+        if not section.verdicts:
+            continue
+        columns = [defaults, *(n for n in names if (section.name, n) in verdicts)]
+        rows = []
+        for finding, verdict in section.verdicts:
+            row = [finding.claim, f"{_MARKS[verdict.agrees]}: {verdict.ours}"]
+            for name in columns[1:]:
+                other = verdicts[(section.name, name)].get(finding.claim)
+                row.append("-" if other is None else f"{_MARKS[other.agrees]}: {other.ours}")
+            rows.append(row)
+        blocks += [_Heading(3, f"{section.name} under each reading"), _Table(["paper", *columns], rows)]
     return blocks
 
 

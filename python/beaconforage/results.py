@@ -16,7 +16,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["MANIFEST", "RUNS", "ResultsError", "load_results"]
+__all__ = ["MANIFEST", "RUNS", "ResultsError", "load_manifest", "load_results"]
 
 MANIFEST = "experiment.json"
 RUNS = "runs"
@@ -24,6 +24,22 @@ RUNS = "runs"
 
 class ResultsError(Exception):
     """A directory that is not (or not yet) usable sweep results; one line naming it."""
+
+
+def load_manifest(results_dir: str | Path) -> dict[str, Any]:
+    """The experiment.json of a results directory.
+
+    Raises:
+        ResultsError: If the directory has no readable experiment.json.
+    """
+    directory = Path(results_dir)
+    path = directory / MANIFEST
+    if not path.is_file():
+        raise ResultsError(f"{directory}: no {MANIFEST} here, so not a sweep's results directory")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise ResultsError(f"{path}: unreadable ({error})") from None
 
 
 def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]:
@@ -42,13 +58,7 @@ def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]
             cannot be read.
     """
     directory = Path(results_dir)
-    path = directory / MANIFEST
-    if not path.is_file():
-        raise ResultsError(f"{directory}: no {MANIFEST} here, so not a sweep's results directory")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise ResultsError(f"{path}: unreadable ({error})") from None
+    manifest = load_manifest(directory)
     files = sorted(p for p in (directory / RUNS).glob("*.parquet") if not p.name.startswith("."))
     if not files:
         return manifest, pd.DataFrame()
