@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
 from pathlib import Path
@@ -103,7 +104,7 @@ def test_reading_what_is_not_a_recording_says_why(tmp_path: Path) -> None:
         ),
         (
             _zip(tmp_path / "newer.zip", {"header.json": json.dumps({"format": FORMAT, "version": 99}).encode()}),
-            "recording format version 99 is newer than this beaconforage reads (1)",
+            "recording format version 99 is newer than this beaconforage reads (2)",
         ),
         (_zip(tmp_path / "broken.zip", {"header.json": b"{"}), "damaged recording"),
     ]
@@ -114,3 +115,35 @@ def test_reading_what_is_not_a_recording_says_why(tmp_path: Path) -> None:
         assert message.startswith(f"{path}: {reason}"), message
         assert "\n" not in message
         assert not is_recording(path) or path.name in ("foreign.zip", "newer.zip", "broken.zip")
+
+
+@pytest.mark.core
+def test_a_recording_keeps_what_the_robots_did_at_each_frame(tmp_path: Path) -> None:
+    scenario = load_scenario(SCENARIOS / "defaults.toml", {"steps": "1600"})
+    recorder = Recorder(scenario, seed=3, every=800)
+    result = run(scenario, 3, recorder=recorder)
+    recorder.save(tmp_path / "run.bfrec")
+    recording = read_recording(tmp_path / "run.bfrec")
+    names = recording.layout["activity"]
+    last = dict(zip(names, recording.frame(len(recording) - 1).activity.tolist()))
+    windows = result.measurements[names].sum()
+    assert last == windows.to_dict(), "the last frame's counts are the measurement windows summed"
+    assert recording.frame(0).activity.sum() == 0, "nothing done at step 0"
+
+
+def test_a_version_1_recording_reads_without_counters(tmp_path: Path) -> None:
+    path = tmp_path / "old.bfrec"
+    with zipfile.ZipFile(path, "w") as archive:
+        header = {"format": "beaconforage-recording", "version": 1, "seed": 1, "every": 10, "frames": 1,
+                  "scenario": {}, "layout": {}}
+        archive.writestr("header.json", json.dumps(header))
+        arrays = {"step": np.array([0]), "pellets_delivered": np.array([0])}
+        arrays |= {f"robots/{name}": np.zeros((1, 2), dtype) for name, dtype in ROBOT_FIELDS.items()}
+        arrays |= {f"beacons/{name}": np.zeros((1, 3), dtype) for name, dtype in BEACON_FIELDS.items()}
+        for name, array in arrays.items():
+            data = io.BytesIO()
+            np.save(data, array)
+            archive.writestr(f"{name}.npy", data.getvalue())
+    recording = read_recording(path)
+    assert recording.activity.shape == (1, 0)
+    assert recording.frame(0).activity.size == 0

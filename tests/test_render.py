@@ -33,7 +33,7 @@ def _frame(xs: list[float], ys: list[float], deployed: list[bool], foraging: lis
         "ferrying": np.zeros(count, dtype=np.float32),
         "wandering": -np.array(foraging, dtype=np.float32),
     }
-    return Frame(step=0, pellets_delivered=0, robots={}, beacons=beacons)
+    return Frame(step=0, pellets_delivered=0, robots={}, beacons=beacons, activity=np.zeros(0, dtype=np.int64))
 
 
 LAYOUT = {"width": 100.0, "height": 50.0, "beacon_range": 20.0, "robot_radius": 0.5}
@@ -59,7 +59,7 @@ def test_heat_is_highest_at_the_strongest_beacon() -> None:
 
 
 def test_every_kth_keeps_multiples_and_the_last() -> None:
-    frames = [Frame(step, 0, {}, {}) for step in (0, 10, 20, 30, 40, 45)]
+    frames = [Frame(step, 0, {}, {}, np.zeros(0, dtype=np.int64)) for step in (0, 10, 20, 30, 40, 45)]
     result = [frame.step for frame in every_kth(frames, 20)]
     expected = [0, 20, 40, 45]
     assert result == expected

@@ -76,6 +76,21 @@ def test_robots_move_between_two_frames(page: Any) -> None:
     assert page.inner_text("#run-name").startswith("defaults · 100 robots · seed 1")
 
 
+def test_the_side_panel_shows_what_the_robots_did_so_far(page: Any) -> None:
+    page.wait_for_function("viewer.frame.step >= 400")
+    page.click("#play")  # pause, so that the panel and the frame stay the same
+    page.wait_for_function("!viewer.state.playing")
+    step = page.evaluate("viewer.frame.step")
+    page.wait_for_function(f"document.getElementById('status').innerText.includes('step {step} ')")
+    panel = page.inner_text("#activity")
+    shown = {line.split("\t")[0]: line.split("\t", 1)[1] for line in panel.splitlines() if "\t" in line}
+    assert list(shown) == ["deploys", "deploys failed", "beacons", "MoveBeacon", "RemoveBeacon", "GoTo", "Panic", "time"]
+    counts = page.evaluate("Object.fromEntries(viewer.hello.layout.activity.map((n, i) => [n, viewer.frame.activity[i]]))")
+    assert counts["goto_arrived"] > 0, "no GoTo arrived in 400 steps"
+    assert shown["GoTo"].startswith(f"{counts['goto_arrived']} arrived"), shown["GoTo"]
+    assert shown["deploys"] == f"{counts['deploys']} placed of {counts['deploy_tries']} tried"
+
+
 def test_a_step_while_paused_advances_one_step(page: Any) -> None:
     page.wait_for_function("viewer.frame.step > 0")
     page.click("#play")  # pause

@@ -72,8 +72,9 @@ class Simulation:
 
     def layout(self) -> dict[str, Any]:
         """The stage a view draws on: `width`, `height`, `robot_radius`, `beacon_range`,
-        `interaction_distance`, `nest` and `food` as (x, y, radius), and the names of
-        the `programs` and `places` codes used in snapshots."""
+        `interaction_distance`, `nest` and `food` as (x, y, radius), the names of the
+        `programs` and `places` codes used in snapshots, and the names of a snapshot's
+        `activity` values."""
 
     def snapshot(self) -> dict[str, Any]:
         """The world now, for views: `step`, `pellets_delivered`, and `robots` and
@@ -85,7 +86,10 @@ class Simulation:
         into `layout()["programs"]`). Beacon fields: `id`, `kind` (0 nest, 1 food, 2
         regular), `x`, `y`, `place` (an index into `layout()["places"]`), `deployed`,
         `lock` (robot index, -1 for none), `disused`, `foraging`, `ferrying`,
-        `wandering`. Taking a snapshot changes nothing in the run.
+        `wandering`. `activity`: what the robots did so far, one count per name in
+        `layout()["activity"]` (the time use and the controllers' counters, the
+        measurement series' window columns counted from step 0). Taking a snapshot
+        changes nothing in the run.
         """
 
 def serve_motes(

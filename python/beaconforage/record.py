@@ -3,7 +3,8 @@
 A recording is a zip file that `numpy.load` opens: `header.json` (format, version, seed,
 every, the resolved scenario and the layout), `step.npy` and `pellets_delivered.npy` (one
 entry per frame), and one array per column, `robots/NAME.npy` (frames x robots) and
-`beacons/NAME.npy` (frames x beacons), with the dtypes of `beaconforage.snapshots`. Entries
+`beacons/NAME.npy` (frames x beacons), with the dtypes of `beaconforage.snapshots`, and
+`activity.npy` (frames x counts, named by the layout's `activity`). Entries
 are deflated and carry no timestamps, so the same run gives the same bytes.
 
 Example:
@@ -40,8 +41,9 @@ __all__ = ["FORMAT", "VERSION", "Recorder", "Recording", "RecordingError", "is_r
 FORMAT = "beaconforage-recording"
 """The `format` value in every recording's header."""
 
-VERSION = 1
-"""The recording format version this code writes and reads."""
+VERSION = 2
+"""The recording format version this code writes; it reads every version up to it
+(version 1 has no `activity`)."""
 
 _HEADER = "header.json"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: no wall clock in the bytes
@@ -104,6 +106,7 @@ class Recorder:
             "pellets_delivered": np.array(
                 [frame.pellets_delivered for frame in self.frames], dtype=np.int64
             ),
+            "activity": np.stack([frame.activity for frame in self.frames]),
         }
         for group, fields in (("robots", ROBOT_FIELDS), ("beacons", BEACON_FIELDS)):
             for name in fields:
@@ -150,6 +153,8 @@ class Recording:
         pellets_delivered: Pellets delivered at each frame.
         robots: Arrays of shape (frames, robots), by `ROBOT_FIELDS` name.
         beacons: Arrays of shape (frames, beacons), by `BEACON_FIELDS` name.
+        activity: Shape (frames, counts): what the robots did so far at each frame, one
+            column per name in `layout["activity"]` (no columns before version 2).
     """
 
     path: Path
@@ -161,6 +166,7 @@ class Recording:
     pellets_delivered: np.ndarray
     robots: dict[str, np.ndarray]
     beacons: dict[str, np.ndarray]
+    activity: np.ndarray
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -172,6 +178,7 @@ class Recording:
             pellets_delivered=int(self.pellets_delivered[index]),
             robots={name: values[index] for name, values in self.robots.items()},
             beacons={name: values[index] for name, values in self.beacons.items()},
+            activity=self.activity[index],
         )
 
     def index_at(self, step: int) -> int:
@@ -225,6 +232,10 @@ def read_recording(path: str | Path) -> Recording:
     expected = ["step", "pellets_delivered"] + [f"robots/{n}" for n in ROBOT_FIELDS] + [
         f"beacons/{n}" for n in BEACON_FIELDS
     ]
+    if header["version"] >= 2:
+        expected.append("activity")
+    else:
+        arrays["activity"] = np.zeros((frames, 0), dtype=np.int64)
     for name in expected:
         if name not in arrays:
             raise RecordingError(f"{path}: damaged recording: {name}.npy is missing")
@@ -243,6 +254,7 @@ def read_recording(path: str | Path) -> Recording:
         pellets_delivered=arrays["pellets_delivered"],
         robots={name: arrays[f"robots/{name}"] for name in ROBOT_FIELDS},
         beacons={name: arrays[f"beacons/{name}"] for name in BEACON_FIELDS},
+        activity=arrays["activity"],
     )
 
 

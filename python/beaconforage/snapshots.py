@@ -85,12 +85,15 @@ class Frame:
         pellets_delivered: Pellets delivered to the nest so far.
         robots: One array per `ROBOT_FIELDS` name, one entry per robot.
         beacons: One array per `BEACON_FIELDS` name, indexed by beacon id.
+        activity: What the robots did so far, one count per name in the layout's
+            `activity` (empty for recordings made before the counters).
     """
 
     step: int
     pellets_delivered: int
     robots: dict[str, np.ndarray]
     beacons: dict[str, np.ndarray]
+    activity: np.ndarray
 
     @classmethod
     def from_snapshot(cls, snapshot: dict[str, Any]) -> Frame:
@@ -100,6 +103,7 @@ class Frame:
             pellets_delivered=int(snapshot["pellets_delivered"]),
             robots=_columns(snapshot["robots"], ROBOT_FIELDS),
             beacons=_columns(snapshot["beacons"], BEACON_FIELDS),
+            activity=np.asarray(snapshot["activity"], dtype=np.int64),
         )
 
     @property
@@ -118,6 +122,7 @@ class Frame:
             "pellets": self.pellets_delivered,
             "robots": {name: _compact(name, values) for name, values in self.robots.items()},
             "beacons": {name: _compact(name, values) for name, values in self.beacons.items()},
+            "activity": self.activity.tolist(),
         }
 
 

@@ -107,6 +107,7 @@ impl Simulation {
         layout.set_item("food", l.food)?;
         layout.set_item("programs", PROGRAMS.to_vec())?;
         layout.set_item("places", PLACES.to_vec())?;
+        layout.set_item("activity", l.activity)?;
         Ok(layout)
     }
 
@@ -144,6 +145,7 @@ impl Simulation {
         snapshot.set_item("pellets_delivered", s.pellets_delivered)?;
         snapshot.set_item("robots", robots)?;
         snapshot.set_item("beacons", beacons)?;
+        snapshot.set_item("activity", s.activity)?;
         Ok(snapshot)
     }
 

@@ -2,8 +2,9 @@
 //! world at one step, as plain numbers. Taking one reads the world and changes nothing, so
 //! a run is the same watched or not (DESIGN 1.2).
 
-use forage_core::{BeaconId, BeaconKind, Mode, Status};
+use forage_core::{BeaconId, BeaconKind, Counters, Mode, Status};
 
+use crate::measure::{TimeUse, Totals};
 use crate::motion::Program;
 use crate::world::{Place, World, FOOD, NEST};
 
@@ -18,6 +19,8 @@ pub struct Layout {
     /// (x, y, radius) of the nest and of the food.
     pub nest: (f64, f64, f64),
     pub food: (f64, f64, f64),
+    /// Names of [`Snapshot::activity`]'s values, in order.
+    pub activity: Vec<&'static str>,
 }
 
 /// A robot as a view sees it.
@@ -71,6 +74,9 @@ pub struct Snapshot {
     pub pellets_delivered: u64,
     pub robots: Vec<RobotView>,
     pub beacons: Vec<BeaconView>,
+    /// What the robots did so far: the time use, then the controllers' counters summed
+    /// over robots (the measurement series' window columns, counted from step 0).
+    pub activity: Vec<u64>,
 }
 
 fn id_or_none(id: Option<forage_core::BeaconId>) -> i64 {
@@ -93,6 +99,7 @@ impl World {
             interaction_distance: c.interaction_distance,
             nest: disk(NEST),
             food: disk(FOOD),
+            activity: [&TimeUse::NAMES[..], &Counters::NAMES[..]].concat(),
         }
     }
 
@@ -157,6 +164,8 @@ impl World {
                 }
             })
             .collect();
-        Snapshot { step: self.step, pellets_delivered: self.pellets_delivered, robots, beacons }
+        let totals = Totals::of(self);
+        let activity = [&totals.time_use.values()[..], &totals.counters.values()[..]].concat();
+        Snapshot { step: self.step, pellets_delivered: self.pellets_delivered, robots, beacons, activity }
     }
 }

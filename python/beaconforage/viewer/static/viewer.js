@@ -132,6 +132,64 @@
     parts.push(state.finished ? "finished" : state.playing ? "playing" : "paused");
     $("status").innerHTML = parts.join("<br>");
     if (hello.mode === "replay") $("timeline").value = frame.step;
+    updateActivity();
+  }
+
+  // What the robots did so far: the controllers' counters and the robots' time use, by
+  // the names in layout.activity (docs/results-format.md; none in an old recording).
+  const ACTIVITY = [
+    ["deploys", (a) => `${a.deploys} placed of ${a.deploy_tries} tried`],
+    ["deploys failed", (a) =>
+      `spot check ${a.deploy_failed_spot_check}, wall ${a.deploy_failed_wall}, robot on spot ` +
+      `${a.deploy_failed_robot_on_spot}, gave up ${a.deploy_failed_gave_up}, too long ${a.deploy_failed_too_long}`],
+    ["beacons", (a, frame) =>
+      `${sum(frame.robots.beacons_carried)} held now; ${a.acquired_from_dispenser} taken from the dispenser, ` +
+      `${a.acquired_in_field} in the field, ${a.beacons_returned} given back`],
+    ["MoveBeacon", (a) => `${a.moves} moves; ${conditions(a, "can_move")}`],
+    ["RemoveBeacon", (a) => `${a.removes} removals; ${conditions(a, "can_remove")}`],
+    ["GoTo", (a) =>
+      `${a.goto_arrived} arrived, ${a.goto_lost_sight} lost sight, ${a.goto_gave_up} gave up, ` +
+      `${a.goto_target_gone} target gone`],
+    ["Panic", (a) => `${a.panics_found_network} found the network, ${a.panics_gave_up} gave up`],
+    ["time", (a) => {
+      const all = a.time_in_nest + a.time_surveying + a.time_travelling + a.time_waiting_for_sight +
+        a.time_walking + a.time_spiralling;
+      const share = (x) => (all ? `${((100 * x) / all).toFixed(1)}%` : "-");
+      return `surveying ${share(a.time_surveying)}, travelling ${share(a.time_travelling)}, waiting ` +
+        `${share(a.time_waiting_for_sight)}, walking ${share(a.time_walking)}, spiralling ` +
+        `${share(a.time_spiralling)}; bumping ${share(a.time_bumping)}`;
+    }],
+  ];
+
+  function sum(values) {
+    let total = 0;
+    for (const value of values) total += value;
+    return total;
+  }
+
+  // "held 12 of 340 checks, most often failing (1)": a CanMove/CanRemove tally.
+  function conditions(a, check) {
+    let checks = a[check + "_ok"], worst = -1;
+    for (let k = 0; k <= 5; k++) {
+      const failed = a[`${check}_unmet_${k}`];
+      checks += failed;
+      if (failed > 0 && (worst < 0 || failed > a[`${check}_unmet_${worst}`])) worst = k;
+    }
+    const most = worst < 0 ? "" : `, most often failing (${worst})`;
+    return `held ${a[check + "_ok"]} of ${checks} checks${most}`;
+  }
+
+  function updateActivity() {
+    const { hello, frame } = viewer;
+    const table = $("activity");
+    const names = hello.layout.activity || [];
+    if (!names.length || !frame.activity || frame.activity.length !== names.length) {
+      table.innerHTML = "<tr><td>This recording has no counters (made before they existed).</td></tr>";
+      return;
+    }
+    const counts = {};
+    names.forEach((name, index) => (counts[name] = frame.activity[index]));
+    table.innerHTML = ACTIVITY.map(([label, text]) => `<tr><th>${label}</th><td>${text(counts, frame)}</td></tr>`).join("");
   }
 
   function clock(step, perHour) {
