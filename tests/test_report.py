@@ -242,3 +242,13 @@ def test_a_reading_report_names_its_reading(tmp_path: Path):
 def test_readings_must_be_results_of_a_reading(occlusion_dir: Path, removal_dir: Path, tmp_path: Path):
     with pytest.raises(ResultsError, match="not the results of a reading"):
         build_report([occlusion_dir], tmp_path / "report", readings=[removal_dir])
+
+
+@pytest.mark.core
+def test_the_state_columns_are_the_measurement_columns_that_count_no_window() -> None:
+    import beaconforage._core as core
+    from beaconforage.activity import STATE_COLUMNS
+
+    windows = core.MEASUREMENT_WINDOW_COLUMNS
+    assert [c for c in core.MEASUREMENT_COLUMNS if c not in windows] == list(STATE_COLUMNS)
+    assert set(windows) <= set(core.MEASUREMENT_COLUMNS)

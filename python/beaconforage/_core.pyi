@@ -24,7 +24,17 @@ MEASUREMENT_COLUMNS: Final[list[str]]
 - `robots_foraging`: released robots in FORAGING mode.
 - `robots_ferrying`: released robots in FERRYING mode.
 - `loop_iterations`: controller loop iterations so far, summed over all robots.
+
+Then the columns of `MEASUREMENT_WINDOW_COLUMNS` after `pellets_window`: where the
+robots' time went (`time_*`, `pellets_picked_up`, `trip_steps_*`) and the controllers'
+counters (`deploy_tries` ... `panics_gave_up`), each counting the row's window;
+docs/results-format.md describes every one.
 """
+
+MEASUREMENT_WINDOW_COLUMNS: Final[list[str]]
+"""The measurement columns that count the row's window (since the row before):
+`pellets_window`, the time use and the counters. The others hold the state at the row's
+step."""
 
 class Simulation:
     """One run of a scenario with a seed; a pure function of the two."""

@@ -47,7 +47,8 @@ STATE_COLUMNS = (
     "loop_iterations",
 )
 """Measurement columns that hold the state at the row's step; every other measurement
-column counts its window."""
+column counts its window (`_core.MEASUREMENT_WINDOW_COLUMNS`, which a test holds this
+against). Written out here so that reading results needs no compiled code."""
 
 # Columns a sweep adds to the measurements (sweep.run_task).
 _RUN_COLUMNS = ("experiment", "treatment", "label", "replicate", "seed", "scenario_hash", "version", "wall_time")

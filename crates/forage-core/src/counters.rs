@@ -125,29 +125,35 @@ tallies! {
 impl Counters {
     /// Count the outcome of a CanMoveBeacon check.
     pub fn tally_can_move(&mut self, outcome: Result<(), Unmet>) {
-        let tally = match outcome {
-            Ok(()) => &mut self.can_move_ok,
-            Err(Unmet(0)) => &mut self.can_move_unmet_0,
-            Err(Unmet(1)) => &mut self.can_move_unmet_1,
-            Err(Unmet(2)) => &mut self.can_move_unmet_2,
-            Err(Unmet(3)) => &mut self.can_move_unmet_3,
-            Err(Unmet(4)) => &mut self.can_move_unmet_4,
-            Err(Unmet(_)) => &mut self.can_move_unmet_5,
-        };
-        *tally += 1;
+        let c = self;
+        tally(outcome, &mut c.can_move_ok, [
+            &mut c.can_move_unmet_0,
+            &mut c.can_move_unmet_1,
+            &mut c.can_move_unmet_2,
+            &mut c.can_move_unmet_3,
+            &mut c.can_move_unmet_4,
+            &mut c.can_move_unmet_5,
+        ]);
     }
 
     /// Count the outcome of a CanRemoveBeacon check.
     pub fn tally_can_remove(&mut self, outcome: Result<(), Unmet>) {
-        let tally = match outcome {
-            Ok(()) => &mut self.can_remove_ok,
-            Err(Unmet(0)) => &mut self.can_remove_unmet_0,
-            Err(Unmet(1)) => &mut self.can_remove_unmet_1,
-            Err(Unmet(2)) => &mut self.can_remove_unmet_2,
-            Err(Unmet(3)) => &mut self.can_remove_unmet_3,
-            Err(Unmet(4)) => &mut self.can_remove_unmet_4,
-            Err(Unmet(_)) => &mut self.can_remove_unmet_5,
-        };
-        *tally += 1;
+        let c = self;
+        tally(outcome, &mut c.can_remove_ok, [
+            &mut c.can_remove_unmet_0,
+            &mut c.can_remove_unmet_1,
+            &mut c.can_remove_unmet_2,
+            &mut c.can_remove_unmet_3,
+            &mut c.can_remove_unmet_4,
+            &mut c.can_remove_unmet_5,
+        ]);
+    }
+}
+
+/// One more held, or one more failed at its first unmet condition (0 to 5).
+fn tally(outcome: Result<(), Unmet>, held: &mut u64, unmet: [&mut u64; 6]) {
+    match outcome {
+        Ok(()) => *held += 1,
+        Err(Unmet(condition)) => *unmet.into_iter().nth(usize::from(condition)).expect("conditions run from 0 to 5") += 1,
     }
 }

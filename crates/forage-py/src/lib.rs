@@ -17,7 +17,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use forage_sim::snapshot::{PLACES, PROGRAMS};
-use forage_sim::{columns, Scenario};
+use forage_sim::{columns, window_columns, Scenario};
 
 /// One run of a scenario with a seed.
 #[pyclass(module = "beaconforage._core")]
@@ -291,5 +291,6 @@ fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_function(wrap_pyfunction!(serve_motes, module)?)?;
     module.add_function(wrap_pyfunction!(run_campaign, module)?)?;
     module.add("MEASUREMENT_COLUMNS", columns())?;
+    module.add("MEASUREMENT_WINDOW_COLUMNS", window_columns())?;
     Ok(())
 }

@@ -19,7 +19,7 @@ pub mod simulation;
 pub mod snapshot;
 pub mod world;
 
-pub use measure::{columns, Measurement, TimeUse};
+pub use measure::{columns, window_columns, Measurement, TimeUse};
 pub use scenario::Scenario;
 pub use simulation::Simulation;
 pub use snapshot::{Layout, Snapshot};

@@ -59,6 +59,12 @@ pub fn columns() -> Vec<&'static str> {
     [&BASE_COLUMNS[..], &TimeUse::NAMES[..], &Counters::NAMES[..]].concat()
 }
 
+/// The columns that count their window, since the row before; the others hold the state
+/// at the row's step.
+pub fn window_columns() -> Vec<&'static str> {
+    [&["pellets_window"][..], &TimeUse::NAMES[..], &Counters::NAMES[..]].concat()
+}
+
 /// One row of the measurement series. Beacon counts cover regular beacons only; in the
 /// field + carried + in the dispenser + removed is always the scenario's total.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
