@@ -91,6 +91,14 @@ def test_table_1_ordering_is_undecided_when_the_swap_is_not_significant(tmp_path
     assert result == expected, checks[0][1].ours
 
 
+def test_table_1_ordering_with_tied_means_says_they_tie(tmp_path: Path):
+    # The paper at 10%: 50% < 25% < 0%; ours 25% and 50% tie, so the orders differ only there.
+    directory = removal_results(tmp_path, {0.1: {0.0: 30, 0.25: 20, 0.5: 20}})
+    verdict = PAPER["removal"].check(stats_of(directory))[1][1]
+    assert verdict.agrees is None
+    assert verdict.ours.endswith("; equal means (25% and 50%) cannot be ordered"), verdict.ours
+
+
 @pytest.mark.parametrize(
     ("manifest", "expected"),
     [

@@ -388,6 +388,12 @@ def _ordering_check(occlusion: float) -> Callable[[ExperimentStats], Verdict]:
             (worse, better) for worse, better in itertools.combinations(expected, 2)
             if means[label[worse]] > means[label[better]]
         ]
+        if not swapped:  # the orders differ only where our means tie
+            tied = [
+                (a, b) for a, b in itertools.combinations(expected, 2) if means[label[a]] == means[label[b]]
+            ]
+            shown = ", ".join(f"{_pct(a)} and {_pct(b)}" for a, b in tied)
+            return Verdict(None, f"{text}; equal means ({shown}) cannot be ordered")
         significant = [(a, b) for a, b in swapped if comparison.tukey.differ(label[a], label[b])]
         shown = ", ".join(f"{_pct(a)} above {_pct(b)}" for a, b in (significant or swapped))
         if significant:
