@@ -96,7 +96,7 @@ def test_table_1_ordering_with_tied_means_says_they_tie(tmp_path: Path):
     directory = removal_results(tmp_path, {0.1: {0.0: 30, 0.25: 20, 0.5: 20}})
     verdict = PAPER["removal"].check(stats_of(directory))[1][1]
     assert verdict.agrees is None
-    assert verdict.ours.endswith("; equal means (25% and 50%) cannot be ordered"), verdict.ours
+    assert verdict.ours.endswith("; equal means (50% and 25%) cannot be ordered"), verdict.ours
 
 
 @pytest.mark.parametrize(
