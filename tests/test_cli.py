@@ -215,3 +215,41 @@ def test_run_api_save_refuses_unknown_extension(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown output format '.json'"):
         result.save(tmp_path / "m.json")
     assert list(tmp_path.iterdir()) == []
+
+
+# --- nothing overwrites what it should not; files are known by their content (issue 11) ---
+
+
+def test_record_never_overwrites_the_scenario_it_runs(tmp_path: Path) -> None:
+    scenario = tmp_path / "s.toml"
+    scenario.write_bytes(VALIDATION.read_bytes())
+    for option in ("--record", "--out"):
+        target = scenario if option == "--record" else tmp_path / "s.csv"
+        if option == "--out":
+            target.symlink_to(scenario)  # another name for the same file
+        process = beaconforage("run", scenario, "--steps", "10", option, target, "--force")
+        expected = f"error: {option} {target}: that is {scenario}, an input of this command; it is never overwritten\n"
+        assert (process.returncode, process.stderr) == (2, expected)
+    assert scenario.read_bytes() == VALIDATION.read_bytes(), "the scenario was changed"
+
+
+@pytest.mark.core
+def test_an_existing_output_is_replaced_only_with_force(tmp_path: Path) -> None:
+    out = tmp_path / "m.csv"
+    out.write_text("keep me\n")
+    refused = beaconforage("run", VALIDATION, "--steps", "10", "--out", out)
+    assert (refused.returncode, refused.stderr) == (2, f"error: --out {out}: the file exists (--force overwrites it)\n")
+    assert out.read_text() == "keep me\n"
+    forced = beaconforage("run", VALIDATION, "--steps", "10", "--out", out, "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert out.read_text().startswith("step,pellets_delivered,")
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 truncated"], ids=["empty", "truncated"])
+@pytest.mark.parametrize(("command", "wanted"), [("run", "a scenario to run"), ("view", "a scenario to run live")])
+def test_a_recording_is_never_run_as_a_scenario(tmp_path: Path, content: bytes, command: str, wanted: str) -> None:
+    recording = tmp_path / "run.bfrec"
+    recording.write_bytes(content)
+    process = beaconforage(command, recording, *(["--no-browser"] if command == "view" else []))
+    expected = f"error: {recording}: this is a recording, not {wanted}: use view --replay {recording} or render {recording}\n"
+    assert (process.returncode, process.stderr) == (2, expected)

@@ -144,3 +144,19 @@ MISTAKES = [
 @pytest.mark.parametrize(("args", "expected"), MISTAKES, ids=[" ".join(map(str, a)) for a, _ in MISTAKES])
 def test_mistake_prints_one_error_line_and_exits_2(tmp_path: Path, args: list[str], expected: str | None) -> None:
     assert_one_error_line(beaconforage(*args), expected)
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "reason"),
+    [
+        ("empty.bfrec", b"", "damaged recording: the file is empty"),
+        ("cut.bfrec", b"PK\x03\x04" + b"\0" * 40, "damaged recording: not a complete zip file"),
+        ("no-suffix", b"PK\x05\x06" + b"\0" * 18, "not a beaconforage recording (no header.json)"),
+    ],
+)
+def test_render_knows_a_recording_by_its_content_and_says_it_is_damaged(tmp_path: Path, name: str, content: bytes, reason: str) -> None:
+    source = tmp_path / name
+    source.write_bytes(content)
+    process = beaconforage("render", source, "--out", tmp_path / "frame.png")
+    assert (process.returncode, process.stderr) == (2, f"error: {source}: {reason}\n")
+    assert not (tmp_path / "frame.png").exists()

@@ -1,14 +1,14 @@
 """The `beaconforage` command.
 
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
-                              [--out FILE.csv|FILE.parquet] [--record FILE [--record-every K]]
+                              [--out FILE.csv|FILE.parquet] [--record FILE [--record-every K]] [--force]
                               [--beacons-on-network [--loss P] [--duplication P] [--delay MS]
                                                     [--double-send] [--key-file PATH]]
     beaconforage view SCENARIO [--seed S] [--set KEY=VALUE ...] [--host H] [--port P]
                                [--speed STEPS] [--no-browser]
     beaconforage view --replay FILE [--host H] [--port P] [--speed STEPS] [--no-browser]
     beaconforage render SCENARIO|FILE --out run.mp4|run.gif|frame.png [--every K] [--step N]
-                                      [--seed S] [--set KEY=VALUE ...] [--pheromone NAME ...]
+                                      [--seed S] [--set KEY=VALUE ...] [--pheromone NAME ...] [--force]
     beaconforage sweep EXPERIMENT [--runs N] [--workers N] [--scheduler ADDRESS] [--slurm]
                                   [--reading READING] [--out DIR]
     beaconforage report DIR... [--out DIR]
@@ -131,11 +131,19 @@ def run_command(
             show_default=False,
         ),
     ] = None,
+    force: ForceOption = False,
 ) -> None:
     """Run one scenario with one seed; print a one-line summary."""
     from beaconforage.record import Recorder
 
     with _user_errors():
+        _refuse_recording(scenario, "a scenario to run")
+        inputs = [scenario] + ([key_file] if key_file is not None else [])
+        for option, path in (("--out", out), ("--record", record)):
+            if path is not None:
+                _check_output(option, path, inputs, force)
+        if out is not None and record is not None and out.resolve() == record.resolve():
+            raise ValueError(f"--out {out} and --record {record}: the same file")
         key = _read_key_file(key_file) if key_file is not None else None
         network = Network(loss, duplication, delay, double_send, key)
         if not beacons_on_network and network != Network():
@@ -172,6 +180,30 @@ def _overrides(settings: list[str] | None, robots: int | None = None, steps: int
 def _check_directory(path: Path) -> None:
     if not path.parent.is_dir():
         raise ValueError(f"{path}: directory {path.parent} does not exist")
+
+
+ForceOption = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file (never an input).")]
+
+
+def _check_output(option: str, path: Path, inputs: Sequence[Path], force: bool) -> None:
+    """An output may replace an existing file only with --force, and never an input."""
+    if not path.exists():
+        return
+    for given in inputs:
+        if given.exists() and path.samefile(given):
+            raise ValueError(f"{option} {path}: that is {given}, an input of this command; it is never overwritten")
+    if path.is_dir():
+        raise ValueError(f"{option} {path}: is a directory")
+    if not force:
+        raise ValueError(f"{option} {path}: the file exists (--force overwrites it)")
+
+
+def _refuse_recording(path: Path, wanted: str) -> None:
+    """A recording given where a scenario is wanted: say which command takes it."""
+    from beaconforage.record import looks_like_recording
+
+    if looks_like_recording(path):
+        raise ValueError(f"{path}: this is a recording, not {wanted}: use view --replay {path} or render {path}")
 
 
 def _check_seed(seed: int) -> None:
@@ -226,6 +258,7 @@ def view_command(
             source: LiveSource | ReplaySource = ReplaySource(read_recording(replay))
         else:
             assert scenario is not None
+            _refuse_recording(scenario, "a scenario to run live")
             source = LiveSource.start(scenario, _overrides(settings), seed)
 
         def ready(url: str) -> None:
@@ -287,15 +320,17 @@ def render_command(
     ] = None,
     fps: Annotated[int, typer.Option("--fps", min=1, max=120, help="Frames per second of a video.")] = 20,
     width: Annotated[int, typer.Option("--width", min=160, max=4096, help="Picture width in pixels.")] = 800,
+    force: ForceOption = False,
 ) -> None:
     """Draw a run or a recording without a browser: a PNG frame, a GIF or an MP4."""
-    from beaconforage.record import is_recording, read_recording
+    from beaconforage.record import looks_like_recording, read_recording
     from beaconforage.render import PHEROMONES, output_kind, render_recording, render_scenario
 
     with _user_errors():
         # Mistakes in the options fail before any work.
         kind = output_kind(out)
         _check_directory(out)
+        _check_output("--out", out, [source], force)
         _check_seed(seed)
         if step is not None and kind != "png":
             raise ValueError(f"--step {step} picks one picture: use it with a .png --out")
@@ -303,7 +338,7 @@ def render_command(
             if name not in PHEROMONES:
                 raise ValueError(f"--pheromone {name}: unknown pheromone (use {', '.join(PHEROMONES)})")
         options = {"pheromones": pheromones or [], "fps": fps, "width": width}
-        if is_recording(source):
+        if looks_like_recording(source):
             if settings or steps is not None:
                 raise ValueError(f"{source} is a recording: --set and --steps change scenarios only")
             count = render_recording(read_recording(source), out, every, step, **options)

@@ -36,7 +36,17 @@ if TYPE_CHECKING:
     from beaconforage._core import Simulation
     from beaconforage.scenario import Scenario
 
-__all__ = ["FORMAT", "VERSION", "Recorder", "Recording", "RecordingError", "is_recording", "read_recording"]
+__all__ = [
+    "FORMAT",
+    "SUFFIX",
+    "VERSION",
+    "Recorder",
+    "Recording",
+    "RecordingError",
+    "is_recording",
+    "looks_like_recording",
+    "read_recording",
+]
 
 FORMAT = "beaconforage-recording"
 """The `format` value in every recording's header."""
@@ -45,7 +55,11 @@ VERSION = 2
 """The recording format version this code writes; it reads every version up to it
 (version 1 has no `activity`)."""
 
+SUFFIX = ".bfrec"
+"""The file name ending of recordings (`run --record run.bfrec`)."""
+
 _HEADER = "header.json"
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip's first entry, or an empty zip
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: no wall clock in the bytes
 
 
@@ -186,6 +200,19 @@ class Recording:
         return max(0, int(np.searchsorted(self.steps, step, side="right")) - 1)
 
 
+def looks_like_recording(path: str | Path) -> bool:
+    """Whether `path` is meant as a recording, by its content (a zip file's magic bytes)
+    or its name (`.bfrec`): a damaged one is still not a scenario."""
+    path = Path(path)
+    if path.suffix.lower() == SUFFIX:
+        return True
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(4) in _ZIP_MAGIC
+    except OSError:
+        return False
+
+
 def is_recording(path: str | Path) -> bool:
     """Whether `path` looks like a recording (a zip file with a recording header)."""
     try:
@@ -203,6 +230,8 @@ def read_recording(path: str | Path) -> Recording:
     """
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size == 0:
+            raise RecordingError(f"{path}: damaged recording: the file is empty")
         with zipfile.ZipFile(path) as archive:
             names = set(archive.namelist())
             if _HEADER not in names:
@@ -221,6 +250,8 @@ def read_recording(path: str | Path) -> Recording:
     except OSError as error:
         raise RecordingError(f"{path}: cannot read: {error.strerror or error}") from None
     except zipfile.BadZipFile:
+        if looks_like_recording(path):
+            raise RecordingError(f"{path}: damaged recording: not a complete zip file") from None
         raise RecordingError(f"{path}: not a beaconforage recording (not a zip file)") from None
     except (ValueError, KeyError, EOFError, zipfile.LargeZipFile) as error:
         if isinstance(error, RecordingError):
