@@ -11,6 +11,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from beaconforage.experiment import replicate_seed
+
 BASE_COLUMNS = [
     "step", "pellets_delivered", "pellets_window", "beacons_deployed", "beacons_inactive_in_field",
     "beacons_in_field", "beacons_carried", "beacons_in_dispenser", "beacons_removed", "robots_released",
@@ -127,7 +129,7 @@ def _write_run(
         "label": pa.array([treatment["label"]] * rows, pa.string()),
         **{factor: pa.array([value] * rows, pa.float64()) for factor, value in treatment["values"].items()},
         "replicate": pa.array([replicate] * rows, pa.int64()),
-        "seed": pa.array([1000 * treatment["index"] + replicate] * rows, pa.int64()),
+        "seed": pa.array([replicate_seed(name, treatment["values"], replicate)] * rows, pa.int64()),
         **{column: pa.array(measurements[column], pa.int64()) for column in names},
         "scenario_hash": pa.array([treatment["scenario_hash"]] * rows, pa.string()),
         "version": pa.array(["0.1.0"] * rows, pa.string()),

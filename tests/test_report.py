@@ -252,3 +252,38 @@ def test_the_state_columns_are_the_measurement_columns_that_count_no_window() ->
     windows = core.MEASUREMENT_WINDOW_COLUMNS
     assert [c for c in core.MEASUREMENT_COLUMNS if c not in windows] == list(STATE_COLUMNS)
     assert set(windows) <= set(core.MEASUREMENT_COLUMNS)
+
+
+# --- run files must belong to their sweep (issue 11, D7) -------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("copy_as", "reason"),
+    [
+        ("t000-r0005.parquet", "holds treatment 0, replicate 0, not what its name says"),
+        ("t001-r0000.parquet", "holds treatment 0, replicate 0, not what its name says"),
+        ("t099-r0000.parquet", "holds treatment 0, replicate 0, not what its name says"),
+        ("copy.parquet", "not a run file's name (tTTT-rRRRR.parquet)"),
+    ],
+)
+def test_a_copied_or_renamed_run_file_is_refused_not_counted(occlusion_dir: Path, copy_as: str, reason: str):
+    runs = occlusion_dir / "runs"
+    (runs / copy_as).write_bytes((runs / "t000-r0000.parquet").read_bytes())
+    with pytest.raises(ResultsError) as raised:
+        build_report(occlusion_dir)
+    assert str(raised.value) == f"{runs / copy_as}: {reason}"
+
+
+def test_a_run_file_edited_to_pass_as_another_replicate_is_refused(occlusion_dir: Path):
+    runs = occlusion_dir / "runs"
+    table = pd.read_parquet(runs / "t000-r0000.parquet").assign(replicate=5)
+    table.to_parquet(runs / "t000-r0005.parquet")
+    with pytest.raises(ResultsError, match="its seed is not replicate 5's of treatment 0"):
+        load_results(occlusion_dir)
+
+
+def test_a_foreign_parquet_file_in_runs_is_refused(occlusion_dir: Path):
+    foreign = occlusion_dir / "runs" / "t000-r0009.parquet"
+    pd.DataFrame({"step": [800], "pellets_window": [3]}).to_parquet(foreign)
+    with pytest.raises(ResultsError, match="not a run of a sweep"):
+        load_results(occlusion_dir)

@@ -337,3 +337,29 @@ def test_slurm_without_configuration_is_one_clear_error() -> None:
                           "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None}}):
         with pytest.raises(SweepError, match="jobqueue.yaml"):
             slurm_cluster()
+
+
+# --- one sweep at a time into a directory (issue 11, D8) ----------------------------------
+
+
+def test_a_second_sweep_into_a_directory_in_use_is_refused(tmp_path: Path) -> None:
+    import os
+
+    from beaconforage.sweep import _only_sweep
+
+    experiment = load_experiment(small_experiment(tmp_path, runs=1))
+    with _only_sweep(tmp_path / "out"):
+        with pytest.raises(SweepError) as raised:
+            run_sweep(experiment, tmp_path / "out", workers=1)
+    expected = f"{tmp_path / 'out'}: another sweep (process {os.getpid()}) is running into it; wait for it, or use another --out"
+    assert str(raised.value) == expected
+
+
+@pytest.mark.core
+def test_a_sweep_with_fewer_runs_keeps_the_runs_planned(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path, runs=2)
+    run_sweep(load_experiment(path), tmp_path / "out", workers=1)
+    table = run_sweep(load_experiment(path, runs=1), tmp_path / "out", workers=1)
+    manifest, _ = load_results(tmp_path / "out")
+    assert manifest["runs"] == 2
+    assert table[["treatment", "replicate"]].drop_duplicates().shape[0] == 4, "the runs found stay in the table"

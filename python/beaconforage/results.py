@@ -9,6 +9,7 @@ Example:
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,9 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["MANIFEST", "RUNS", "ResultsError", "load_manifest", "load_results"]
+from beaconforage.experiment import replicate_seed
+
+__all__ = ["MANIFEST", "RUNS", "ResultsError", "check_run", "load_manifest", "load_results"]
 
 MANIFEST = "experiment.json"
 RUNS = "runs"
@@ -42,6 +45,42 @@ def load_manifest(results_dir: str | Path) -> dict[str, Any]:
         raise ResultsError(f"{path}: unreadable ({error})") from None
 
 
+_RUN_NAME = re.compile(r"t(\d{3,})-r(\d{4,})\.parquet")
+
+
+def check_run(file: Path, table: pa.Table, experiment: str, treatments: dict[int, dict[str, Any]]) -> None:
+    """A run file belongs to its sweep: its name is its (treatment, replicate), its rows
+    are that one run, the treatment is in the manifest with this scenario hash, and the
+    seed is the one `replicate_seed` gives it. So a copied, renamed or foreign file is
+    refused rather than counted.
+
+    Raises:
+        ResultsError: Naming the file and what does not match.
+    """
+    named = _RUN_NAME.fullmatch(file.name)
+    if named is None:
+        raise ResultsError(f"{file}: not a run file's name (tTTT-rRRRR.parquet)")
+    missing = [c for c in ("treatment", "replicate", "seed", "scenario_hash") if c not in table.column_names]
+    if missing:
+        raise ResultsError(f"{file}: not a run of a sweep (no column {missing[0]})")
+    inside = {c: table.column(c).unique().to_pylist() for c in ("treatment", "replicate", "seed", "scenario_hash")}
+    if any(len(values) != 1 for values in inside.values()):
+        raise ResultsError(f"{file}: holds more than one run")
+    treatment, replicate = int(named[1]), int(named[2])
+    if (inside["treatment"][0], inside["replicate"][0]) != (treatment, replicate):
+        raise ResultsError(
+            f"{file}: holds treatment {inside['treatment'][0]}, replicate {inside['replicate'][0]}, "
+            "not what its name says"
+        )
+    if treatment not in treatments:
+        raise ResultsError(f"{file}: treatment {treatment} is not in experiment.json")
+    expected = treatments[treatment]
+    if inside["scenario_hash"][0] != expected.get("scenario_hash"):
+        raise ResultsError(f"{file}: its scenario is not treatment {treatment}'s in experiment.json")
+    if inside["seed"][0] != replicate_seed(experiment, expected.get("values", {}), replicate):
+        raise ResultsError(f"{file}: its seed is not replicate {replicate}'s of treatment {treatment}")
+
+
 def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]:
     """The experiment.json and every finished run of a results directory.
 
@@ -55,7 +94,7 @@ def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]
 
     Raises:
         ResultsError: If the directory has no readable experiment.json, or a run file
-            cannot be read.
+            cannot be read or does not belong (see `check_run`).
     """
     directory = Path(results_dir)
     manifest = load_manifest(directory)
@@ -63,11 +102,14 @@ def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]
     if not files:
         return manifest, pd.DataFrame()
     tables = []
+    treatments = {int(t["index"]): t for t in manifest.get("treatments", [])}
     for file in files:
         try:
-            tables.append(pq.read_table(file))
+            table = pq.read_table(file)
         except (OSError, pa.ArrowException) as error:
             raise ResultsError(f"{file}: unreadable run file ({error})") from None
+        check_run(file, table, manifest.get("name", ""), treatments)
+        tables.append(table)
     frame = pa.concat_tables(tables, promote_options="default").to_pandas()
     frame = frame.sort_values(["treatment", "replicate", "step"], kind="stable").reset_index(drop=True)
     return manifest, frame

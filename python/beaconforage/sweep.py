@@ -15,7 +15,9 @@ Example:
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
+import fcntl
 import json
 import multiprocessing
 import os
@@ -139,11 +141,10 @@ def prepare(experiment: Experiment, out: Path) -> dict[str, Any]:
                 f"{out}: holds the results of experiment '{existing.get('name')}', not "
                 f"'{manifest['name']}'; use another --out"
             )
-        reading = lambda m: (m.get("reading") or {}).get("name", "none")  # noqa: E731
-        if reading(existing) != reading(manifest):
+        if _reading_name(existing) != _reading_name(manifest):
             raise SweepError(
-                f"{out}: holds the results of {manifest['name']} under reading '{reading(existing)}', "
-                f"not '{reading(manifest)}'; use another --out"
+                f"{out}: holds the results of {manifest['name']} under reading '{_reading_name(existing)}', "
+                f"not '{_reading_name(manifest)}'; use another --out"
             )
         if existing.get("hash") != manifest["hash"]:
             raise SweepError(
@@ -151,9 +152,37 @@ def prepare(experiment: Experiment, out: Path) -> dict[str, Any]:
                 f"{experiment.source} (its factors, values, overrides or base scenario "
                 "changed); resuming would mix them. Use another --out, or delete the directory"
             )
+        # A sweep with fewer --runs runs fewer; the runs planned (and found) stay.
+        manifest["runs"] = max(manifest["runs"], int(existing.get("runs", 0)))
     (out / RUNS).mkdir(parents=True, exist_ok=True)
     write_atomically(path, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
     return manifest
+
+
+def _reading_name(manifest: dict[str, Any]) -> str:
+    return (manifest.get("reading") or {}).get("name", "none")
+
+
+_LOCK = ".sweep.lock"
+
+
+@contextlib.contextmanager
+def _only_sweep(out: Path) -> Iterator[None]:
+    """Hold `out`'s lock file for a sweep's whole life, so a second sweep into the same
+    directory is refused rather than doing the same work (the lock ends with the process)."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / _LOCK, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "unknown"
+            raise SweepError(f"{out}: another sweep (process {holder}) is running into it; wait for it, or use another --out") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        yield
 
 
 def pending_tasks(experiment: Experiment, out: Path) -> list[RunTask]:
@@ -275,9 +304,21 @@ def run_sweep(
             already done.
 
     Raises:
-        SweepError: If `out` holds another or a changed experiment.
+        SweepError: If `out` holds another or a changed experiment, or another sweep is
+            running into it.
     """
     out = Path(out)
+    with _only_sweep(out):
+        return _sweep(experiment, out, workers, client, progress)
+
+
+def _sweep(
+    experiment: Experiment,
+    out: Path,
+    workers: int | None,
+    client: Any,
+    progress: Callable[[int, int], None] | None,
+) -> pd.DataFrame:
     prepare(experiment, out)
     _remove_leftovers(out)
     tasks = pending_tasks(experiment, out)
