@@ -129,6 +129,12 @@ BAD_FILES = [
         "events[0].kind = \"flood\": unknown event kind (known: 'strip_removal')",
     ),
     ("[[events]]\nstep = 100", "events[0].kind: missing key"),
+    (
+        "[robots]\nforward_speed = 1e300",
+        "robots.forward_speed = 1e+300: more than beacons.range = 20: one step would pass everything a robot can see",
+    ),
+    ("[robots]\nrotation_speed = 7.0", "robots.rotation_speed = 7.0: must be at most 6.28319"),
+    ("a = " + "[" * 10_000 + "]" * 10_000, "invalid TOML: values nested too deeply"),
 ]
 
 
@@ -442,3 +448,9 @@ def test_validation_follows_section_5_1() -> None:
         },
     )
     assert result == expected
+
+
+def test_a_file_with_a_utf8_byte_order_mark_loads(tmp_path: Path) -> None:
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf[robots]\ncount = 8\n")
+    assert load_scenario(path).robots.count == 8

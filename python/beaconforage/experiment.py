@@ -23,13 +23,12 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from beaconforage.scenario import Override, Scenario, ScenarioError, _translate, load_scenario
+from beaconforage.scenario import Override, Scenario, ScenarioError, _translate, load_scenario, read_toml
 
 __all__ = [
     "Experiment",
@@ -223,16 +222,6 @@ def _named(name_or_path: str | Path, folder: Path) -> Path:
     return folder / f"{name_or_path}.toml"
 
 
-def _read_toml(path: str | Path) -> dict[str, Any]:
-    source = str(path)
-    try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as error:
-        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-        raise ScenarioError(source, f"invalid TOML: {error}") from None
-
-
 def load_reading(path: str | Path) -> Reading:
     """Read and validate a reading file.
 
@@ -241,7 +230,7 @@ def load_reading(path: str | Path) -> Reading:
             and the value.
     """
     source = str(path)
-    data = _read_toml(path)
+    data = read_toml(path)
     try:
         return Reading.model_validate({**data, "source": source})
     except ValidationError as error:
@@ -264,7 +253,7 @@ def load_experiment(path: str | Path, runs: int | None = None, reading: str | Pa
             the file, the key and the value.
     """
     source = str(path)
-    data = _read_toml(path)
+    data = read_toml(path)
     if runs is not None:
         if runs < 1:
             raise ScenarioError(f"--runs {runs}", "must be at least 1")

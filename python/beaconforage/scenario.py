@@ -45,6 +45,7 @@ __all__ = [
     "StripRemoval",
     "WorldSpec",
     "load_scenario",
+    "read_toml",
 ]
 
 # Rust stores these as u32 / u64; values beyond them would fail inside the binding with
@@ -149,7 +150,7 @@ class RobotSpec(_Table):
     count: int = Field(100, ge=1, le=_U32_MAX)
     radius: float = Field(0.5, gt=0)
     forward_speed: float = Field(0.2, gt=0)
-    rotation_speed: float = Field(1.0, gt=0)
+    rotation_speed: float = Field(1.0, gt=0, le=2 * math.pi)  # a full turn a step at most
     max_beacons_held: int = Field(1, ge=1, le=_U32_MAX)
     release: Literal["together", "staggered"] = "staggered"  # D46
     start_spacing: float = Field(2.0, ge=1)
@@ -388,6 +389,13 @@ class Scenario(_Table):
     @model_validator(mode="after")
     def _check_geometry_and_events(self) -> Self:
         width, height = self.field.width, self.field.height
+        speed, reach = self.robots.forward_speed, self.beacons.range
+        if speed > reach:
+            raise _constraint(
+                "robots.forward_speed",
+                _format_value(speed),
+                f"more than beacons.range = {reach:g}: one step would pass everything a robot can see",
+            )
         for name in ("nest", "food"):
             landmark: LandmarkSpec = getattr(self, name)
             _check_inside(f"{name}.x", landmark.x, width, "field.width")
@@ -552,7 +560,7 @@ def _parse_value(text: str) -> Any:
     """A TOML value, or the text itself when it is not one (so `name=fast` works)."""
     try:
         parsed = tomllib.loads(f"value = {text}")
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         return text
     # A value with a newline could smuggle in other keys; then it is just text.
     return parsed["value"] if list(parsed) == ["value"] else text
@@ -577,6 +585,28 @@ def _apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, sou
 
 
 # --- loading and error translation -----------------------------------------------------
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's contents (UTF-8, with or without a byte order mark).
+
+    Raises:
+        ScenarioError: If the file cannot be read, is not UTF-8 or not TOML, or nests
+            too deeply to parse; one line naming the file.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_bytes().decode("utf-8-sig")  # editors on Windows write a BOM
+    except OSError as error:
+        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError(source, f"not UTF-8 text: {error.reason} at byte {error.start}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(source, f"invalid TOML: {error}") from None
+    except RecursionError:
+        raise ScenarioError(source, "invalid TOML: values nested too deeply") from None
 
 
 def load_scenario(
@@ -604,17 +634,7 @@ def load_scenario(
         0.3
     """
     source = str(path)
-    try:
-        text = Path(path).read_bytes().decode("utf-8")
-    except OSError as error:
-        raise ScenarioError(source, f"cannot read: {error.strerror or error}") from None
-    except UnicodeDecodeError as error:
-        raise ScenarioError(source, f"not UTF-8 text: {error.reason}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ScenarioError(source, f"invalid TOML: {error}") from None
-
+    data = read_toml(path)
     if overrides is None:
         changes: list[Override] = []
     elif isinstance(overrides, Mapping):
