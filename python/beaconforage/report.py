@@ -521,6 +521,8 @@ def _sensitivity(
         if not section.verdicts:
             continue
         columns = [defaults, *(n for n in names if (section.name, n) in verdicts)]
+        if len(columns) == 1:
+            continue  # no reading ran this experiment: the section above has its findings
         rows = []
         for finding, verdict in section.verdicts:
             row = [finding.claim, f"{_MARKS[verdict.agrees]}: {verdict.ours}"]
