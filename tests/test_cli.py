@@ -253,3 +253,26 @@ def test_a_recording_is_never_run_as_a_scenario(tmp_path: Path, content: bytes, 
     process = beaconforage(command, recording, *(["--no-browser"] if command == "view" else []))
     expected = f"error: {recording}: this is a recording, not {wanted}: use view --replay {recording} or render {recording}\n"
     assert (process.returncode, process.stderr) == (2, expected)
+
+
+# --- Ctrl-C stops a run of any length (issue 11, D3) -----------------------------------------
+
+
+@pytest.mark.core
+def test_ctrl_c_stops_a_run_of_any_length_at_once(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import time
+
+    from conftest import command
+
+    endless = tmp_path / "endless.toml"
+    endless.write_text("steps = 9223372036854775807\n")  # the core would take centuries
+    process = subprocess.Popen([*command(), "run", str(endless)], stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)  # well into the first chunk of steps
+    process.send_signal(signal.SIGINT)
+    started = time.monotonic()
+    _, stderr = process.communicate(timeout=10)
+    stopped = time.monotonic() - started
+    assert (process.returncode, stderr) == (130, "error: interrupted\n")
+    assert stopped < 5, f"the run took {stopped:.1f} s to stop (the benchmark's target is 0.5 s)"

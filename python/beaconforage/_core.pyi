@@ -62,7 +62,9 @@ class Simulation:
     def advance(self, steps: int) -> None:
         """Run up to `steps` more steps, never past the scenario's `steps`.
 
-        Releases the GIL while it runs.
+        Releases the GIL while it runs, and takes it back every 50 ms to let Python
+        handle signals: Ctrl-C raises KeyboardInterrupt within about that time, however
+        many steps were asked for.
         """
 
     @property

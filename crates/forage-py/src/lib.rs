@@ -19,6 +19,9 @@ use pyo3::types::PyDict;
 use forage_sim::snapshot::{PLACES, PROGRAMS};
 use forage_sim::{columns, window_columns, Scenario};
 
+/// How long a call into the simulation runs before it looks for a signal (Ctrl-C, SIGTERM).
+const SIGNAL_CHECK: Duration = Duration::from_millis(50);
+
 /// One run of a scenario with a seed.
 #[pyclass(module = "beaconforage._core")]
 struct Simulation {
@@ -73,10 +76,27 @@ impl Simulation {
         Ok(Some(dict))
     }
 
-    /// Run up to `steps` more steps, without the GIL.
-    fn advance(&mut self, py: Python<'_>, steps: u64) {
+    /// Run up to `steps` more steps, without the GIL, taking it back every
+    /// `SIGNAL_CHECK` of wall time so that Ctrl-C stops a run of any length at once.
+    fn advance(&mut self, py: Python<'_>, steps: u64) -> PyResult<()> {
         let inner = &mut self.inner;
-        py.detach(|| inner.advance(steps));
+        let mut left = steps.min(inner.total_steps() - inner.step_count());
+        while left > 0 {
+            left = py.detach(|| {
+                let started = Instant::now();
+                while left > 0 {
+                    inner.step();
+                    left -= 1;
+                    // The clock is read every 32 steps: a step of one robot costs less than it.
+                    if left % 32 == 0 && started.elapsed() >= SIGNAL_CHECK {
+                        break;
+                    }
+                }
+                left
+            });
+            py.check_signals()?;
+        }
+        Ok(())
     }
 
     #[getter]
