@@ -250,6 +250,48 @@ def test_killed_sweep_resumes_without_redoing_losing_or_duplicating_runs(tmp_pat
     pd.testing.assert_frame_equal(without_wall_time(table), without_wall_time(uninterrupted))
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is `pid` (Linux's /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if entry.name.isdigit() and int(fields[1]) == pid:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    """Running or sleeping: not gone, not a zombie waiting to be reaped."""
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGTERM], ids=["kill -9", "SIGTERM"])
+def test_workers_die_with_their_sweep(tmp_path: Path, stop: signal.Signals) -> None:
+    path = small_experiment(tmp_path, runs=40, steps=3200)
+    out = tmp_path / "out"
+    command = [str(Path(sys.executable).with_name("beaconforage")), "sweep", str(path), "--out", str(out), "--workers", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not list((out / "runs").glob("*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    workers = [pid for pid in _children(process.pid) if "spawn" in (Path("/proc") / str(pid) / "cmdline").read_text()]
+    assert len(workers) == 2, f"expected two spawned workers, found {workers}"
+    process.send_signal(stop)  # the sweep alone, not its process group
+    process.wait()
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in workers if _alive(pid)], "workers outlived their sweep"
+
+
 @pytest.mark.core
 def test_dask_cluster_gives_exactly_the_table_of_one_local_worker(tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")

@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import ctypes
 import dataclasses
 import fcntl
 import json
 import multiprocessing
 import os
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from importlib.metadata import version as package_version
@@ -222,7 +225,9 @@ def _local(tasks: list[RunTask], workers: int) -> Iterator[tuple[RunTask, pd.Dat
         return
     # spawn: no fork of a process whose progress bar runs a thread.
     context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_die_with_parent, initargs=(os.getpid(),)
+    ) as pool:
         futures = {pool.submit(run_task, task): task for task in tasks}
         try:
             for future in concurrent.futures.as_completed(futures):
@@ -230,6 +235,19 @@ def _local(tasks: list[RunTask], workers: int) -> Iterator[tuple[RunTask, pd.Dat
         finally:
             for future in futures:
                 future.cancel()
+
+
+def _die_with_parent(parent: int) -> None:
+    """A local worker's first act: end when the sweep that started it ends, even by kill -9
+    or SIGTERM, rather than live on as an orphan (Linux's parent-death signal)."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != parent:  # the sweep died before the signal was asked for
+        os._exit(1)
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def _dask(tasks: list[RunTask], client: Any) -> Iterator[tuple[RunTask, pd.DataFrame]]:
