@@ -51,7 +51,7 @@ MISTAKES = [
         ["run", VALIDATION, "--out", "a.txt"],
         "error: a.txt: unknown output format '.txt' (use .csv or .parquet)",
     ),
-    (["run", VALIDATION, "--seed", "-1"], None),
+    (["run", VALIDATION, "--seed", "-1"], "error: --seed -1: out of range (0 to 2**64 - 1)"),
     (["run", VALIDATION, "--robots", "many"], None),
 ]
 

@@ -81,6 +81,9 @@ BAD_EXPERIMENTS = [
     ('factors = [{ name = "x", keys = ["probabilities.p_occlude"], values = [1.5] }]', "must be at most 1"),
     ('factors = [{ name = "x", keys = ["no.such.key"], values = [1] }]', "unknown key"),
     ('scenario = "missing.toml"', "no such scenario file"),
+    ("runz = 3", "runz = 3: unknown key (did you mean runs?)"),
+    ("colour = 3", "colour = 3: unknown key (known: name, description, figure, scenario, runs, metric, set, factors)"),
+    ('factors = [{ name = "x", keys = ["robots.count"], values = [2, 4, 2] }]', "factors[0].values = [2, 4, 2]: 2 appears twice"),
 ]
 
 

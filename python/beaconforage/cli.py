@@ -137,6 +137,7 @@ def run_command(
     from beaconforage.record import Recorder
 
     with _user_errors():
+        _check_seed(seed)
         _refuse_recording(scenario, "a scenario to run")
         inputs = [scenario] + ([key_file] if key_file is not None else [])
         for option, path in (("--out", out), ("--record", record)):
@@ -553,7 +554,9 @@ def mote_serve_command(
         float | None,
         typer.Option("--seconds", min=0, help="Stop after this long (default: until Ctrl-C).", show_default=False),
     ] = None,
-    tick_ms: Annotated[int, typer.Option("--tick-ms", min=1, help="One beacon tick in milliseconds.")] = 1125,
+    tick_ms: Annotated[
+        int, typer.Option("--tick-ms", min=1, max=2**32 - 1, help="One beacon tick in milliseconds.")
+    ] = 1125,
     key_file: Annotated[
         Path | None,
         typer.Option(

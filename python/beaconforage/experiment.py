@@ -27,8 +27,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
-from beaconforage.scenario import Override, Scenario, ScenarioError, _translate, load_scenario, read_toml
+from beaconforage.scenario import Override, Scenario, ScenarioError, _format_value, _translate, load_scenario, read_toml
 
 __all__ = [
     "Experiment",
@@ -123,10 +124,19 @@ class Experiment(_Table):
     source: str = ""
 
     @model_validator(mode="after")
-    def _distinct_factor_names(self) -> Experiment:
+    def _distinct_factors_and_values(self) -> Experiment:
         names = [factor.name for factor in self.factors]
         if len(set(names)) != len(names):
             raise ValueError(f"factor names must differ: {names}")
+        for index, factor in enumerate(self.factors):
+            repeated = sorted({v for v in factor.values if factor.values.count(v) > 1})
+            if repeated:  # two treatments alike, with seeds alike: the same runs twice
+                raise PydanticCustomError(
+                    "scenario_constraint",
+                    "{key} = {value}: {reason}",
+                    {"key": f"factors[{index}].values", "value": _format_value(factor.values),
+                     "reason": f"{repeated[0]:g} appears twice"},
+                )
         return self
 
     def _overrides(self) -> list[Override]:
@@ -235,7 +245,7 @@ def load_reading(path: str | Path) -> Reading:
         return Reading.model_validate({**data, "source": source})
     except ValidationError as error:
         first, *rest = error.errors(include_url=False)
-        raise _translate(first, data, source, {}, len(rest)) from None
+        raise _translate(first, data, source, {}, len(rest), Reading) from None
 
 
 def load_experiment(path: str | Path, runs: int | None = None, reading: str | Path | None = None) -> Experiment:
@@ -262,7 +272,7 @@ def load_experiment(path: str | Path, runs: int | None = None, reading: str | Pa
         experiment = Experiment.model_validate({**data, "source": source})
     except ValidationError as error:
         first, *rest = error.errors(include_url=False)
-        raise _translate(first, data, source, {}, len(rest)) from None
+        raise _translate(first, data, source, {}, len(rest), Experiment) from None
     if not experiment.base_path().is_file():
         raise ScenarioError(source, "no such scenario file", "scenario", repr(experiment.scenario))
     if reading is not None:

@@ -667,7 +667,9 @@ def _translate(
     source: str,
     override_sources: Mapping[tuple[str, ...], str],
     more: int,
+    root: type[BaseModel] | None = None,
 ) -> ScenarioError:
+    """One validation error of `root`'s file (a scenario unless said) as a ScenarioError."""
     kind: str = error["type"]
     ctx: dict[str, Any] = error.get("ctx") or {}
     loc: tuple[str | int, ...] = tuple(error["loc"])
@@ -688,10 +690,11 @@ def _translate(
     for override_path, override_source in override_sources.items():
         if path[: len(override_path)] == override_path or override_path[: len(path)] == path:
             source = override_source
-    return ScenarioError(source, _reason(kind, ctx, loc, error["msg"]), key or None, value, more)
+    reason = _reason(kind, ctx, loc, error["msg"], root or Scenario)
+    return ScenarioError(source, reason, key or None, value, more)
 
 
-def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: str) -> str:
+def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: str, root: type[BaseModel]) -> str:
     match kind:
         case "greater_than":
             return (
@@ -704,7 +707,8 @@ def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: 
         case "less_than":
             return f"must be less than {_num(ctx['lt'])}"
         case "extra_forbidden":
-            known = list(_model_at(loc[:-1]).model_fields)
+            # `source` and `reading` are filled in by the loaders, never written in a file.
+            known = [name for name in _model_at(loc[:-1], root).model_fields if name not in ("source", "reading")]
             close = difflib.get_close_matches(str(loc[-1]), known, n=1)
             if close:
                 return f"unknown key (did you mean {close[0]}?)"
@@ -739,9 +743,10 @@ def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: 
             return msg
 
 
-def _model_at(loc: tuple[str | int, ...]) -> type[BaseModel]:
-    """The model class describing the table at `loc` (list indices step into items)."""
-    model: type[BaseModel] = Scenario
+def _model_at(loc: tuple[str | int, ...], root: type[BaseModel]) -> type[BaseModel]:
+    """The model class describing the table at `loc` of `root` (list indices step into
+    items)."""
+    model: type[BaseModel] = root
     for part in loc:
         if isinstance(part, str):
             model = _model_in(model.model_fields[part].annotation) or model
