@@ -53,6 +53,10 @@ MISTAKES = [
     ),
     (["run", VALIDATION, "--seed", "-1"], "error: --seed -1: out of range (0 to 2**64 - 1)"),
     (["run", VALIDATION, "--robots", "many"], None),
+    (
+        ["mote", "serve", "--count", "1", "--tick-ms", "99999999999999"],
+        "error: Invalid value for '--tick-ms': Input should be less than or equal to 4294967295",
+    ),
 ]
 
 
