@@ -170,3 +170,48 @@ def test_the_page_and_its_files_are_served() -> None:
                 assert response.status == 200, name
 
     asyncio.run(main())
+
+
+# --- whatever a page sends, it gets an answer (issue 11, D10) -------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ("[]", 'a message must be a JSON object with a "type"'),
+        ("42", 'a message must be a JSON object with a "type"'),
+        ("not json", "a message that is not JSON"),
+        ('{"type": "restart", "seed": 1e400}', "seed must be an integer, not Infinity"),
+        ('{"type": "speed", "value": "fast"}', 'value must be a finite number, not "fast"'),
+        ("[" * 100_000 + "]" * 100_000, "a message nested too deeply"),
+    ],
+    ids=["list", "number", "not-json", "huge-seed", "speed-text", "deep"],
+)
+def test_a_bad_message_gets_an_error_and_the_page_goes_on(text: str, reason: str) -> None:
+    async def conversation(page: Page) -> None:
+        await page.receive("hello")
+        await page.socket.send_str(text)
+        error = await page.receive("error")
+        assert error["message"].startswith(reason), error["message"]
+        await page.send(type="step")  # the socket is still open and answers
+        await page.receive("frame")
+
+    talk(live(), conversation)
+
+
+def test_pages_opened_after_the_scenario_file_is_gone_still_run(tmp_path: Path) -> None:
+    from beaconforage.viewer.server import LiveSource
+
+    path = tmp_path / "gone.toml"
+    path.write_bytes(VALIDATION.read_bytes())
+    source = LiveSource.start(path, [], seed=1)
+    path.unlink()
+
+    async def conversation(page: Page) -> None:
+        hello = await page.receive("hello")
+        assert hello["name"] == "validation"
+        await page.send(type="restart", probabilities={"p_follow": "0.5"})
+        restarted = await page.receive("hello")
+        assert restarted["probabilities"]["p_follow"] == 0.5
+
+    talk(source, conversation)

@@ -18,6 +18,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import hashlib
@@ -46,6 +47,7 @@ __all__ = [
     "WorldSpec",
     "load_scenario",
     "read_toml",
+    "scenario_from",
 ]
 
 # Rust stores these as u32 / u64; values beyond them would fail inside the binding with
@@ -633,8 +635,25 @@ def load_scenario(
         >>> scenario.probabilities.p_occlude
         0.3
     """
-    source = str(path)
-    data = read_toml(path)
+    return scenario_from(read_toml(path), str(path), overrides)
+
+
+def scenario_from(
+    data: Mapping[str, Any],
+    source: str,
+    overrides: Mapping[str, str] | Sequence[Override] | None = None,
+) -> Scenario:
+    """Override and validate a scenario file's contents, already read (`read_toml`).
+
+    Args:
+        data: The file's tables; they are not changed.
+        source: The file, as error messages name it.
+        overrides: As for `load_scenario`.
+
+    Raises:
+        ScenarioError: As for `load_scenario`.
+    """
+    data = copy.deepcopy(dict(data))
     if overrides is None:
         changes: list[Override] = []
     elif isinstance(overrides, Mapping):

@@ -29,7 +29,7 @@ from aiohttp import WSMsgType, web
 
 from beaconforage.record import Recording
 from beaconforage.render import PHEROMONES, STYLE
-from beaconforage.scenario import Override, ProbabilitySpec, Scenario, ScenarioError, load_scenario
+from beaconforage.scenario import Override, ProbabilitySpec, Scenario, ScenarioError, read_toml, scenario_from
 from beaconforage.snapshots import STEPS_PER_HOUR, Frame, layout_message
 
 __all__ = ["SPEEDS", "LiveSource", "ReplaySource", "Source", "make_app", "serve"]
@@ -104,6 +104,7 @@ class LiveSource:
         overrides: Sequence[Override],
         seed: int,
         probabilities: dict[str, str] | None = None,
+        data: dict[str, Any] | None = None,
     ) -> None:
         import beaconforage._core as core
 
@@ -111,7 +112,9 @@ class LiveSource:
         self.overrides = list(overrides)
         self.probabilities = dict(probabilities or {})
         self.seed = seed
-        self.scenario: Scenario = load_scenario(self.path, self.overrides + self._page_overrides())
+        # The file is read once, at start: a page opened later needs it no more.
+        self.data = read_toml(self.path) if data is None else data
+        self.scenario: Scenario = scenario_from(self.data, str(self.path), self.overrides + self._page_overrides())
         try:
             self.simulation = core.Simulation(self.scenario.to_core(), seed)
         except ValueError as error:
@@ -133,7 +136,7 @@ class LiveSource:
         return changes
 
     def fresh(self) -> LiveSource:
-        return LiveSource(self.path, self.overrides, self.seed, self.probabilities)
+        return LiveSource(self.path, self.overrides, self.seed, self.probabilities, self.data)
 
     def restarted(self, seed: int | None, probabilities: dict[str, str] | None) -> LiveSource:
         """A new run: `seed` (None: the next one) and these probabilities.
@@ -145,7 +148,7 @@ class LiveSource:
         if not 0 <= next_seed <= 2**64 - 1:
             raise ScenarioError("page: seed", f"{next_seed} is out of range (0 to 2**64 - 1)")
         values = self.probabilities if probabilities is None else {**self.probabilities, **probabilities}
-        return LiveSource(self.path, self.overrides, next_seed, values)
+        return LiveSource(self.path, self.overrides, next_seed, values, self.data)
 
     def hello(self) -> dict[str, Any]:
         return {
@@ -305,21 +308,19 @@ class _Page:
                 self.source.step_once()
             await self.send_frame()
         elif kind == "speed":
-            value = float(message["value"])
+            value = float(_number(message, "value"))
             if not 0 < value <= max(SPEEDS):
                 raise ValueError(f"speed {value:g}: must be from 1 to {max(SPEEDS)} steps per second")
             self.speed = value
         elif kind == "seek" and isinstance(self.source, ReplaySource):
-            self.source.seek(int(message["step"]))
+            self.source.seek(_integer(message, "step"))
             await self.send_frame()
         elif kind == "restart" and isinstance(self.source, LiveSource):
-            seed = message.get("seed")
             probabilities = message.get("probabilities")
             if probabilities is not None and not isinstance(probabilities, dict):
                 raise ValueError("probabilities must be an object")
-            self.source = self.source.restarted(
-                None if seed is None else int(seed), {str(k): str(v) for k, v in (probabilities or {}).items()}
-            )
+            seed = None if message.get("seed") is None else _integer(message, "seed")
+            self.source = self.source.restarted(seed, {str(k): str(v) for k, v in (probabilities or {}).items()})
             self.playing = True
             await self.send_hello()
             return
@@ -330,6 +331,37 @@ class _Page:
         else:
             raise ValueError(f"unknown message {kind!r}")
         await self.send_state()
+
+
+def _decode(text: str) -> dict[str, Any]:
+    """A page's message: a JSON object with a `type`.
+
+    Raises:
+        ValueError: For anything else, saying what was wrong.
+    """
+    try:
+        message = json.loads(text)
+    except RecursionError:
+        raise ValueError("a message nested too deeply") from None
+    except ValueError as error:
+        raise ValueError(f"a message that is not JSON ({error})") from None
+    if not isinstance(message, dict) or not isinstance(message.get("type"), str):
+        raise ValueError('a message must be a JSON object with a "type"')
+    return message
+
+
+def _number(message: dict[str, Any], key: str) -> float:
+    value = message.get(key)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{key} must be a finite number, not {json.dumps(value)[:40]}")
+    return value
+
+
+def _integer(message: dict[str, Any], key: str) -> int:
+    value = message.get(key)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{key} must be an integer, not {json.dumps(value)[:40]}")
+    return value
 
 
 def _report_crash(player: asyncio.Task[None]) -> None:
@@ -359,7 +391,7 @@ def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
                 if message.type != WSMsgType.TEXT:
                     continue
                 try:
-                    await page.handle(json.loads(message.data))
+                    await page.handle(_decode(message.data))
                 except (ScenarioError, ValueError, KeyError, TypeError) as error:
                     await page.send({"type": "error", "message": str(error) or type(error).__name__})
         finally:
