@@ -215,3 +215,78 @@ def test_pages_opened_after_the_scenario_file_is_gone_still_run(tmp_path: Path) 
         assert restarted["probabilities"]["p_follow"] == 0.5
 
     talk(source, conversation)
+
+
+# --- only the viewer's own page may talk to it (issue 11, D9) -------------------------------
+
+
+def guarded_client(guard: Any, conversation: Callable[[TestClient], Awaitable[None]]) -> None:
+    from beaconforage.viewer.server import make_app
+
+    async def main() -> None:
+        async with TestClient(TestServer(make_app(live(), 10, guard), host="127.0.0.1")) as client:
+            await conversation(client)
+
+    asyncio.run(main())
+
+
+def test_a_request_naming_another_host_is_refused() -> None:
+    from beaconforage.viewer.server import Guard
+
+    async def conversation(client: TestClient) -> None:
+        own = await client.get("/")
+        rebound = await client.get("/", headers={"Host": "attacker.example"})
+        assert (own.status, rebound.status) == (200, 403)
+        assert "unknown host 'attacker.example'" in await rebound.text()
+
+    guarded_client(Guard(), conversation)
+
+
+def test_a_websocket_from_another_origin_is_refused() -> None:
+    import aiohttp
+
+    from beaconforage.viewer.server import Guard
+
+    async def conversation(client: TestClient) -> None:
+        with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+            await client.ws_connect("/ws", headers={"Origin": "http://evil.example"})
+        assert refused.value.status == 403
+        own = await client.ws_connect("/ws", headers={"Origin": str(client.make_url("")).rstrip("/")})
+        assert (await own.receive_json())["type"] == "hello"
+        await own.close()
+
+    guarded_client(Guard(), conversation)
+
+
+def test_a_viewer_beyond_loopback_wants_its_token() -> None:
+    from beaconforage.viewer.server import Guard
+
+    guard = Guard.for_host("0.0.0.0")
+    assert guard.token and len(guard.token) >= 20 and guard.hosts is None
+
+    async def conversation(client: TestClient) -> None:
+        without = await client.get("/", headers={"Host": "viewer.lab.example"})
+        wrong = await client.get("/?token=guess")
+        right = await client.get(f"/?token={guard.token}", headers={"Host": "viewer.lab.example"})
+        assert (without.status, wrong.status, right.status) == (403, 403, 200)
+
+    guarded_client(guard, conversation)
+
+
+def test_pages_past_the_limit_are_turned_away() -> None:
+    import aiohttp
+
+    from beaconforage.viewer.server import Guard
+
+    async def conversation(client: TestClient) -> None:
+        pages = [await client.ws_connect("/ws") for _ in range(2)]
+        with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+            await client.ws_connect("/ws")
+        assert refused.value.status == 503
+        await pages[0].close()
+        await asyncio.sleep(0.1)
+        again = await client.ws_connect("/ws")  # a page closed: room for one more
+        for page in (again, pages[1]):
+            await page.close()
+
+    guarded_client(Guard(max_pages=2), conversation)

@@ -12,15 +12,22 @@ recording), `speed` (`value` steps per second), `restart` (`seed`: a number, or 
 the next seed; `probabilities`: name to value as typed), and `seek` (`step`, recordings
 only). To the page: `hello` (everything that stays fixed for a run: layout, style, seed,
 probabilities; sent again after each restart), `frame`, `state` and `error`.
+
+Only the viewer's own page may talk to it (`Guard`): HTTP requests must name a loopback
+host (no DNS rebinding), a WebSocket's Origin must be the page's own, a viewer bound
+beyond loopback wants the session token of the address it printed, and at most
+`MAX_PAGES` pages watch at once.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
+import secrets
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -370,19 +377,71 @@ def _report_crash(player: asyncio.Task[None]) -> None:
         _log.error("the viewer stopped playing a page", exc_info=error)
 
 
-def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
+"""Host names a page on this machine reaches a loopback-bound viewer by."""
+
+MAX_PAGES = 8
+"""Pages watching at once; each runs its own simulation."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Guard:
+    """Who may talk to the viewer (its own page only, never another web page).
+
+    Attributes:
+        hosts: Host names the HTTP requests may name (against DNS rebinding); None when
+            the token guards instead (a viewer bound beyond loopback).
+        token: A per-session secret every request must carry (`?token=`), or None.
+        max_pages: Pages connected at once.
+    """
+
+    hosts: frozenset[str] | None = LOOPBACK_NAMES
+    token: str | None = None
+    max_pages: int = MAX_PAGES
+
+    @classmethod
+    def for_host(cls, host: str) -> Guard:
+        """Loopback names for a loopback viewer; a fresh token for one bound beyond it."""
+        if host in LOOPBACK_NAMES or host.startswith("127."):
+            return cls()
+        return cls(hosts=None, token=secrets.token_urlsafe(18))
+
+    def refusal(self, request: web.Request) -> str | None:
+        """Why `request` is refused, or None."""
+        if self.hosts is not None and (request.url.host or "") not in self.hosts:
+            return f"unknown host {request.host!r}: open the viewer at the address it printed"
+        if self.token is not None and not secrets.compare_digest(request.query.get("token", ""), self.token):
+            return "missing or wrong token: open the viewer at the address it printed"
+        origin = request.headers.get("Origin")
+        if origin is not None and origin != f"{request.scheme}://{request.host}":
+            return f"a page from {origin} may not use this viewer"
+        return None
+
+
+def make_app(source: Source, speed: float = DEFAULT_SPEED, guard: Guard = Guard()) -> web.Application:
     """The aiohttp application: the page at `/`, its files under `/static/`, `/ws`.
 
-    Every page that connects to `/ws` watches `source.fresh()`.
+    Every page that connects to `/ws` watches `source.fresh()`. `guard` refuses requests
+    from anything but the viewer's own page, and pages past its limit.
     """
+    pages: set[_Page] = set()
+
+    @web.middleware
+    async def guarded(request: web.Request, handler: Any) -> web.StreamResponse:
+        if not request.path.startswith("/static/") and (reason := guard.refusal(request)) is not None:
+            return web.Response(status=403, text=reason + "\n")
+        return await handler(request)
 
     async def index(_request: web.Request) -> web.FileResponse:
         return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
-    async def websocket(request: web.Request) -> web.WebSocketResponse:
+    async def websocket(request: web.Request) -> web.StreamResponse:
+        if len(pages) >= guard.max_pages:
+            return web.Response(status=503, text=f"{guard.max_pages} pages are watching already: close one\n")
         socket = web.WebSocketResponse(heartbeat=30, max_msg_size=1 << 20)
         await socket.prepare(request)
         page = _Page(source.fresh(), socket, speed)
+        pages.add(page)
         await page.send_hello()
         player = asyncio.create_task(page.play())
         player.add_done_callback(_report_crash)
@@ -395,12 +454,13 @@ def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
                 except (ScenarioError, ValueError, KeyError, TypeError) as error:
                     await page.send({"type": "error", "message": str(error) or type(error).__name__})
         finally:
+            pages.discard(page)
             player.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):  # a crash was logged
                 await player
         return socket
 
-    app = web.Application()
+    app = web.Application(middlewares=[guarded])
     app.router.add_get("/", index)
     app.router.add_get("/ws", websocket)
     app.router.add_static("/static/", STATIC, append_version=False)
@@ -410,13 +470,14 @@ def make_app(source: Source, speed: float = DEFAULT_SPEED) -> web.Application:
 async def _serve(
     source: Source, host: str, port: int, speed: float, on_ready: Any, stop: asyncio.Event | None
 ) -> None:
-    runner = web.AppRunner(make_app(source, speed), access_log=None, handle_signals=False)
+    guard = Guard.for_host(host)
+    runner = web.AppRunner(make_app(source, speed, guard), access_log=None, handle_signals=False)
     await runner.setup()
     site = web.TCPSite(runner, host, port)
     await site.start()
     bound_host, bound_port = runner.addresses[0][:2]
     shown = f"[{bound_host}]" if ":" in bound_host else bound_host
-    on_ready(f"http://{shown}:{bound_port}/")
+    on_ready(f"http://{shown}:{bound_port}/" + (f"?token={guard.token}" if guard.token else ""))
     try:
         await (stop.wait() if stop is not None else asyncio.Event().wait())
     finally:

@@ -28,7 +28,8 @@
 
   function connect() {
     const scheme = location.protocol === "https:" ? "wss://" : "ws://";
-    socket = new WebSocket(scheme + location.host + "/ws");
+    // The token the viewer printed in its address, when it listens beyond this machine.
+    socket = new WebSocket(scheme + location.host + "/ws" + location.search);
     socket.addEventListener("message", (event) => receive(JSON.parse(event.data)));
     socket.addEventListener("open", () => { $("connection").textContent = ""; });
     socket.addEventListener("close", () => {
