@@ -160,3 +160,30 @@ def test_render_knows_a_recording_by_its_content_and_says_it_is_damaged(tmp_path
     process = beaconforage("render", source, "--out", tmp_path / "frame.png")
     assert (process.returncode, process.stderr) == (2, f"error: {source}: {reason}\n")
     assert not (tmp_path / "frame.png").exists()
+
+
+@pytest.mark.core
+def test_a_terminated_render_leaves_no_temporary_files(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from conftest import command
+
+    env = {**os.environ, "TMPDIR": str(tmp_path / "tmp")}
+    (tmp_path / "tmp").mkdir()
+    out = tmp_path / "full.mp4"
+    process = subprocess.Popen(
+        [*command(), "render", str(SCENARIOS / "defaults.toml"), "--out", str(out), "--every", "100"],
+        env=env, stderr=subprocess.PIPE, text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not any((tmp_path / "tmp").glob("beaconforage-render-*")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert any((tmp_path / "tmp").glob("beaconforage-render-*")), "the render never started its video"
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=30)
+    assert (process.returncode, stderr.splitlines()[-1]) == (130, "error: interrupted")
+    assert list((tmp_path / "tmp").iterdir()) == [], "the temporary directory was left behind"
+    assert not out.exists(), "half a video was left behind"

@@ -29,6 +29,7 @@ prints one line `error: ...` on stderr and exits with status 2.
 
 from __future__ import annotations
 
+import signal
 import string
 import sys
 import time
@@ -746,6 +747,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Typer's own usage errors (an unknown option, `--robots abc`) are shortened to the
     same one-line `error: ...` as every other mistake.
     """
+    # SIGTERM ends a command as Ctrl-C does, so that what it holds (temporary files, half
+    # an output, worker processes) is cleaned up on the way out.
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         status = app(args=list(argv) if argv is not None else None, standalone_mode=False)
     except _UsageError as error:
@@ -756,4 +760,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except typer.Abort:
         typer.echo("error: interrupted", err=True)
         status = 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return status if isinstance(status, int) else 0
+
+
+def _interrupt(_signal: int, _frame: object) -> NoReturn:
+    raise KeyboardInterrupt
