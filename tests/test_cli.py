@@ -280,3 +280,14 @@ def test_ctrl_c_stops_a_run_of_any_length_at_once(tmp_path: Path) -> None:
     stopped = time.monotonic() - started
     assert (process.returncode, stderr) == (130, "error: interrupted\n")
     assert stopped < 5, f"the run took {stopped:.1f} s to stop (the benchmark's target is 0.5 s)"
+
+
+@pytest.mark.core
+def test_a_panic_in_the_simulator_reaches_python_as_a_runtime_error() -> None:
+    import beaconforage._core as core
+
+    # Past validation (which refuses it for the memory it needs), straight to the core.
+    scenario = load_scenario(DEFAULTS).to_core()
+    scenario["field"] = {"width": 1e12, "height": 1e12}
+    with pytest.raises(RuntimeError, match=r"^the simulator failed \(capacity overflow at .*\); this is a bug"):
+        core.Simulation(scenario, 1)

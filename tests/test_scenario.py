@@ -454,3 +454,59 @@ def test_a_file_with_a_utf8_byte_order_mark_loads(tmp_path: Path) -> None:
     path = tmp_path / "bom.toml"
     path.write_bytes(b"\xef\xbb\xbf[robots]\ncount = 8\n")
     assert load_scenario(path).robots.count == 8
+
+
+# --- sizes the machine cannot hold are refused before anything is allocated (issue 11, D1) ---
+
+TOO_BIG = [
+    ({"robots.count": "1000000000"}, "--set robots.count=1000000000: robots.count = 1000000000: the run would need about 2.27 TB"),
+    ({"beacons.total": "1000000000"}, "--set beacons.total=1000000000: beacons.total = 1000000000: the run would need about 102 GB"),
+    ({"field.width": "1e12", "field.height": "1e12"}, "--set field.height=1e12: field = 1e+12 x 1e+12, robots.radius = 0.5:"),
+    ({"robots.radius": "0.001"}, "--set robots.radius=0.001: field = 100 x 100, robots.radius = 0.001:"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "expected"), TOO_BIG, ids=["robots", "beacons", "field", "radius"])
+def test_a_scenario_too_big_for_the_memory_limit_is_refused_naming_its_keys(
+    monkeypatch: pytest.MonkeyPatch, overrides: dict[str, str], expected: str
+) -> None:
+    monkeypatch.setenv("BEACONFORAGE_MEMORY_LIMIT", "16G")
+    with pytest.raises(ScenarioError) as raised:
+        load_scenario(SCENARIOS / "defaults.toml", overrides)
+    assert str(raised.value).startswith(expected), str(raised.value)
+    assert str(raised.value).endswith("more than the limit of 16 GB (BEACONFORAGE_MEMORY_LIMIT=16G)")
+
+
+def test_the_memory_limit_is_the_environment_s_when_set(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("BEACONFORAGE_MEMORY_LIMIT", "100K")
+    with pytest.raises(ScenarioError, match="about 540 KB of memory .* more than the limit of 100 KB"):
+        load_scenario(SCENARIOS / "defaults.toml")
+    monkeypatch.setenv("BEACONFORAGE_MEMORY_LIMIT", "lots")
+    with pytest.raises(ScenarioError) as raised:
+        load_scenario(SCENARIOS / "defaults.toml")
+    assert str(raised.value) == "environment: BEACONFORAGE_MEMORY_LIMIT = lots: not a size (bytes, or with K, M, G or T)"
+    monkeypatch.delenv("BEACONFORAGE_MEMORY_LIMIT")
+    assert load_scenario(SCENARIOS / "defaults.toml").robots.count == 100, "half of this machine's memory holds the defaults"
+
+
+@pytest.mark.core
+@pytest.mark.parametrize(
+    "overrides",
+    [{"field.width": "3000", "field.height": "3000", "robots.count": "1"}, {"robots.count": "20000", "field.width": "1000", "field.height": "1000"}],
+    ids=["large-field", "many-robots"],
+)
+def test_the_memory_estimate_is_within_a_factor_of_two_of_what_a_run_takes(overrides: dict[str, str]) -> None:
+    import beaconforage._core as core
+    from beaconforage.scenario import memory_estimate
+
+    def resident() -> int:
+        line = next(line for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("VmRSS"))
+        return int(line.split()[1]) * 1024
+
+    scenario = load_scenario(SCENARIOS / "defaults.toml", {**overrides, "food.x": "20", "food.y": "20", "steps": "2"})
+    before = resident()
+    simulation = core.Simulation(scenario.to_core(), 1)
+    simulation.advance(2)
+    taken = resident() - before
+    estimated = sum(memory_estimate(scenario).values())
+    assert taken / 2 <= estimated <= taken * 2, f"estimated {estimated / 2**20:.0f} MB, took {taken / 2**20:.0f} MB"

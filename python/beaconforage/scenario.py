@@ -24,8 +24,9 @@ import difflib
 import hashlib
 import json
 import math
+import os
 import tomllib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self, Union
 
@@ -46,6 +47,8 @@ __all__ = [
     "StripRemoval",
     "WorldSpec",
     "load_scenario",
+    "memory_estimate",
+    "memory_limit",
     "read_toml",
     "scenario_from",
 ]
@@ -307,12 +310,13 @@ _NEST_AT = {"x": 10.0, "y": 10.0}
 _FOOD_AT = {"x": 90.0, "y": 90.0}
 
 
-def _constraint(key: str, shown: str, reason: str) -> PydanticCustomError:
-    """A cross-field error carrying the dotted key it is about and the value as shown."""
+def _constraint(key: str, shown: str, reason: str, keys: Sequence[str] = ()) -> PydanticCustomError:
+    """A cross-field error carrying the dotted key it is about and the value as shown;
+    `keys` are the others that share the blame (an override of any of them is named)."""
     return PydanticCustomError(
         "scenario_constraint",
         "{key} = {value}: {reason}",
-        {"key": key, "value": shown, "reason": reason},
+        {"key": key, "value": shown, "reason": reason, "keys": list(keys)},
     )
 
 
@@ -454,6 +458,23 @@ class Scenario(_Table):
                 )
         return self
 
+    @model_validator(mode="after")
+    def _check_memory(self) -> Self:
+        needs = memory_estimate(self)
+        limit = memory_limit()
+        total = sum(needs.values())
+        if total > limit.bytes:
+            largest = max(needs, key=needs.__getitem__)
+            key, value, keys = _RESPONSIBLE[largest](self)
+            raise _constraint(
+                key,
+                value,
+                f"the run would need about {_bytes(total)} of memory ({largest} {_bytes(needs[largest])}; "
+                f"set by {', '.join(keys)}), more than the limit of {_bytes(limit.bytes)} ({limit.source})",
+                keys,
+            )
+        return self
+
     def to_core(self) -> dict[str, Any]:
         """The complete plain dict `beaconforage._core.Simulation` expects."""
         return self.model_dump(mode="json")
@@ -468,6 +489,96 @@ class Scenario(_Table):
             self.to_core(), sort_keys=True, separators=(",", ":"), allow_nan=False
         )
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+# --- memory ---------------------------------------------------------------------------
+
+# What the simulator allocates, in bytes, measured on its data structures
+# (tests/test_scenario.py holds the estimate against a real run's memory).
+_BYTES_PER_ROBOT = 2_500  # body, controller coroutine, mailbox, buffers
+_BYTES_PER_BEACON = 110
+_BYTES_PER_GRID_CELL = 24  # one empty Vec per cell of the robot and beacon grids (D29's places too)
+_BYTES_PER_START_PLACE = 40  # a candidate place of D29's lattice, while it is sorted
+
+
+def memory_estimate(scenario: Scenario) -> dict[str, float]:
+    """What a run of `scenario` will allocate, in bytes, by what allocates it: the robots,
+    the beacons, the robot grid (cells of two radii plus a step), the beacon grid (cells
+    of one range) and the lattice of start places around the nest (D29)."""
+    width, height = scenario.field.width, scenario.field.height
+    robots = scenario.robots
+    reach = 2 * robots.radius + robots.forward_speed
+    spacing = 2 * robots.radius * robots.start_spacing
+    cells = lambda size: math.ceil(width / size) * math.ceil(height / size)  # noqa: E731
+    return {
+        "robots": robots.count * _BYTES_PER_ROBOT,
+        "beacons": (scenario.beacons.total + 2) * _BYTES_PER_BEACON,
+        "the robot grid": cells(reach) * _BYTES_PER_GRID_CELL,
+        "the beacon grid": cells(scenario.beacons.range) * _BYTES_PER_GRID_CELL,
+        "the start places": width * height / (spacing * spacing * math.sqrt(3) / 2) * _BYTES_PER_START_PLACE,
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class MemoryLimit:
+    """The most memory a run may need, and where the figure came from."""
+
+    bytes: float
+    source: str
+
+
+MEMORY_LIMIT_VARIABLE = "BEACONFORAGE_MEMORY_LIMIT"
+"""Environment variable that sets the memory limit: bytes, or with a K, M, G or T suffix."""
+
+
+def memory_limit() -> MemoryLimit:
+    """`BEACONFORAGE_MEMORY_LIMIT` if set, else half of this machine's memory.
+
+    Raises:
+        ScenarioError: If the variable is not a size.
+    """
+    text = os.environ.get(MEMORY_LIMIT_VARIABLE, "").strip()
+    if text:
+        units = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+        number, unit = (text[:-1], units[text[-1].upper()]) if text[-1].upper() in units else (text, 1)
+        try:
+            value = float(number) * unit
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value) or value <= 0:
+            raise ScenarioError("environment", "not a size (bytes, or with K, M, G or T)", MEMORY_LIMIT_VARIABLE, text)
+        return MemoryLimit(value, f"{MEMORY_LIMIT_VARIABLE}={text}")
+    physical = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    return MemoryLimit(physical / 2, f"half of this machine's; {MEMORY_LIMIT_VARIABLE} changes it")
+
+
+def _per(size_key: str, size: Callable[[Scenario], float]) -> Callable[[Scenario], tuple[str, str, list[str]]]:
+    """The field, per cell of `size`: a grid's or the start lattice's blame."""
+
+    def blame(s: Scenario) -> tuple[str, str, list[str]]:
+        shown = f"{s.field.width:g} x {s.field.height:g}, {size_key} = {size(s):g}"
+        return "field", shown, ["field.width", "field.height", size_key]
+
+    return blame
+
+
+_RESPONSIBLE: dict[str, Callable[[Scenario], tuple[str, str, list[str]]]] = {
+    "robots": lambda s: ("robots.count", _format_value(s.robots.count), ["robots.count"]),
+    "beacons": lambda s: ("beacons.total", _format_value(s.beacons.total), ["beacons.total"]),
+    "the robot grid": _per("robots.radius", lambda s: s.robots.radius),
+    "the beacon grid": _per("beacons.range", lambda s: s.beacons.range),
+    "the start places": _per("robots.radius", lambda s: s.robots.radius),
+}
+"""For each part of the estimate: the key to name, the values as shown, and every key
+that sets it."""
+
+
+def _bytes(count: float) -> str:
+    """`2.5 TB`, `512 MB`: two or three significant digits and a binary prefix."""
+    for power, unit in ((40, "TB"), (30, "GB"), (20, "MB"), (10, "KB")):
+        if count >= 2**power:
+            return f"{count / 2**power:.3g} {unit}"
+    return f"{count:.0f} bytes"
 
 
 def _check_inside(key: str, value: float, limit: float, limit_key: str) -> None:
@@ -694,9 +805,11 @@ def _translate(
     loc: tuple[str | int, ...] = tuple(error["loc"])
     if len(loc) > 2 and loc[0] == "events" and isinstance(loc[2], str) and loc[2] != "kind":
         loc = loc[:2] + loc[3:]  # pydantic puts the union's tag in the location
+    blamed: list[tuple[str, ...]] = []
     if kind == "scenario_constraint":
         key, value = ctx["key"], ctx["value"]
         loc = tuple(key.replace("[", ".").replace("]", "").split("."))
+        blamed = [tuple(k.split(".")) for k in ctx.get("keys", [])]
     elif kind in ("union_tag_invalid", "union_tag_not_found"):
         loc = (*loc, "kind")
         key = _dotted(loc)
@@ -707,8 +820,9 @@ def _translate(
     # Name the override when the bad value (or a table containing it) came from one.
     path = tuple(str(part) for part in loc)
     for override_path, override_source in override_sources.items():
-        if path[: len(override_path)] == override_path or override_path[: len(path)] == path:
-            source = override_source
+        for blame in [path, *blamed]:
+            if blame[: len(override_path)] == override_path or override_path[: len(blame)] == blame:
+                source = override_source
     reason = _reason(kind, ctx, loc, error["msg"], root or Scenario)
     return ScenarioError(source, reason, key or None, value, more)
 

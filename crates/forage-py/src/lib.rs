@@ -12,7 +12,7 @@ use forage_mote::codec::{Auth, KEY_LEN};
 use forage_mote::host::{next_epoch, Host, HostConfig, ALL_COAP_NODES, COAP_PORT};
 use forage_mote::campaign::{self, CampaignConfig};
 use forage_mote::radio::Faults;
-use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -38,7 +38,7 @@ impl Simulation {
         let scenario: Scenario = pythonize::depythonize(scenario)
             .map_err(|e| PyValueError::new_err(format!("scenario does not match the core's schema: {e}")))?;
         let Some(network) = network else {
-            let inner = forage_sim::Simulation::new(&scenario, seed).map_err(|e| PyValueError::new_err(e.0))?;
+            let inner = unwound(|| forage_sim::Simulation::new(&scenario, seed))?.map_err(|e| PyValueError::new_err(e.0))?;
             return Ok(Simulation { inner, network: None });
         };
         let item = |key: &str| network.get_item(key)?.ok_or_else(|| PyValueError::new_err(format!("network: no {key}")));
@@ -52,7 +52,7 @@ impl Simulation {
             key: item("key")?.extract::<Option<Vec<u8>>>()?.map(|key| swarm_key(&key)).transpose()?,
             ..NetworkOptions::default()
         };
-        let (inner, network) = forage_hil::simulation(&scenario, seed, &options).map_err(|e| match e {
+        let (inner, network) = unwound(|| forage_hil::simulation(&scenario, seed, &options))?.map_err(|e| match e {
             forage_hil::NetworkError::Io(error) => PyOSError::new_err(error.to_string()),
             other => PyValueError::new_err(other.to_string()),
         })?;
@@ -82,7 +82,7 @@ impl Simulation {
         let inner = &mut self.inner;
         let mut left = steps.min(inner.total_steps() - inner.step_count());
         while left > 0 {
-            left = py.detach(|| {
+            left = py.detach(|| unwound(|| {
                 let started = Instant::now();
                 while left > 0 {
                     inner.step();
@@ -93,7 +93,7 @@ impl Simulation {
                     }
                 }
                 left
-            });
+            }))?;
             py.check_signals()?;
         }
         Ok(())
@@ -178,6 +178,46 @@ impl Simulation {
         }
         Ok(table)
     }
+}
+
+/// `work()`, with a Rust panic turned into a Python RuntimeError (an `Exception`, which a
+/// notebook or a sweep catches, unlike PyO3's PanicException): a panic is a bug of the
+/// simulator, never of the input, which Python validated.
+fn unwound<T>(work: impl FnOnce() -> T) -> PyResult<T> {
+    let outer = CATCHING.with(|catching| catching.replace(true));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+    CATCHING.with(|catching| catching.set(outer));
+    result.map_err(|_| {
+        let what = PANIC.with(|last| last.take()).unwrap_or_else(|| "a panic".into());
+        PyRuntimeError::new_err(format!("the simulator failed ({what}); this is a bug, please report it with the scenario and seed"))
+    })
+}
+
+thread_local! {
+    /// Whether this thread runs inside `unwound`, which reports its panics itself.
+    static CATCHING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// The last panic's message and place, for `unwound` to report.
+    static PANIC: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Panics inside `unwound` become Python exceptions, which carry the message: the hook
+/// keeps it, with where it happened, instead of printing it to the user's terminal.
+/// Panics anywhere else (a mote's thread) are printed as before.
+fn keep_panic_messages() {
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !CATCHING.with(|catching| catching.get()) {
+            return previous(info);
+        }
+        let message = info
+            .payload()
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".into());
+        let place = info.location().map(|l| format!(" at {}:{}", l.file(), l.line())).unwrap_or_default();
+        PANIC.with(|last| *last.borrow_mut() = Some(format!("{message}{place}")));
+    }));
 }
 
 fn swarm_key(key: &[u8]) -> PyResult<[u8; KEY_LEN]> {
@@ -307,6 +347,7 @@ fn run_campaign<'py>(
 
 #[pymodule]
 fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
+    keep_panic_messages();
     module.add_class::<Simulation>()?;
     module.add_function(wrap_pyfunction!(serve_motes, module)?)?;
     module.add_function(wrap_pyfunction!(run_campaign, module)?)?;
