@@ -291,3 +291,9 @@ def test_a_panic_in_the_simulator_reaches_python_as_a_runtime_error() -> None:
     scenario["field"] = {"width": 1e12, "height": 1e12}
     with pytest.raises(RuntimeError, match=r"^the simulator failed \(capacity overflow at .*\); this is a bug"):
         core.Simulation(scenario, 1)
+
+
+@pytest.mark.core
+def test_an_output_that_cannot_be_written_is_named_not_its_temporary_file() -> None:
+    process = beaconforage("run", VALIDATION, "--steps", "10", "--out", "/sys/x.csv")  # not even root writes there
+    assert (process.returncode, process.stderr) == (2, "error: /sys/x.csv: cannot write: Permission denied\n")

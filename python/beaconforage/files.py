@@ -39,10 +39,20 @@ def write_atomically(path: str | Path, data: bytes) -> None:
     file, the new one, or absent, never partial, whatever interrupts the write.
 
     Raises:
-        OSError: If the directory does not exist or cannot be written.
+        OSError: If the directory does not exist or cannot be written (a full disk, no
+            permission); its message names `path`, not the temporary file.
     """
     path = Path(path)
     temporary = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        _write_through(temporary, path, data)
+    except OSError as error:
+        failure = OSError(f"{path}: cannot write: {error.strerror or error}")
+        failure.errno = error.errno
+        raise failure from None
+
+
+def _write_through(temporary: Path, path: Path, data: bytes) -> None:
     try:
         with open(temporary, "xb") as handle:
             handle.write(data)
