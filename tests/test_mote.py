@@ -149,6 +149,7 @@ def test_a_keyed_mote_reads_to_coap_client_but_refuses_its_unsigned_lock(coap_cl
 
     key_file = tmp_path / "swarm.key"
     key_file.write_text(KEY.hex() + "\n")
+    key_file.chmod(0o600)
     with serving(1, "--key-file", key_file, guard=f"; swarm key from {key_file}, reads open") as port:
         state = read_state(port, tmp_path)
         assert (state[0], state[6]) == (0, 0), "reads are open: coap-client gets the state"
@@ -174,6 +175,7 @@ def test_a_keyed_mote_reads_to_coap_client_but_refuses_its_unsigned_lock(coap_cl
 def test_a_mote_with_closed_reads_refuses_coap_clients_unsigned_read(coap_client: None, tmp_path: Path) -> None:
     key_file = tmp_path / "swarm.key"
     key_file.write_text(KEY.hex())
+    key_file.chmod(0o600)
     guard = f"; swarm key from {key_file}, reads closed"
     with serving(1, "--key-file", key_file, "--closed-reads", guard=guard) as port:
         out = tmp_path / "state.cbor"
@@ -196,6 +198,16 @@ def test_a_bad_key_file_is_one_error_line_naming_it(tmp_path: Path, content: str
         key_file.write_text(content)
     process = beaconforage("mote", "serve", "--key-file", key_file, "--seconds", "1")
     assert_one_error_line(process, f"error: --key-file {key_file}: {problem}")
+
+
+def test_a_swarm_key_other_users_can_read_is_warned_of(tmp_path: Path) -> None:
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY.hex())
+    key_file.chmod(0o644)
+    process = beaconforage("mote", "serve", "--count", "1", "--bind", "127.0.0.1:0", "--key-file", key_file, "--seconds", "0.2")
+    assert process.returncode == 0, process.stderr
+    warning = f"warning: --key-file {key_file}: other users can read the swarm key (chmod 600 {key_file})"
+    assert process.stderr.splitlines()[0] == warning
 
 
 def test_closed_reads_without_a_key_is_one_error_line() -> None:

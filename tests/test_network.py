@@ -79,6 +79,7 @@ def test_a_campaign_with_an_impossible_loss_is_a_one_line_error() -> None:
 def test_with_a_swarm_key_the_robots_sign_and_the_run_is_unchanged(tmp_path: Path) -> None:
     key_file = tmp_path / "swarm.key"
     key_file.write_text("5a" * 32 + "\n")
+    key_file.chmod(0o600)
     _, in_process = _run(tmp_path, "in-process")
     summary, signed = _run(tmp_path, "signed", "--beacons-on-network", "--key-file", str(key_file))
     assert signed == in_process

@@ -613,6 +613,8 @@ def _read_key_file(path: Path) -> bytes:
         raise ValueError(f"--key-file {path}: {error.strerror or error}") from None
     if len(text) != 64 or any(digit not in string.hexdigits for digit in text):
         raise ValueError(f"--key-file {path}: must hold a swarm key as 64 hex digits (32 bytes), nothing else")
+    if path.stat().st_mode & 0o077:
+        typer.echo(f"warning: --key-file {path}: other users can read the swarm key (chmod 600 {path})", err=True)
     return bytes.fromhex(text)
 
 
