@@ -297,3 +297,23 @@ def test_a_panic_in_the_simulator_reaches_python_as_a_runtime_error() -> None:
 def test_an_output_that_cannot_be_written_is_named_not_its_temporary_file() -> None:
     process = beaconforage("run", VALIDATION, "--steps", "10", "--out", "/sys/x.csv")  # not even root writes there
     assert (process.returncode, process.stderr) == (2, "error: /sys/x.csv: cannot write: Permission denied\n")
+
+
+def test_progress_off_a_terminal_is_a_line_every_few_seconds(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from beaconforage import cli
+
+    monkeypatch.setattr(cli, "LOG_EVERY", 0.0)
+    with cli._progress("occlusion", "runs") as update:
+        update(100, 600)  # a resumed sweep: 100 found done
+        update(350, 600)
+        update(600, 600)
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(",")[0] for line in lines] == ["occlusion: 100 of 600 runs"] + [
+        "occlusion: 350 of 600 runs", "occlusion: 600 of 600 runs"
+    ]
+    assert "left" in lines[1] and "left" not in lines[2]
+
+    monkeypatch.setattr(cli, "LOG_EVERY", 3600.0)
+    with cli._progress("quick", "steps") as update:
+        update(800, 800)
+    assert capsys.readouterr().err == "", "a command shorter than LOG_EVERY prints no progress"

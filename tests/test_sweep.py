@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -313,6 +314,8 @@ def test_sweep_then_report_from_the_command_line(tmp_path: Path) -> None:
     swept = beaconforage("sweep", path, "--out", tmp_path / "small", "--workers", "2")
     assert swept.returncode == 0, swept.stderr
     assert swept.stdout.startswith("small: 6 runs in ")
+    extended = beaconforage("sweep", path, "--out", tmp_path / "small", "--workers", "2", "--runs", "4")
+    assert re.fullmatch(rf"small: 8 runs in {tmp_path / 'small'} \(6 found done, 2 run now, [\d.]+ s\)\n", extended.stdout)
     reported = beaconforage("report", tmp_path / "small")
     assert reported.returncode == 0, reported.stderr
     report = tmp_path / "small" / "report"

@@ -157,7 +157,7 @@ def run_command(
         if record is not None:
             _check_directory(record)
         recorder = Recorder(loaded, seed, record_every) if record is not None else None
-        with _progress_bar(loaded.name, loaded.steps) as progress:
+        with _progress(loaded.name, "steps") as progress:
             try:
                 result = run(loaded, seed, progress, recorder, network if beacons_on_network else None)
             except ValueError as error:  # the core refused the set-up: name the file too
@@ -348,7 +348,7 @@ def render_command(
             loaded = load_scenario(source, _overrides(settings, steps=steps))
             if step is not None and step > loaded.steps:
                 raise ValueError(f"--step {step}: after the last step ({loaded.steps})")
-            with _progress_bar(loaded.name, loaded.steps) as progress:
+            with _progress(loaded.name, "steps") as progress:
                 try:
                     count = render_scenario(loaded, seed, out, every or 100, step, progress, **options)
                 except ValueError as error:  # the core refused the set-up: name the file too
@@ -412,11 +412,20 @@ def sweep_command(
         directory = out or _results_directory(Path("results"), loaded)
         client = dask_client(scheduler, slurm, workers) if scheduler or slurm else None
         started = time.perf_counter()
-        with _sweep_progress(loaded.name) as progress:
+        found: list[int] = []  # runs already done when the sweep began: its first progress
+
+        with _progress(loaded.name, "runs") as show:
+
+            def progress(done: int, total: int) -> None:
+                if not found:
+                    found.append(done)
+                show(done, total)
+
             table = run_sweep(loaded, directory, workers, client, progress)
         seconds = time.perf_counter() - started
     count = table[["treatment", "replicate"]].drop_duplicates().shape[0] if len(table) else 0
-    typer.echo(f"{loaded.name}: {count} runs in {directory} ({seconds:.1f} s)")
+    resumed = f"{found[0]} found done, {count - found[0]} run now, " if found and found[0] else ""
+    typer.echo(f"{loaded.name}: {count} runs in {directory} ({resumed}{seconds:.1f} s)")
 
 
 @app.command("report")
@@ -489,7 +498,7 @@ def reproduce_command(
             directory = _results_directory(out, experiment)
             reading_name = None if experiment.reading is None else experiment.reading.name
             title = experiment.name if reading_name is None else f"{reading_name}/{experiment.name}"
-            with _sweep_progress(title) as progress:
+            with _progress(title, "runs") as progress:
                 run_sweep(experiment, directory, workers, client, progress)
             typer.echo(f"{title}: done ({time.perf_counter() - started:.0f} s so far)", err=True)
             directories.setdefault(reading_name, []).append(directory)
@@ -694,50 +703,65 @@ def _fail(message: str) -> NoReturn:
     raise typer.Exit(USAGE_ERROR)
 
 
+LOG_EVERY = 10.0
+"""Seconds between progress lines when stderr is not a terminal (a log file)."""
+
+
 @contextmanager
-def _sweep_progress(name: str) -> Iterator[Callable[[int, int], None] | None]:
-    """Runs done, runs per second and time left, on stderr when it is a terminal."""
+def _progress(name: str, unit: str) -> Iterator[Callable[[int, int], None]]:
+    """Progress as `update(done, total)`: a rich bar on stderr when it is a terminal, and a
+    line every `LOG_EVERY` seconds otherwise, so a log shows a long command going on. The
+    rate and time left count only what this command did (a resumed sweep's first `done`
+    is what it found already done)."""
+    started, first = time.perf_counter(), None
+
+    def rate(done: int) -> float:
+        elapsed = time.perf_counter() - started
+        return (done - (first or 0)) / elapsed if elapsed > 0 else 0.0
+
     if not sys.stderr.isatty():
-        yield None
+        logged, printed = started, False
+
+        def log(done: int, total: int) -> None:
+            nonlocal first, logged, printed
+            first = done if first is None else first
+            now = time.perf_counter()
+            # The last line too, once a line was printed: a short command prints none.
+            if now - logged < LOG_EVERY and not (printed and done >= total):
+                return
+            logged, printed = now, True
+            speed = rate(done)
+            left = f", about {_duration((total - done) / speed)} left" if speed > 0 and done < total else ""
+            print(f"{name}: {done:,} of {total:,} {unit}, {_duration(now - started)}{left}", file=sys.stderr, flush=True)
+
+        yield log
         return
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("runs"),
+        TextColumn(unit),
         TextColumn("{task.fields[rate]}"),
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
         task = bar.add_task(name, total=None, rate="")
-        started, first = time.perf_counter(), None
 
         def update(done: int, total: int) -> None:
             nonlocal first
             first = done if first is None else first
-            elapsed = time.perf_counter() - started
-            rate = (done - first) / elapsed if elapsed > 0 else 0.0
-            bar.update(task, completed=done, total=total, rate=f"{rate:.2f} runs/s")
+            bar.update(task, completed=done, total=total, rate=f"{rate(done):.3g} {unit}/s")
 
         yield update
 
 
-@contextmanager
-def _progress_bar(name: str, total: int) -> Iterator[Callable[[int, int], None] | None]:
-    """A rich progress bar on stderr when it is a terminal; otherwise nothing."""
-    if not sys.stderr.isatty():
-        yield None
-        return
-    columns = (
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("steps"),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task(name, total=total)
-        yield lambda done, _total: bar.update(task, completed=done)
+def _duration(seconds: float) -> str:
+    """`42 s`, `3 min`, `2.5 h`."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
