@@ -29,7 +29,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
-from beaconforage.scenario import Override, Scenario, ScenarioError, _format_value, _translate, load_scenario, read_toml
+from beaconforage.scenario import Override, Scenario, ScenarioError, _format_value, _translate, read_toml, scenario_from
 
 __all__ = [
     "Experiment",
@@ -153,7 +153,22 @@ class Experiment(_Table):
         return (Path(self.source).parent / self.scenario).resolve()
 
     def treatments(self) -> list[Treatment]:
-        """Every treatment, the last factor varying fastest, each with its scenario."""
+        """Every treatment, the last factor varying fastest, each with its scenario.
+
+        The base scenario file is read once per call, and the treatments of an experiment
+        (with the same base file's contents) are built once per process: planning,
+        fingerprinting and resuming a sweep of many treatments all ask for them.
+        """
+        base = self.base_path()
+        data = read_toml(base)
+        key = self.model_dump_json() + json.dumps(data, sort_keys=True, default=str)
+        if key not in _TREATMENTS:
+            _TREATMENTS[key] = self._build_treatments(data, str(base))
+            while len(_TREATMENTS) > _TREATMENTS_KEPT:
+                _TREATMENTS.pop(next(iter(_TREATMENTS)))
+        return list(_TREATMENTS[key])
+
+    def _build_treatments(self, data: dict[str, Any], base: str) -> list[Treatment]:
         treatments = []
         for index, levels in enumerate(itertools.product(*(f.values for f in self.factors))):
             values = {factor.name: level for factor, level in zip(self.factors, levels)}
@@ -161,8 +176,7 @@ class Experiment(_Table):
             overrides = self._overrides()
             for factor, level in zip(self.factors, levels):
                 overrides += [Override(key, level, f"{self.source}: factor {factor.name}") for key in factor.keys]
-            scenario = load_scenario(self.base_path(), overrides)
-            treatments.append(Treatment(index, label, values, scenario))
+            treatments.append(Treatment(index, label, values, scenario_from(data, base, overrides)))
         return treatments
 
     def fingerprint(self) -> str:
@@ -173,6 +187,10 @@ class Experiment(_Table):
         described["scenarios"] = [t.scenario.scenario_hash() for t in self.treatments()]
         canonical = json.dumps(described, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+_TREATMENTS: dict[str, list[Treatment]] = {}
+_TREATMENTS_KEPT = 16  # experiments whose treatments stay built (reproduce has 27)
 
 
 @dataclasses.dataclass(frozen=True)
