@@ -30,7 +30,7 @@ def test_validation_with_its_beacons_on_the_network_is_the_in_process_run(tmp_pa
     _, in_process = _run(tmp_path, "in-process")
     summary, on_network = _run(tmp_path, "network", "--beacons-on-network")
     assert on_network == in_process, "the same measurements, byte for byte"
-    assert "28 motes on UDP" in summary and " 0 lost" in summary, summary
+    assert "28 motes on UDP;" in summary and " 0 lost by the radio;" in summary, summary
     assert _figure(summary, "exchanges") > 1000, summary
 
 

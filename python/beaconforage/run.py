@@ -108,8 +108,9 @@ class RunResult:
         if self.network is not None:
             n = self.network
             line += (
-                f"; {n['motes']} motes on UDP, {n['exchanges']} exchanges, {n['datagrams']} datagrams, "
-                f"{n['radio_lost']} lost, {n['no_replies']} unanswered, {n['leases_lost']} leases lost"
+                f"; {n['motes']} motes on UDP; {n['exchanges']} exchanges, {n['no_replies']} unanswered; "
+                f"{n['datagrams']} datagrams sent, {n['radio_lost']} lost by the radio; "
+                f"{n['leases_lost']} leases lost"
             )
         return line
 
