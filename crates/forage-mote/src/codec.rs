@@ -23,6 +23,9 @@ pub const CONTENT_FORMAT_LINK: u32 = 40;
 pub const HMAC_OPTION: u16 = 65001;
 /// Length of a swarm key in bytes.
 pub const KEY_LEN: usize = 32;
+/// The longest datagram a beacon takes (the IPv6 minimum MTU; RFC 7252 section 4.6 keeps
+/// messages under 1,152 bytes): a longer one is dropped unanswered, its content untrusted.
+pub const MAX_DATAGRAM: usize = 1280;
 /// Length of a tag: the leftmost bytes of the HMAC-SHA-256.
 pub const TAG_LEN: usize = 8;
 /// The resource type beacons advertise in `/.well-known/core`.

@@ -36,7 +36,7 @@ use std::{format, string::ToString};
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Pheromones, Status, Tick};
 use socket2::{Domain, Protocol, Socket, Type};
 
-use crate::codec::Auth;
+use crate::codec::{Auth, MAX_DATAGRAM};
 use crate::radio::Wire;
 use crate::timing::{leisure_delay_ms, DEFAULT_LEISURE_MS, DEFAULT_TICK_MS};
 use crate::{Mote, MoteConfig};
@@ -293,9 +293,9 @@ fn serving(stop: &AtomicBool, deadline: Option<Instant>) -> bool {
 }
 
 fn serve_one(mote: &Mutex<Mote>, socket: &UdpSocket, clock: &Clock, stop: &AtomicBool, deadline: Option<Instant>) {
-    // RFC 7252 section 4.6: a datagram fits in 1152 bytes; larger ones are truncated and
-    // then fail to parse, which the mote answers with silence.
-    let mut buffer = [0u8; 1280];
+    // One byte more than a mote takes: a longer datagram arrives cut to that length, and
+    // the mote drops it unanswered (codec::MAX_DATAGRAM).
+    let mut buffer = [0u8; MAX_DATAGRAM + 1];
     while serving(stop, deadline) {
         let (len, sender) = match socket.recv_from(&mut buffer) {
             Ok(received) => received,
@@ -367,7 +367,7 @@ fn serve_group(
     // entropy for the delays (the core takes none).
     let (seeds, mut draws) = (RandomState::new(), 0u64);
     let mut waiting = BinaryHeap::new();
-    let mut buffer = [0u8; 1280];
+    let mut buffer = [0u8; MAX_DATAGRAM + 1];
     while serving(stop, deadline) {
         while let Some(next) = waiting.peek_mut().filter(|next: &PeekMut<'_, Reverse<Answer>>| next.0.due <= Instant::now()) {
             let Reverse(answer) = PeekMut::pop(next);
@@ -431,7 +431,7 @@ impl Wire for UdpWire {
             return None;
         }
         let sent = exchange_of(datagram);
-        let mut buffer = [0u8; 1280];
+        let mut buffer = [0u8; MAX_DATAGRAM];
         loop {
             match socket.recv_from(&mut buffer) {
                 Ok((len, from)) if from == mote && exchange_of(&buffer[..len]) == sent => return Some(buffer[..len].to_vec()),
@@ -461,7 +461,7 @@ mod tests {
     fn exchange(client: &UdpSocket, to: SocketAddr, message_id: u16, request: Request) -> Response {
         let bytes = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id, token: vec![9, message_id as u8], request });
         client.send_to(&bytes, to).unwrap();
-        let mut buffer = [0u8; 1280];
+        let mut buffer = [0u8; MAX_DATAGRAM];
         let (len, from) = client.recv_from(&mut buffer).expect("the mote answers within the timeout");
         assert_eq!(from, to);
         let reply = decode_response(&buffer[..len]).expect("a reply the protocol defines");
@@ -547,7 +547,7 @@ mod tests {
     /// after `sent` it came, from where, and what it says.
     fn answers(client: &UdpSocket, sent: Instant) -> Vec<(Duration, SocketAddr, ResponseMessage)> {
         let mut answers = Vec::new();
-        let mut buffer = [0u8; 1280];
+        let mut buffer = [0u8; MAX_DATAGRAM];
         while let Some(left) = (sent + ANSWERS_WITHIN).checked_duration_since(Instant::now()).filter(|left| !left.is_zero()) {
             client.set_read_timeout(Some(left)).unwrap();
             if let Ok((len, from)) = client.recv_from(&mut buffer) {

@@ -93,6 +93,9 @@ impl Mote {
     /// A repeated (sender, message id) gets the first answer again and changes nothing,
     /// unless the first got 4.01 Unauthorized: those answers are not remembered.
     pub fn handle(&mut self, now: Tick, sender: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
+        if bytes.len() > codec::MAX_DATAGRAM {
+            return None; // too long to be a request, and maybe cut short by the host
+        }
         let (reply_to, response) = match codec::decode_request(bytes, self.config.auth.as_ref()) {
             Err(DecodeError::Ignore) => return None,
             Err(DecodeError::Reset(message_id)) => return Some(codec::encode_reset(message_id)),
@@ -126,6 +129,9 @@ impl Mote {
     /// so is a request this mote's key refuses (an invalid tag, or none when reads are closed).
     /// The second copy of a double-sent discovery gets the first answer again.
     pub fn handle_multicast(&mut self, now: Tick, sender: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
+        if bytes.len() > codec::MAX_DATAGRAM {
+            return None;
+        }
         let message = codec::decode_request(bytes, self.config.auth.as_ref()).ok()?;
         if message.kind != Kind::NonConfirmable || !message.request.is_safe() {
             return None;
@@ -276,6 +282,20 @@ mod tests {
         assert_eq!((body.id, body.kind, body.status), (Some(42), Some(2), Some(1)));
         assert_eq!((body.since_last_use, body.disused, body.holder), (Some(10), Some(false), None));
         assert_eq!(body.tick_ms, Some(DEFAULT_TICK_MS));
+    }
+
+    #[test]
+    fn a_datagram_longer_than_a_beacon_takes_is_dropped_unanswered() {
+        let mut mote = mote();
+        let mut longer = con(4, Request::Read);
+        longer.push(0xFF); // a payload marker, then a payload that makes it one byte too long
+        longer.resize(crate::codec::MAX_DATAGRAM + 1, b'x');
+        assert_eq!(mote.handle(1, robot(1), &longer), None, "over the limit: no answer, not even an error");
+        assert_eq!(mote.handle_multicast(1, robot(1), &longer), None);
+        let mut fits = con(5, Request::Read);
+        fits.push(0xFF);
+        fits.resize(crate::codec::MAX_DATAGRAM, b'x');
+        assert!(mote.handle(1, robot(1), &fits).is_some(), "a datagram at the limit is answered (here an error: a read takes no payload)");
     }
 
     #[test]
