@@ -238,8 +238,8 @@ def _what_the_robots_did(manifest: Mapping[str, Any], frame: pd.DataFrame, out: 
     blocks: list[_Block] = [_Heading(3, "What the robots did")]
     if activity.missing(frame, activity.ACTIVITY_TABLES[0]):
         blocks.append(_Text(
-            "These results have no counters of the algorithm (they were made before version 0.2 of the "
-            "measurement format); run the sweep again to see what the robots did."
+            "These results have no counters of the algorithm (an earlier beaconforage made them); "
+            "sweep the experiment again into another directory to see what the robots did."
         ))
         return blocks
     totals = activity.run_totals(frame, factors)
@@ -488,11 +488,12 @@ def _sensitivity(
     blocks: list[_Block] = [
         _Heading(2, "Sensitivity: each finding under each reading"),
         _Text(
-            "The decisions issue 9 revisited, each run the other way (`scenarios/experiments/readings/`), "
-            "on the same seeds as the defaults above, so every difference between columns is the "
-            "reading's. A reading runs only the experiments its decision can change; the others "
-            "show `-`. Each cell: whether we agree with the paper (yes, no, undecided), then the "
-            "numbers behind it, tested as in the sections above."
+            "Where the paper's text allows more than one reading, `docs/decisions.md` takes one; "
+            "here each such decision is run under its other reading "
+            "(`scenarios/experiments/readings/`), on the same seeds as the defaults above, so every "
+            "difference between columns is the reading's. A reading runs only the experiments its "
+            "decision can change; the others show `-`. Each cell: whether we agree with the paper "
+            "(yes, no, undecided), then the numbers behind it, tested as in the sections above."
         ),
         _Table(
             ["reading", "decision", "what it changes", "experiments"],
