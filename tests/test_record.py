@@ -147,3 +147,25 @@ def test_a_version_1_recording_reads_without_counters(tmp_path: Path) -> None:
     recording = read_recording(path)
     assert recording.activity.shape == (1, 0)
     assert recording.frame(0).activity.size == 0
+
+
+@pytest.mark.core
+def test_a_long_recording_costs_no_more_memory_than_the_run(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    def peak(*extra: str) -> int:
+        code = (
+            "import resource, sys\n"
+            "from beaconforage.cli import main\n"
+            f"status = main(['run', {str(SCENARIOS / 'defaults.toml')!r}, '--steps', '6400', *{list(extra)!r}])\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+        )
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        return int(done.stderr.split()[-1]) * 1024
+
+    plain = peak()
+    recording = peak("--record", str(tmp_path / "run.bfrec"), "--record-every", "1")
+    assert read_recording(tmp_path / "run.bfrec").steps[-1] == 6400
+    # 6,401 frames of 100 robots and 162 beacons held in memory took about 70 MB.
+    assert recording - plain < 30 * 2**20, f"recording took {(recording - plain) / 2**20:.0f} MB more"

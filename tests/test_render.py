@@ -179,9 +179,11 @@ def test_a_terminated_render_leaves_no_temporary_files(tmp_path: Path) -> None:
         env=env, stderr=subprocess.PIPE, text=True,
     )
     deadline = time.monotonic() + 60
-    while not any((tmp_path / "tmp").glob("beaconforage-render-*")) and time.monotonic() < deadline:
+    # Well inside the video: ffmpeg has its output open and frames are going in.
+    while not any((tmp_path / "tmp").glob("beaconforage-render-*/video.mp4")) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert any((tmp_path / "tmp").glob("beaconforage-render-*")), "the render never started its video"
+    assert any((tmp_path / "tmp").glob("beaconforage-render-*/video.mp4")), "the render never started its video"
+    time.sleep(0.5)
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=30)
     assert (process.returncode, stderr.splitlines()[-1]) == (130, "error: interrupted")

@@ -23,13 +23,15 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import shutil
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from beaconforage.files import write_atomically
+from beaconforage.files import atomic_file
 from beaconforage.snapshots import BEACON_FIELDS, ROBOT_FIELDS, Frame, layout_message
 
 if TYPE_CHECKING:
@@ -71,7 +73,9 @@ class Recorder:
     """Collects a run's frames every `every` steps (and the last) for `save`.
 
     Pass it to `beaconforage.run(..., recorder=...)`, or call `observe` after each
-    `advance` of your own loop (`steps_to_next` says how far to advance).
+    `advance` of your own loop (`steps_to_next` says how far to advance). Frames go to
+    temporary files as they are taken (removed with the recorder), so a long recording
+    costs one frame of memory; `save` streams them into the recording.
 
     Args:
         scenario: The scenario being run, stored in the header.
@@ -85,8 +89,11 @@ class Recorder:
         self.scenario = scenario
         self.seed = seed
         self.every = every
-        self.frames: list[Frame] = []
         self.layout: dict[str, Any] | None = None
+        self.frames = 0
+        self.last_step: int | None = None
+        self._spool: tempfile.TemporaryDirectory[str] | None = None
+        self._columns: dict[str, _Column] = {}
 
     def steps_to_next(self, step: int) -> int:
         """Steps from `step` to the next frame due."""
@@ -96,14 +103,37 @@ class Recorder:
         """Take a frame if one is due now (every `every` steps, and at the last step)."""
         step = simulation.step
         due = step % self.every == 0 or simulation.finished
-        if not due or (self.frames and self.frames[-1].step == step):
+        if not due or self.last_step == step:
             return
         if self.layout is None:
             self.layout = layout_message(simulation.layout())
-        self.frames.append(Frame.from_snapshot(simulation.snapshot()))
+        self.add(Frame.from_snapshot(simulation.snapshot()))
 
-    def to_bytes(self) -> bytes:
-        """The recording file's contents."""
+    def add(self, frame: Frame) -> None:
+        """Append `frame` to the recording's columns on disk.
+
+        Raises:
+            ValueError: If a column's length differs from the first frame's (the number of
+                robots or beacons changed).
+        """
+        if self._spool is None:
+            self._spool = tempfile.TemporaryDirectory(prefix="beaconforage-record-")
+        for name, values in _frame_columns(frame):
+            column = self._columns.get(name)
+            if column is None:
+                column = self._columns[name] = _Column(Path(self._spool.name) / f"{len(self._columns)}.raw", values)
+            column.append(name, values)
+        self.frames += 1
+        self.last_step = frame.step
+
+    def save(self, path: str | Path) -> None:
+        """Write the recording to `path` atomically (never a partial file), streaming the
+        frames from disk.
+
+        Raises:
+            ValueError: If nothing was recorded.
+            OSError: If the file cannot be written.
+        """
         if not self.frames or self.layout is None:
             raise ValueError("nothing recorded: observe() was never called")
         header = {
@@ -111,46 +141,63 @@ class Recorder:
             "version": VERSION,
             "seed": self.seed,
             "every": self.every,
-            "frames": len(self.frames),
+            "frames": self.frames,
             "scenario": self.scenario.to_core(),
             "layout": self.layout,
         }
-        arrays: dict[str, np.ndarray] = {
-            "step": np.array([frame.step for frame in self.frames], dtype=np.int64),
-            "pellets_delivered": np.array(
-                [frame.pellets_delivered for frame in self.frames], dtype=np.int64
-            ),
-            "activity": np.stack([frame.activity for frame in self.frames]),
-        }
-        for group, fields in (("robots", ROBOT_FIELDS), ("beacons", BEACON_FIELDS)):
-            for name in fields:
-                columns = [getattr(frame, group)[name] for frame in self.frames]
-                if len({len(column) for column in columns}) != 1:
-                    raise ValueError(f"the number of {group} changed during the run")
-                arrays[f"{group}/{name}"] = np.stack(columns)
-        buffer = io.BytesIO()
-        with zipfile.ZipFile(buffer, "w") as archive:
+        with atomic_file(path) as handle, zipfile.ZipFile(handle, "w") as archive:
             _write_entry(archive, _HEADER, json.dumps(header, sort_keys=True).encode())
-            for name, array in arrays.items():
-                data = io.BytesIO()
-                np.lib.format.write_array(data, array, allow_pickle=False)
-                _write_entry(archive, f"{name}.npy", data.getvalue())
-        return buffer.getvalue()
-
-    def save(self, path: str | Path) -> None:
-        """Write the recording to `path` atomically (never a partial file).
-
-        Raises:
-            OSError: If the file cannot be written.
-        """
-        write_atomically(path, self.to_bytes())
+            for name, column in self._columns.items():
+                with archive.open(_entry(f"{name}.npy"), "w", force_zip64=True) as entry:
+                    column.copy_to(entry, self.frames)
 
 
-def _write_entry(archive: zipfile.ZipFile, name: str, data: bytes) -> None:
+class _Column:
+    """One array of a recording, a frame after another in a raw file of the spool, with
+    the dtype and shape of its first frame."""
+
+    def __init__(self, path: Path, first: np.ndarray) -> None:
+        self.dtype, self.shape = first.dtype, first.shape
+        self.file = open(path, "w+b")  # noqa: SIM115 - it lives as long as the recorder
+
+    def append(self, name: str, values: np.ndarray) -> None:
+        if values.shape != self.shape:
+            group = name.split("/", 1)[0]
+            raise ValueError(f"the number of {group} changed during the run")
+        self.file.write(np.ascontiguousarray(values, dtype=self.dtype).tobytes())
+
+    def copy_to(self, entry: Any, frames: int) -> None:
+        """The column as a `.npy` array of shape (frames, ...)."""
+        header = {"descr": np.lib.format.dtype_to_descr(self.dtype), "fortran_order": False, "shape": (frames, *self.shape)}
+        np.lib.format.write_array_header_1_0(entry, header)
+        self.file.flush()
+        self.file.seek(0)
+        shutil.copyfileobj(self.file, entry, 1 << 20)
+        self.file.seek(0, io.SEEK_END)
+
+
+def _frame_columns(frame: Frame) -> list[tuple[str, np.ndarray]]:
+    """A frame's arrays under their names in the recording."""
+    columns = [
+        ("step", np.asarray(frame.step, dtype=np.int64)),
+        ("pellets_delivered", np.asarray(frame.pellets_delivered, dtype=np.int64)),
+        ("activity", np.asarray(frame.activity, dtype=np.int64)),
+    ]
+    for group, fields in (("robots", ROBOT_FIELDS), ("beacons", BEACON_FIELDS)):
+        columns += [(f"{group}/{name}", np.asarray(getattr(frame, group)[name], dtype=dtype)) for name, dtype in fields.items()]
+    return columns
+
+
+def _entry(name: str) -> zipfile.ZipInfo:
+    """A deflated zip entry with no timestamp of its own."""
     info = zipfile.ZipInfo(name, date_time=_EPOCH)
     info.compress_type = zipfile.ZIP_DEFLATED
     info.external_attr = 0o644 << 16
-    archive.writestr(info, data)
+    return info
+
+
+def _write_entry(archive: zipfile.ZipFile, name: str, data: bytes) -> None:
+    archive.writestr(_entry(name), data)
 
 
 @dataclasses.dataclass(frozen=True)
