@@ -84,3 +84,12 @@ def test_with_a_swarm_key_the_robots_sign_and_the_run_is_unchanged(tmp_path: Pat
     summary, signed = _run(tmp_path, "signed", "--beacons-on-network", "--key-file", str(key_file))
     assert signed == in_process
     assert _figure(summary, "unanswered") == 0, summary
+
+
+@pytest.mark.parametrize("command", [["mote", "campaign", "--rounds", "10"], ["run", "scenarios/validation.toml", "--beacons-on-network"]], ids=["campaign", "run"])
+def test_a_delay_past_the_exchange_lifetime_is_refused(command: list[str]) -> None:
+    # A copy that late passes the motes' duplicate tables as new; the campaign waited for ever.
+    assert_one_error_line(
+        beaconforage(*command, "--delay", "1000000"),
+        "error: --delay 1000000: milliseconds from 0 to the exchange lifetime, 247000",
+    )

@@ -31,6 +31,9 @@ counters (`deploy_tries` ... `panics_gave_up`), each counting the row's window;
 docs/results-format.md describes every one.
 """
 
+EXCHANGE_LIFETIME_MS: Final[int]
+"""RFC 7252's EXCHANGE_LIFETIME in milliseconds: the longest a datagram may be delayed."""
+
 MEASUREMENT_WINDOW_COLUMNS: Final[list[str]]
 """The measurement columns that count the row's window (since the row before):
 `pellets_window`, the time use and the counters. The others hold the state at the row's

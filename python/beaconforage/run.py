@@ -59,8 +59,13 @@ class Network:
             raise ValueError(f"--loss {self.loss}: a probability from 0 up to (not including) 1")
         if not 0.0 <= self.duplication <= 1.0:
             raise ValueError(f"--duplication {self.duplication}: a probability from 0 to 1")
-        if not 0 <= self.max_delay_ms <= 2**32 - 1:
-            raise ValueError(f"--delay {self.max_delay_ms}: milliseconds from 0 to 2**32 - 1")
+        from beaconforage._core import EXCHANGE_LIFETIME_MS
+
+        if not 0 <= self.max_delay_ms <= EXCHANGE_LIFETIME_MS:
+            # Later copies would pass the motes' duplicate tables as new requests.
+            raise ValueError(
+                f"--delay {self.max_delay_ms}: milliseconds from 0 to the exchange lifetime, {EXCHANGE_LIFETIME_MS}"
+            )
         if self.key is not None and len(self.key) != 32:
             raise ValueError(f"a swarm key is 32 bytes, not {len(self.key)}")
 

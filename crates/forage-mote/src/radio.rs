@@ -24,6 +24,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::client::Transport;
 use crate::Mote;
+use crate::timing::EXCHANGE_LIFETIME_MS;
 
 /// The faults the radio injects.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -47,6 +48,14 @@ impl Faults {
         }
         if !(0.0..=1.0).contains(&self.duplication) {
             return Err(format!("duplication {} is not a probability", self.duplication));
+        }
+        if self.max_delay_ms > EXCHANGE_LIFETIME_MS {
+            // A copy that late would pass the motes' duplicate table as a new request, and
+            // no exchange could end in time: a campaign would wait for ever.
+            return Err(format!(
+                "delay {} ms is longer than the exchange lifetime ({EXCHANGE_LIFETIME_MS} ms, RFC 7252)",
+                self.max_delay_ms
+            ));
         }
         Ok(self)
     }

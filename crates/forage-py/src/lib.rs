@@ -42,12 +42,13 @@ impl Simulation {
             return Ok(Simulation { inner, network: None });
         };
         let item = |key: &str| network.get_item(key)?.ok_or_else(|| PyValueError::new_err(format!("network: no {key}")));
+        let faults = Faults {
+            loss: item("loss")?.extract()?,
+            duplication: item("duplication")?.extract()?,
+            max_delay_ms: item("max_delay_ms")?.extract()?,
+        };
         let options = NetworkOptions {
-            faults: Faults {
-                loss: item("loss")?.extract()?,
-                duplication: item("duplication")?.extract()?,
-                max_delay_ms: item("max_delay_ms")?.extract()?,
-            },
+            faults: faults.checked().map_err(PyValueError::new_err)?,
             double_send: item("double_send")?.extract()?,
             key: item("key")?.extract::<Option<Vec<u8>>>()?.map(|key| swarm_key(&key)).transpose()?,
             ..NetworkOptions::default()
@@ -353,5 +354,6 @@ fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_function(wrap_pyfunction!(run_campaign, module)?)?;
     module.add("MEASUREMENT_COLUMNS", columns())?;
     module.add("MEASUREMENT_WINDOW_COLUMNS", window_columns())?;
+    module.add("EXCHANGE_LIFETIME_MS", forage_mote::timing::EXCHANGE_LIFETIME_MS)?;
     Ok(())
 }
