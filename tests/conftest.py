@@ -192,7 +192,7 @@ def serving(count: int, *options: str | Path, tokens: str = TOKENS_WITHOUT_STATE
     try:
         lines = _read_lines(process, count + 3, timeout=30)
         expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(count)]
-        expected += [f"multicast group {group} joined on 127.0.0.1", tokens, f"serving {count} motes for 20 s{guard}"]
+        expected += [f"multicast group {group} joined on 127.0.0.1", tokens, f"serving {count} mote{'' if count == 1 else 's'} for 20 s{guard}"]
         assert lines == expected, (lines, process.poll())
         yield base
         assert process.poll() is None, "the motes stopped before their 20 s"

@@ -597,7 +597,7 @@ def mote_serve_command(
             typer.echo(f"fencing tokens from {epoch << 32 | 1} (epoch {epoch}, kept in {state})")
         until = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
         guard = "" if key_file is None else f"; swarm key from {key_file}, reads {'closed' if closed_reads else 'open'}"
-        typer.echo(f"serving {len(addresses)} motes {until}{guard}")
+        typer.echo(f"serving {len(addresses)} mote{'' if len(addresses) == 1 else 's'} {until}{guard}")
         sys.stdout.flush()
 
     with _user_errors():
