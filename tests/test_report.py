@@ -216,9 +216,9 @@ def test_sensitivity_table_sets_each_finding_beside_each_reading(tmp_path: Path)
     alike = {0.0: 30, 0.1: 30, 0.3: 30, 0.7: 20, 0.9: 10, 1.0: 5}
     apart = {0.0: 60, 0.1: 50, 0.3: 40, 0.7: 30, 0.9: 20, 1.0: 10}
     defaults = write_results(tmp_path / "defaults", "occlusion", factors,
-                             lambda v, r, s: alike[v["p_occlude"]] + r % 2, runs=4)
+                             lambda v, r, s: alike[v["p_occlude"]] + r % 2, runs=5)
     reading = write_results(tmp_path / "reading", "occlusion", factors,
-                            lambda v, r, s: apart[v["p_occlude"]] + r % 2, runs=4, extra={"reading": READING})
+                            lambda v, r, s: apart[v["p_occlude"]] + r % 2, runs=5, extra={"reading": READING})
     out = build_report([defaults], tmp_path / "report", readings=[reading])
     text = (out / "report.md").read_text(encoding="utf-8")
     assert "## Sensitivity: each finding under each reading" in text
@@ -287,3 +287,10 @@ def test_a_foreign_parquet_file_in_runs_is_refused(occlusion_dir: Path):
     pd.DataFrame({"step": [800], "pellets_window": [3]}).to_parquet(foreign)
     with pytest.raises(ResultsError, match="not a run of a sweep"):
         load_results(occlusion_dir)
+
+
+def test_too_few_runs_decide_no_finding_and_every_anova_gives_its_power(occlusion_dir: Path):
+    text = (build_report(occlusion_dir) / "report.md").read_text(encoding="utf-8")
+    rows = [line for line in text.splitlines() if line.startswith("| Small amounts of occlusion")]
+    assert rows and "| undecided |" in rows[0] and "n = 3 runs per treatment, too few to decide (at least 5)" in rows[0]
+    assert "With these runs it finds a medium effect (Cohen's f = 0.25) " in text

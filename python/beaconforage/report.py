@@ -34,7 +34,7 @@ import pandas as pd
 from beaconforage import activity, figures, paper
 from beaconforage.files import write_atomically
 from beaconforage.results import ResultsError, load_results
-from beaconforage.stats import ALPHA, Comparison, ExperimentStats, analyse
+from beaconforage.stats import ALPHA, MEDIUM_EFFECT, Comparison, ExperimentStats, analyse
 
 __all__ = ["FIGURE_OMISSIONS", "build_report"]
 
@@ -225,7 +225,7 @@ def _experiment_section(
     if name == "strip-removal":
         blocks += _recovery(stats)
     entry = paper.PAPER.get(stats.name)
-    verdicts = entry.check(stats) if entry is not None else []
+    verdicts = _decidable(stats, entry.check(stats) if entry is not None else [])
     blocks += _paper_vs_ours(stats, verdicts, tally)
     blocks += _what_the_robots_did(manifest, frame, out, stem)
     return _Section(name, blocks, tally, verdicts)
@@ -306,9 +306,13 @@ def _anova_line(stats: ExperimentStats, comparison: Comparison, what: str) -> st
         f"the treatment means differ (p < {stats.alpha:g})" if comparison.anova.significant
         else f"no significant difference at p = {stats.alpha:g}"
     )
+    power = comparison.anova.power()
+    power_text = "" if math.isnan(power) else (
+        f" With these runs it finds a medium effect (Cohen's f = {MEDIUM_EFFECT:g}) {power:.0%} of the time."
+    )
     return (
         f"One-way ANOVA of `{stats.metric}` at step {stats.step:,} ({_when(stats.step)}), "
-        f"{what}, {runs} runs: {comparison.anova.describe()}: {verdict}."
+        f"{what}, {runs} runs: {comparison.anova.describe()}: {verdict}.{power_text}"
     )
 
 
@@ -431,6 +435,23 @@ def _share(value: float) -> str:
 
 _MARKS = {True: "yes", False: "no", None: "undecided"}
 
+MIN_RUNS = 5
+"""Fewer runs per treatment than this decide no finding of the paper (it ran 100)."""
+
+
+def _decidable(
+    stats: ExperimentStats, verdicts: list[tuple[paper.Finding, paper.Verdict]]
+) -> list[tuple[paper.Finding, paper.Verdict]]:
+    """The verdicts, each undecided when the runs per treatment are too few to tell."""
+    fewest = min(summary.n for summary in stats.overall.summaries)
+    if fewest >= MIN_RUNS:
+        return verdicts
+    return [
+        (finding, paper.Verdict(None, f"n = {fewest} runs per treatment, too few to decide (at least {MIN_RUNS}); "
+                                      f"as measured: {verdict.ours}"))
+        for finding, verdict in verdicts
+    ]
+
 
 def _paper_vs_ours(
     stats: ExperimentStats, verdicts: list[tuple[paper.Finding, paper.Verdict]], tally: dict[str, int]
@@ -483,7 +504,7 @@ def _sensitivity(
         except ValueError:
             continue
         if entry is not None:
-            verdicts[(experiment, reading["name"])] = {f.claim: v for f, v in entry.check(stats)}
+            verdicts[(experiment, reading["name"])] = {f.claim: v for f, v in _decidable(stats, entry.check(stats))}
     defaults = "defaults"
     blocks: list[_Block] = [
         _Heading(2, "Sensitivity: each finding under each reading"),

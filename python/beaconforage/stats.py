@@ -92,6 +92,10 @@ def summarize(label: str, values: ArrayLike, confidence: float = 0.95) -> GroupS
     return GroupSummary(label, n, mean, sd, mean - half, mean + half)
 
 
+MEDIUM_EFFECT = 0.25
+"""Cohen's f of a medium effect, the size the report gives each ANOVA's power for."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Anova:
     """A one-way analysis of variance across treatments.
@@ -115,6 +119,17 @@ class Anova:
     def significant(self) -> bool:
         """Whether the treatment means differ at `alpha` (False when undefined)."""
         return bool(self.p < self.alpha)
+
+    def power(self, effect: float = MEDIUM_EFFECT) -> float:
+        """The chance this test finds an effect of Cohen's f = `effect` (0.25 is medium),
+        at `alpha`, with these treatments and runs (statsmodels' FTestAnovaPower)."""
+        from statsmodels.stats.power import FTestAnovaPower
+
+        groups = self.df_between + 1
+        runs = self.df_within + groups
+        if self.df_between < 1 or self.df_within < 1:
+            return math.nan
+        return float(FTestAnovaPower().power(effect_size=effect, nobs=runs, alpha=self.alpha, k_groups=groups))
 
     def describe(self) -> str:
         """`F(5, 594) = 12.3, p = 1.2e-05`, as a paper writes it."""
