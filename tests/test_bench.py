@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import beaconforage
+from beaconforage.bench import RUST_SCENARIOS, rust_scenario
+from conftest import REPO, beaconforage
 
 pytestmark = pytest.mark.core
 
@@ -20,3 +21,9 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
         nanoseconds = float(row.split("|")[6])
         assert nanoseconds > 0, f"no time measured in {row}"
     assert "peak resident memory" in result.stdout
+
+
+@pytest.mark.parametrize("name", sorted(RUST_SCENARIOS))
+def test_the_rust_benchmarks_run_the_scenarios_of_the_toml_files(name: str) -> None:
+    written = (REPO / "benches" / "scenarios" / f"{name}.json").read_text()
+    assert written == rust_scenario(name), f"benches/scenarios/{name}.json is stale: see bench.rust_scenario"

@@ -22,9 +22,17 @@ from pathlib import Path
 from beaconforage.run import run
 from beaconforage.scenario import load_scenario
 
-__all__ = ["BenchRow", "WORKLOADS", "run_benchmarks", "to_markdown"]
+__all__ = ["BenchRow", "RUST_SCENARIOS", "WORKLOADS", "run_benchmarks", "rust_scenario", "to_markdown"]
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+REPO = Path(__file__).resolve().parents[2]
+SCENARIOS = REPO / "scenarios"
+
+RUST_SCENARIOS: dict[str, tuple[str, dict[str, str]]] = {
+    "defaults": ("defaults.toml", {}),
+    "validation": ("validation.toml", {}),
+    "validation-64": ("validation.toml", {"robots.count": "64"}),
+}
+"""The scenarios of the Rust benchmarks (`benches/*.rs`), as `benches/scenarios/NAME.json`."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +114,24 @@ def run_benchmarks(
             )
         )
     return rows
+
+
+def rust_scenario(name: str) -> str:
+    """The JSON the Rust benchmarks read for `name`: the scenario as the core takes it.
+
+    Refresh the files after a change of `scenarios/`:
+    `python -c "from beaconforage.bench import write_rust_scenarios; write_rust_scenarios()"`.
+    """
+    import json
+
+    file, overrides = RUST_SCENARIOS[name]
+    return json.dumps(load_scenario(SCENARIOS / file, overrides).to_core(), indent=1) + "\n"
+
+
+def write_rust_scenarios() -> None:
+    """Write every `benches/scenarios/NAME.json` (see `rust_scenario`)."""
+    for name in RUST_SCENARIOS:
+        (REPO / "benches" / "scenarios" / f"{name}.json").write_text(rust_scenario(name))
 
 
 def peak_memory_mib() -> float:

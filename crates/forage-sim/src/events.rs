@@ -43,7 +43,7 @@ pub fn remove_strip(world: &mut World, width: f64) {
         }
         let side = if position.x < center { -1.0 } else { 1.0 };
         if let Some(spot) = free_spot_outside(world, i, Vec2::new(center + side * (half + r), position.y), side) {
-            world.robot_grid.relocate(i as u32, position, spot);
+            world.robot_grid.relocate(i as u32, spot);
             world.robots[i].position = spot;
         }
     }

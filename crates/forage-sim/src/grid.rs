@@ -9,13 +9,27 @@
 
 use forage_core::Vec2;
 
+/// An item's cell while it is not in the grid.
+const ABSENT: u32 = u32::MAX;
+
 /// Items (robot or beacon indices) bucketed by position.
+///
+/// A query visits items in cell order (row by row), and within a cell in the order
+/// insertions and removals left them: collision sweeps break ties by that order, so the
+/// bookkeeping below must keep it. A bitmap of occupied cells lets a query skip empty cells
+/// without touching their lists, and each item's cell is kept so that moving it needs one
+/// cell lookup, not two.
 #[derive(Clone, Debug)]
 pub struct Grid {
     cell_size: f64,
     columns: usize,
     rows: usize,
     cells: Vec<Vec<u32>>,
+    /// One bit per cell, set while the cell holds an item; `words_per_row` words a row.
+    occupied: Vec<u64>,
+    words_per_row: usize,
+    /// The cell each item is in, or `ABSENT`, by item.
+    home: Vec<u32>,
 }
 
 impl Grid {
@@ -23,7 +37,16 @@ impl Grid {
     pub fn new(width: f64, height: f64, cell_size: f64) -> Self {
         let columns = ((width / cell_size).ceil() as usize).max(1);
         let rows = ((height / cell_size).ceil() as usize).max(1);
-        Grid { cell_size, columns, rows, cells: vec![Vec::new(); columns * rows] }
+        let words_per_row = columns.div_ceil(64);
+        Grid {
+            cell_size,
+            columns,
+            rows,
+            cells: vec![Vec::new(); columns * rows],
+            occupied: vec![0; words_per_row * rows],
+            words_per_row,
+            home: Vec::new(),
+        }
     }
 
     fn coordinate(&self, value: f64, count: usize) -> usize {
@@ -37,25 +60,51 @@ impl Grid {
         self.coordinate(position.y, self.rows) * self.columns + self.coordinate(position.x, self.columns)
     }
 
+    fn occupancy_bit(&self, cell: usize) -> (usize, u64) {
+        let (row, column) = (cell / self.columns, cell % self.columns);
+        (row * self.words_per_row + column / 64, 1 << (column % 64))
+    }
+
+    fn push(&mut self, item: u32, cell: usize) {
+        self.cells[cell].push(item);
+        self.home[item as usize] = cell as u32;
+        let (word, bit) = self.occupancy_bit(cell);
+        self.occupied[word] |= bit;
+    }
+
+    fn take(&mut self, item: u32) -> usize {
+        let index = std::mem::replace(&mut self.home[item as usize], ABSENT);
+        assert!(index != ABSENT, "grid item {item} removed while not in the grid");
+        let cell = &mut self.cells[index as usize];
+        let slot = cell.iter().position(|&i| i == item).expect("grid item missing from its cell");
+        cell.swap_remove(slot);
+        if cell.is_empty() {
+            let (word, bit) = self.occupancy_bit(index as usize);
+            self.occupied[word] &= !bit;
+        }
+        index as usize
+    }
+
     /// Add `item` at `position`.
     pub fn insert(&mut self, item: u32, position: Vec2) {
-        let cell = self.cell_of(position);
-        self.cells[cell].push(item);
+        if self.home.len() <= item as usize {
+            self.home.resize(item as usize + 1, ABSENT);
+        }
+        assert!(self.home[item as usize] == ABSENT, "grid item {item} inserted twice");
+        self.push(item, self.cell_of(position));
     }
 
-    /// Remove `item`, which was inserted at `position`.
-    pub fn remove(&mut self, item: u32, position: Vec2) {
-        let index = self.cell_of(position);
-        let cell = &mut self.cells[index];
-        let slot = cell.iter().position(|&i| i == item).expect("grid item removed from a cell it is not in");
-        cell.swap_remove(slot);
+    /// Remove `item`.
+    pub fn remove(&mut self, item: u32) {
+        self.take(item);
     }
 
-    /// Move `item` from `from` to `to`; a no-op when the cell does not change.
-    pub fn relocate(&mut self, item: u32, from: Vec2, to: Vec2) {
-        if self.cell_of(from) != self.cell_of(to) {
-            self.remove(item, from);
-            self.insert(item, to);
+    /// Move `item` to `to`; a no-op when its cell does not change.
+    pub fn relocate(&mut self, item: u32, to: Vec2) {
+        let cell = self.cell_of(to);
+        if self.home[item as usize] != cell as u32 {
+            self.take(item);
+            self.push(item, cell);
         }
     }
 
@@ -65,8 +114,17 @@ impl Grid {
         let (x0, x1) = (self.coordinate(center.x - radius, self.columns), self.coordinate(center.x + radius, self.columns));
         let (y0, y1) = (self.coordinate(center.y - radius, self.rows), self.coordinate(center.y + radius, self.rows));
         for row in y0..=y1 {
-            for cell in &self.cells[row * self.columns + x0..=row * self.columns + x1] {
-                cell.iter().for_each(|&item| visit(item));
+            let words = &self.occupied[row * self.words_per_row..][..self.words_per_row];
+            for w in x0 / 64..=x1 / 64 {
+                // The occupied cells of columns x0..=x1 in this word, lowest column first.
+                let low = if w == x0 / 64 { x0 % 64 } else { 0 };
+                let high = if w == x1 / 64 { x1 % 64 } else { 63 };
+                let mut bits = words[w] >> low << low & (u64::MAX >> (63 - high));
+                while bits != 0 {
+                    let column = w * 64 + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    self.cells[row * self.columns + column].iter().for_each(|&item| visit(item));
+                }
             }
         }
     }
@@ -95,7 +153,7 @@ mod tests {
             for &(i, x, y) in &moves {
                 let i = i % positions.len();
                 let to = Vec2::new(x, y);
-                grid.relocate(i as u32, positions[i], to);
+                grid.relocate(i as u32, to);
                 positions[i] = to;
             }
             let center = Vec2::new(center.0, center.1);
@@ -113,6 +171,68 @@ mod tests {
                 grid.for_each_near(center, radius, |i| all.push(i));
                 all.len()
             }, "an item is listed twice");
+        }
+
+        /// Queries visit items in the order a plain list per cell holds them (collision
+        /// sweeps break ties by it): cell by cell, row by row, and within a cell as pushes
+        /// and swap-removals left it.
+        #[test]
+        fn grid_query_keeps_the_order_of_a_list_per_cell(
+            points in prop::collection::vec((0.0f64..100.0, 0.0f64..60.0), 1..80),
+            moves in prop::collection::vec((0usize..80, 0.0f64..100.0, 0.0f64..60.0, prop::bool::ANY), 0..80),
+            center in (-5.0f64..105.0, -5.0f64..65.0),
+            radius in 0.0f64..30.0,
+            cell_size in 0.3f64..25.0,
+        ) {
+            let mut grid = Grid::new(100.0, 60.0, cell_size);
+            let mut lists: Vec<Vec<u32>> = vec![Vec::new(); grid.columns * grid.rows];
+            let mut inside = vec![true; points.len()];
+            let remove_from = |lists: &mut Vec<Vec<u32>>, cell: usize, item: u32| {
+                let slot = lists[cell].iter().position(|&i| i == item).unwrap();
+                lists[cell].swap_remove(slot);
+            };
+            let mut cells: Vec<usize> = Vec::new();
+            for (i, &(x, y)) in points.iter().enumerate() {
+                let p = Vec2::new(x, y);
+                grid.insert(i as u32, p);
+                cells.push(grid.cell_of(p));
+                lists[grid.cell_of(p)].push(i as u32);
+            }
+            for &(i, x, y, toggle) in &moves {
+                let i = i % points.len();
+                let to = Vec2::new(x, y);
+                match (inside[i], toggle) {
+                    (true, true) => {
+                        grid.remove(i as u32);
+                        remove_from(&mut lists, cells[i], i as u32);
+                        inside[i] = false;
+                    }
+                    (false, _) => {
+                        grid.insert(i as u32, to);
+                        lists[grid.cell_of(to)].push(i as u32);
+                        cells[i] = grid.cell_of(to);
+                        inside[i] = true;
+                    }
+                    (true, false) => {
+                        grid.relocate(i as u32, to);
+                        if grid.cell_of(to) != cells[i] {
+                            remove_from(&mut lists, cells[i], i as u32);
+                            lists[grid.cell_of(to)].push(i as u32);
+                            cells[i] = grid.cell_of(to);
+                        }
+                    }
+                }
+            }
+            let center = Vec2::new(center.0, center.1);
+            let mut visited = Vec::new();
+            grid.for_each_near(center, radius, |i| visited.push(i));
+            let (x0, x1) = (grid.coordinate(center.x - radius, grid.columns), grid.coordinate(center.x + radius, grid.columns));
+            let (y0, y1) = (grid.coordinate(center.y - radius, grid.rows), grid.coordinate(center.y + radius, grid.rows));
+            let expected: Vec<u32> = (y0..=y1)
+                .flat_map(|row| (x0..=x1).map(move |column| row * grid.columns + column))
+                .flat_map(|cell| lists[cell].iter().copied())
+                .collect();
+            prop_assert_eq!(visited, expected);
         }
     }
 }

@@ -285,7 +285,7 @@ pub fn move_robot(world: &mut World, i: usize, displacement: Vec2, slide: bool) 
             to = to + along * t2;
         }
     }
-    world.robot_grid.relocate(i as u32, from, to);
+    world.robot_grid.relocate(i as u32, to);
     world.robots[i].position = to;
     world.time_use.time_bumping += u64::from(contact.is_some_and(|c| c.robot.is_some()));
     contact
@@ -306,28 +306,29 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
             best = (t, Some(Contact { normal, robot }));
         }
     };
-    // Walls: the robot's centre stays within [r, size - r] on both axes.
+    // Walls: the robot's centre stays within [r, size - r] on both axes. A wall more than
+    // two moves away is skipped: its fraction would be at least 2, whatever the rounding.
     let walls = [
-        (displacement.x < 0.0, (from.x - r) / -displacement.x, Vec2::new(1.0, 0.0)),
-        (displacement.x > 0.0, (constants.width - r - from.x) / displacement.x, Vec2::new(-1.0, 0.0)),
-        (displacement.y < 0.0, (from.y - r) / -displacement.y, Vec2::new(0.0, 1.0)),
-        (displacement.y > 0.0, (constants.height - r - from.y) / displacement.y, Vec2::new(0.0, -1.0)),
+        (displacement.x < 0.0, from.x - r, -displacement.x, Vec2::new(1.0, 0.0)),
+        (displacement.x > 0.0, constants.width - r - from.x, displacement.x, Vec2::new(-1.0, 0.0)),
+        (displacement.y < 0.0, from.y - r, -displacement.y, Vec2::new(0.0, 1.0)),
+        (displacement.y > 0.0, constants.height - r - from.y, displacement.y, Vec2::new(0.0, -1.0)),
     ];
-    for (moving_towards, t, normal) in walls {
-        if moving_towards {
-            consider((t - SKIN / length).max(0.0), normal, None);
+    for (moving_towards, room, speed, normal) in walls {
+        if moving_towards && room <= 2.0 * (length + SKIN) {
+            consider((room / speed - SKIN / length).max(0.0), normal, None);
         }
     }
     for landmark in [NEST, FOOD] {
         let b = world.beacons.get(landmark);
-        if let Some((t, normal)) = circle_contact(from, displacement, b.position, b.radius + r) {
+        if let Some((t, normal)) = circle_contact(from, displacement, length, b.position, b.radius + r) {
             consider(t, normal, None);
         }
     }
     world.robot_grid.for_each_near(from, 2.0 * r + length, |j| {
         if j as usize != i {
             let other = world.robots[j as usize].position;
-            if let Some((t, normal)) = circle_contact(from, displacement, other, 2.0 * r) {
+            if let Some((t, normal)) = circle_contact(from, displacement, length, other, 2.0 * r) {
                 consider(t, normal, Some(j as usize));
             }
         }
@@ -335,17 +336,28 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     best
 }
 
-/// First contact of a disk centre moving from `from` by `d` with the circle (`center`,
-/// `reach`): the fraction of `d` and the contact normal. Moving away never touches.
-fn circle_contact(from: Vec2, d: Vec2, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
+/// First contact of a disk centre moving from `from` by `d` (of length `length`) with the
+/// circle (`center`, `reach`): the fraction of `d` and the contact normal. Moving away
+/// never touches.
+fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
     let m = from - center;
     let b = m.dot(d);
-    let length = d.length();
-    // Tangential or outward moves never enter the circle (with slack for rounding).
-    if b >= -1e-12 * length * m.length() {
+    // Cheap rejects first, each one a case the exact test below also rejects: a move
+    // that is not towards the centre (the slack there is never positive), and a circle
+    // out of reach of this move (by a relative margin no rounding can cross).
+    if b >= 0.0 {
         return None;
     }
-    let c = m.dot(m) - (reach + SKIN) * (reach + SKIN);
+    let distance_squared = m.dot(m);
+    let far = (reach + SKIN + length) * (1.0 + 1e-6);
+    if distance_squared > far * far {
+        return None;
+    }
+    // Tangential or outward moves never enter the circle (with slack for rounding).
+    if b >= -1e-12 * length * distance_squared.sqrt() {
+        return None;
+    }
+    let c = distance_squared - (reach + SKIN) * (reach + SKIN);
     let normal_at = |point: Vec2| {
         let n = point - center;
         let size = n.length();

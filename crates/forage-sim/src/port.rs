@@ -6,9 +6,12 @@
 //! answers a motor program when the program ends, steps later. The controller sees only
 //! the replies: no world type crosses this boundary.
 
-use std::future::poll_fn;
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::task::Poll;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::task::{Context, Poll};
+
+use atomic_refcell::{AtomicRefCell, AtomicRefMut};
 
 use forage_core::{
     BeaconId, BeaconLink, BeaconReading, Body, Counters, LinkError, Mode, Pheromones, RobotState, Sighting, Status, Travel,
@@ -91,38 +94,59 @@ pub struct Exchange {
     pub telemetry: Telemetry,
 }
 
+/// A mailbox shared by a controller's port and the simulation that polls it. They take
+/// turns, on one thread, so a borrow never waits: it is a flag set and cleared (one atomic
+/// operation), where a mutex would cost two, and a request costs three borrows in all.
+pub type SharedExchange = Arc<AtomicRefCell<Exchange>>;
+
 impl Exchange {
     /// A shared, empty mailbox.
-    pub fn shared() -> Arc<Mutex<Exchange>> {
-        Arc::new(Mutex::new(Exchange { request: None, reply: None, sightings: Vec::new(), telemetry: Telemetry::START }))
+    pub fn shared() -> SharedExchange {
+        Arc::new(AtomicRefCell::new(Exchange { request: None, reply: None, sightings: Vec::new(), telemetry: Telemetry::START }))
     }
 }
 
-/// Lock a mailbox; only the simulation's own thread ever touches it, so a poisoned lock
-/// means an earlier panic, which is reported there.
-pub fn open(exchange: &Mutex<Exchange>) -> MutexGuard<'_, Exchange> {
-    exchange.lock().expect("robot mailbox poisoned by an earlier panic")
+/// Borrow a mailbox. The simulation and the controller take turns, so it is never
+/// borrowed already; if it were, the panic says where.
+pub fn open(exchange: &AtomicRefCell<Exchange>) -> AtomicRefMut<'_, Exchange> {
+    exchange.borrow_mut()
 }
 
 /// The controller's end of a mailbox.
 #[derive(Clone, Debug)]
 pub struct Port {
-    exchange: Arc<Mutex<Exchange>>,
+    exchange: SharedExchange,
 }
 
 impl Port {
     /// A port on `exchange`.
-    pub fn new(exchange: Arc<Mutex<Exchange>>) -> Self {
+    pub fn new(exchange: SharedExchange) -> Self {
         Port { exchange }
     }
 
-    async fn call(&self, request: Request) -> Reply {
-        open(&self.exchange).request = Some(request);
-        poll_fn(|_| match open(&self.exchange).reply.take() {
-            Some(reply) => Poll::Ready(reply),
-            None => Poll::Pending,
-        })
-        .await
+    fn call(&self, request: Request) -> Call<'_> {
+        Call { exchange: &self.exchange, request: Some(request) }
+    }
+}
+
+/// A call under way: its first poll leaves the request, a later one takes the reply.
+struct Call<'a> {
+    exchange: &'a AtomicRefCell<Exchange>,
+    request: Option<Request>,
+}
+
+impl Future for Call<'_> {
+    type Output = Reply;
+
+    fn poll(mut self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Reply> {
+        let mut exchange = open(self.exchange);
+        match self.request.take() {
+            Some(request) => {
+                exchange.request = Some(request);
+                Poll::Pending
+            }
+            None => exchange.reply.take().map_or(Poll::Pending, Poll::Ready),
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::task::{Context, Waker};
 
 use forage_core::{
@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::events::apply_events;
 use crate::measure::{Measurement, Totals};
 use crate::motion::{advance_programs, is_free, Program};
-use crate::port::{open, Exchange, Port, Reply, SimBody, SimLink};
+use crate::port::{open, Exchange, Port, Reply, SharedExchange, SimBody, SimLink};
 use crate::scenario::{EventSpec, Scenario};
 use crate::sensing::check_sight;
 use crate::world::{Answer, RemoteBeacons, SetupError, World, NEST};
@@ -36,13 +36,13 @@ pub struct RobotSetup {
     pub rng: ChaCha8Rng,
     pub body: SimBody,
     /// The robot's mailbox, for a simulated link.
-    pub exchange: Arc<Mutex<Exchange>>,
+    pub exchange: SharedExchange,
 }
 
 /// One robot's controller, suspended between calls.
 struct Driver {
     coroutine: Coroutine,
-    exchange: Arc<Mutex<Exchange>>,
+    exchange: SharedExchange,
 }
 
 /// One run of a scenario with a seed: a pure function of the two.
@@ -219,20 +219,23 @@ impl Simulation {
             let mut started = false;
             for _ in 0..MAX_CALLS_PER_STEP {
                 assert!(driver.coroutine.as_mut().poll(&mut context).is_pending(), "a controller's top level returned");
-                let request = open(&driver.exchange).request.take();
+                // One borrow takes the request and leaves its answer.
+                let mut exchange = open(&driver.exchange);
+                let request = exchange.request.take();
                 let request = request.expect("a controller waited on something other than its body or link");
                 match self.world.handle(i, request) {
-                    Answer::Reply(reply) => open(&driver.exchange).reply = Some(reply),
+                    Answer::Reply(reply) => exchange.reply = Some(reply),
                     Answer::Started(program) => {
-                        self.world.robots[i].program = program;
+                        let robot = &mut self.world.robots[i];
+                        robot.program = program;
+                        // Every motor program starts with a report (Body::report), so the last one holds.
+                        robot.telemetry = exchange.telemetry;
                         started = true;
                         break;
                     }
                 }
             }
             assert!(started, "robot {i}'s controller made {MAX_CALLS_PER_STEP} calls in one step without moving");
-            // Every motor program starts with a report (Body::report), so the last one holds.
-            self.world.robots[i].telemetry = open(&driver.exchange).telemetry;
         }
     }
 

@@ -111,8 +111,7 @@ impl Beacons {
 
     /// Take a regular beacon out of the field (to a gripper, or gone).
     pub fn take_from_field(&mut self, id: BeaconId, to: Place) {
-        let position = self.get(id).position;
-        self.grid.remove(id.0, position);
+        self.grid.remove(id.0);
         self.get_mut(id).place = to;
     }
 }
