@@ -29,8 +29,8 @@ fn main() {
         let mut hits = 0usize;
         for q in 0..queries {
             let center = positions[q % robots];
-            grid.for_each_near(center, reach, |j| {
-                hits += usize::from(positions[j as usize].distance(center) <= reach);
+            grid.for_each_near(center, reach, |_, at| {
+                hits += usize::from(at.distance(center) <= reach);
             });
         }
         let grid_ns = started.elapsed().as_nanos() as f64 / queries as f64;

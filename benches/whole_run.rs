@@ -30,3 +30,10 @@ fn run(bencher: Bencher, (name, seed): (&str, u64)) {
         simulation.measurements().last().map(|m| m.pellets_delivered)
     });
 }
+
+/// Setting a run up: the world, the start places, the controllers.
+#[divan::bench(args = ["defaults", "validation"], sample_count = 20)]
+fn setup(bencher: Bencher, name: &str) {
+    let scenario = scenario(name);
+    bencher.bench(|| Simulation::new(&scenario, 3).expect("the scenario sets up"));
+}

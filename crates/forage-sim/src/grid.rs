@@ -8,6 +8,7 @@
 //! capacity, so moving items allocates nothing once the run has warmed up.
 
 use forage_core::Vec2;
+use smallvec::SmallVec;
 
 /// An item's cell while it is not in the grid.
 const ABSENT: u32 = u32::MAX;
@@ -17,19 +18,23 @@ const ABSENT: u32 = u32::MAX;
 /// A query visits items in cell order (row by row), and within a cell in the order
 /// insertions and removals left them: collision sweeps break ties by that order, so the
 /// bookkeeping below must keep it. A bitmap of occupied cells lets a query skip empty cells
-/// without touching their lists, and each item's cell is kept so that moving it needs one
-/// cell lookup, not two.
+/// without touching their lists; a cell holds its first four items inline (four robots
+/// fill a cell of two radii and a step) and a query reads positions from one dense array,
+/// so it chases no pointers. Each item's cell is kept so that moving it needs one cell
+/// lookup, not two.
 #[derive(Clone, Debug)]
 pub struct Grid {
     cell_size: f64,
     columns: usize,
     rows: usize,
-    cells: Vec<Vec<u32>>,
+    cells: Vec<SmallVec<[u32; 4]>>,
     /// One bit per cell, set while the cell holds an item; `words_per_row` words a row.
     occupied: Vec<u64>,
     words_per_row: usize,
     /// The cell each item is in, or `ABSENT`, by item.
     home: Vec<u32>,
+    /// Where each item is, by item (meaningless while it is absent).
+    positions: Vec<Vec2>,
 }
 
 impl Grid {
@@ -42,17 +47,20 @@ impl Grid {
             cell_size,
             columns,
             rows,
-            cells: vec![Vec::new(); columns * rows],
+            cells: vec![SmallVec::new(); columns * rows],
             occupied: vec![0; words_per_row * rows],
             words_per_row,
             home: Vec::new(),
+            positions: Vec::new(),
         }
     }
 
+    /// The column (or row) of `value`: `value / cell_size` floored, clamped to the grid.
     fn coordinate(&self, value: f64, count: usize) -> usize {
-        // Truncation is floor for positive values, and needs no libm call.
+        // Truncation is floor for positive values, and needs no libm call; the clamp (the
+        // grid is far smaller) lets the conversion be a signed one, a single instruction.
         let cell = value / self.cell_size;
-        if cell <= 0.0 { 0 } else { (cell as usize).min(count - 1) }
+        if cell <= 0.0 { 0 } else { (cell.min(1e15) as i64 as usize).min(count - 1) }
     }
 
     /// The cell holding `position` (positions outside the field clamp to the border).
@@ -89,8 +97,10 @@ impl Grid {
     pub fn insert(&mut self, item: u32, position: Vec2) {
         if self.home.len() <= item as usize {
             self.home.resize(item as usize + 1, ABSENT);
+            self.positions.resize(item as usize + 1, Vec2::ZERO);
         }
         assert!(self.home[item as usize] == ABSENT, "grid item {item} inserted twice");
+        self.positions[item as usize] = position;
         self.push(item, self.cell_of(position));
     }
 
@@ -99,8 +109,9 @@ impl Grid {
         self.take(item);
     }
 
-    /// Move `item` to `to`; a no-op when its cell does not change.
+    /// Move `item` to `to`.
     pub fn relocate(&mut self, item: u32, to: Vec2) {
+        self.positions[item as usize] = to;
         let cell = self.cell_of(to);
         if self.home[item as usize] != cell as u32 {
             self.take(item);
@@ -108,22 +119,34 @@ impl Grid {
         }
     }
 
-    /// Call `visit` for every item in a cell overlapping the disk (`center`, `radius`):
-    /// a superset of the items within `radius`, in a fixed order.
-    pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32)) {
+    /// Call `visit` with every item in a cell overlapping the disk (`center`, `radius`),
+    /// and its position: a superset of the items within `radius`, in a fixed order.
+    pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2)) {
         let (x0, x1) = (self.coordinate(center.x - radius, self.columns), self.coordinate(center.x + radius, self.columns));
         let (y0, y1) = (self.coordinate(center.y - radius, self.rows), self.coordinate(center.y + radius, self.rows));
-        for row in y0..=y1 {
+        // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
+        // all of the last up to x1 (one word when, as usual, the box is narrow).
+        let (first_word, last_word) = (x0 / 64, x1 / 64);
+        let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
+        // Exclusive ranges: an inclusive range's iterator costs a check per step.
+        for row in y0..y1 + 1 {
             let words = &self.occupied[row * self.words_per_row..][..self.words_per_row];
-            for w in x0 / 64..=x1 / 64 {
-                // The occupied cells of columns x0..=x1 in this word, lowest column first.
-                let low = if w == x0 / 64 { x0 % 64 } else { 0 };
-                let high = if w == x1 / 64 { x1 % 64 } else { 63 };
-                let mut bits = words[w] >> low << low & (u64::MAX >> (63 - high));
+            let cells = &self.cells[row * self.columns..][..self.columns];
+            for w in first_word..last_word + 1 {
+                let mut bits = words[w];
+                if w == first_word {
+                    bits &= from_x0;
+                }
+                if w == last_word {
+                    bits &= to_x1;
+                }
+                // The occupied cells, lowest column first.
                 while bits != 0 {
                     let column = w * 64 + bits.trailing_zeros() as usize;
                     bits &= bits - 1;
-                    self.cells[row * self.columns + column].iter().for_each(|&item| visit(item));
+                    for &item in &cells[column] {
+                        visit(item, self.positions[item as usize]);
+                    }
                 }
             }
         }
@@ -134,6 +157,23 @@ impl Grid {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// The column of a value is its quotient by the cell size, floored, as a division
+    /// gives it, right at cell borders too.
+    #[test]
+    fn coordinates_floor_the_quotient_exactly() {
+        let mut rng = forage_core::rng_stream(11, 0);
+        for _ in 0..200_000 {
+            use rand::Rng;
+            let cell_size: f64 = rng.random_range(0.01..30.0);
+            let grid = Grid::new(1001.0 * cell_size, cell_size, cell_size);
+            // Values near multiples of the cell size, where rounding decides the column.
+            let k: f64 = rng.random_range(0.0..1000.0f64).floor();
+            let value = k * cell_size + rng.random_range(-1e-12..1e-12) * cell_size;
+            let expected = if value / cell_size <= 0.0 { 0 } else { ((value / cell_size) as usize).min(grid.columns - 1) };
+            assert_eq!(grid.coordinate(value, grid.columns), expected, "value {value}, cell size {cell_size}");
+        }
+    }
 
     proptest! {
         /// The grid's broad phase never misses an item that brute force finds.
@@ -158,7 +198,7 @@ mod tests {
             }
             let center = Vec2::new(center.0, center.1);
             let mut found = Vec::new();
-            grid.for_each_near(center, radius, |i| found.push(i));
+            grid.for_each_near(center, radius, |i, _| found.push(i));
             let mut within: Vec<u32> = (0..positions.len() as u32)
                 .filter(|&i| positions[i as usize].distance(center) <= radius)
                 .collect();
@@ -168,14 +208,14 @@ mod tests {
             found.dedup();
             prop_assert_eq!(found.len(), {
                 let mut all = Vec::new();
-                grid.for_each_near(center, radius, |i| all.push(i));
+                grid.for_each_near(center, radius, |i, _| all.push(i));
                 all.len()
             }, "an item is listed twice");
         }
 
-        /// Queries visit items in the order a plain list per cell holds them (collision
-        /// sweeps break ties by it): cell by cell, row by row, and within a cell as pushes
-        /// and swap-removals left it.
+        /// Queries visit items, at their latest positions, in the order a plain list per
+        /// cell holds them (collision sweeps break ties by it): cell by cell, row by row,
+        /// and within a cell as pushes and swap-removals left it.
         #[test]
         fn grid_query_keeps_the_order_of_a_list_per_cell(
             points in prop::collection::vec((0.0f64..100.0, 0.0f64..60.0), 1..80),
@@ -192,6 +232,7 @@ mod tests {
                 lists[cell].swap_remove(slot);
             };
             let mut cells: Vec<usize> = Vec::new();
+            let mut positions: Vec<Vec2> = points.iter().map(|&(x, y)| Vec2::new(x, y)).collect();
             for (i, &(x, y)) in points.iter().enumerate() {
                 let p = Vec2::new(x, y);
                 grid.insert(i as u32, p);
@@ -209,12 +250,14 @@ mod tests {
                     }
                     (false, _) => {
                         grid.insert(i as u32, to);
+                        positions[i] = to;
                         lists[grid.cell_of(to)].push(i as u32);
                         cells[i] = grid.cell_of(to);
                         inside[i] = true;
                     }
                     (true, false) => {
                         grid.relocate(i as u32, to);
+                        positions[i] = to;
                         if grid.cell_of(to) != cells[i] {
                             remove_from(&mut lists, cells[i], i as u32);
                             lists[grid.cell_of(to)].push(i as u32);
@@ -225,12 +268,12 @@ mod tests {
             }
             let center = Vec2::new(center.0, center.1);
             let mut visited = Vec::new();
-            grid.for_each_near(center, radius, |i| visited.push(i));
+            grid.for_each_near(center, radius, |i, at| visited.push((i, at)));
             let (x0, x1) = (grid.coordinate(center.x - radius, grid.columns), grid.coordinate(center.x + radius, grid.columns));
             let (y0, y1) = (grid.coordinate(center.y - radius, grid.rows), grid.coordinate(center.y + radius, grid.rows));
-            let expected: Vec<u32> = (y0..=y1)
+            let expected: Vec<(u32, Vec2)> = (y0..=y1)
                 .flat_map(|row| (x0..=x1).map(move |column| row * grid.columns + column))
-                .flat_map(|cell| lists[cell].iter().copied())
+                .flat_map(|cell| lists[cell].iter().map(|&i| (i, positions[i as usize])))
                 .collect();
             prop_assert_eq!(visited, expected);
         }

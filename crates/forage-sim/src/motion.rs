@@ -325,9 +325,8 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
             consider(t, normal, None);
         }
     }
-    world.robot_grid.for_each_near(from, 2.0 * r + length, |j| {
+    world.robot_grid.for_each_near(from, 2.0 * r + length, |j, other| {
         if j as usize != i {
-            let other = world.robots[j as usize].position;
             if let Some((t, normal)) = circle_contact(from, displacement, length, other, 2.0 * r) {
                 consider(t, normal, Some(j as usize));
             }
@@ -389,8 +388,8 @@ pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
         point.distance(b.position) >= b.radius + r + SKIN
     });
     let mut clear = clear_of_landmarks;
-    world.robot_grid.for_each_near(point, 2.0 * r, |j| {
-        if Some(j as usize) != except && world.robots[j as usize].position.distance(point) < 2.0 * r + SKIN {
+    world.robot_grid.for_each_near(point, 2.0 * r, |j, other| {
+        if Some(j as usize) != except && other.distance(point) < 2.0 * r + SKIN {
             clear = false;
         }
     });

@@ -41,11 +41,10 @@ impl World {
         let b = self.beacons.get(beacon);
         let (center, reach) = (b.position, b.radius + self.constants.interaction_distance + self.constants.robot_radius);
         let per_robot = self.constants.occlusion_per_robot;
-        let World { robot_grid, robots, rng, .. } = self;
+        let World { robot_grid, rng, .. } = self;
         let (mut hidden, mut next_to) = (false, false);
-        robot_grid.for_each_near(center, reach, |j| {
-            let j = j as usize;
-            if !hidden && j != observer && robots[j].position.distance(center) <= reach {
+        robot_grid.for_each_near(center, reach, |j, other| {
+            if !hidden && j as usize != observer && other.distance(center) <= reach {
                 next_to = true;
                 if per_robot {
                     hidden = forage_core::rand_with(rng, p);
@@ -61,8 +60,8 @@ impl World {
         let position = self.robots[robot].position;
         let reach = 2.0 * self.constants.robot_radius + self.constants.interaction_distance;
         let mut found = false;
-        self.robot_grid.for_each_near(position, reach, |j| {
-            found |= j as usize != robot && self.robots[j as usize].position.distance(position) <= reach;
+        self.robot_grid.for_each_near(position, reach, |j, other| {
+            found |= j as usize != robot && other.distance(position) <= reach;
         });
         found
     }
@@ -98,10 +97,9 @@ impl World {
         found.extend([NEST, FOOD].into_iter().filter(|&l| self.in_range(robot, l)));
         let (position, range) = (self.robots[robot].position, self.constants.beacon_range);
         let beacons = &self.beacons;
-        beacons.grid.for_each_near(position, range, |id| {
-            let b = &beacons.list[id as usize];
+        beacons.grid.for_each_near(position, range, |id, at| {
             let wanted = !deployed_only || beacons.status(BeaconId(id)) == Status::Deployed;
-            if wanted && b.position.distance(position) <= range {
+            if wanted && at.distance(position) <= range {
                 found.push(BeaconId(id));
             }
         });
