@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from beaconforage import load_scenario, run
-from conftest import SCENARIOS, assert_one_error_line, beaconforage
+from conftest import REPO, SCENARIOS, assert_one_error_line, beaconforage
 from synthetic_results import MEASUREMENT_COLUMNS
 
 DEFAULTS = SCENARIOS / "defaults.toml"
@@ -317,3 +319,22 @@ def test_progress_off_a_terminal_is_a_line_every_few_seconds(monkeypatch: pytest
     with cli._progress("quick", "steps") as update:
         update(800, 800)
     assert capsys.readouterr().err == "", "a command shorter than LOG_EVERY prints no progress"
+
+
+HEAVY_MODULES = ("pandas", "numpy", "matplotlib", "dask", "distributed", "rich.progress")
+
+
+@pytest.mark.parametrize("out", [None, "run.csv"])
+def test_a_run_loads_no_heavy_library(tmp_path: Path, out: str | None) -> None:
+    # A run prints a summary or writes CSV: it needs none of the libraries of tables, figures
+    # or clusters, whose imports would cost more than the run (issue 10's process time).
+    args = ["run", str(SCENARIOS / "validation.toml"), "--steps", "50"] + (["--out", str(tmp_path / out)] if out else [])
+    probe = (
+        "import sys; from beaconforage.cli import main\n"
+        f"sys.argv = ['beaconforage', *{args!r}]\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        f"print(sorted(m for m in {HEAVY_MODULES!r} if m in sys.modules))"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=REPO, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[-1] == "[]", result.stdout

@@ -10,15 +10,22 @@ Example:
     >>> result.measurements["pellets_delivered"].iloc[-1]  # doctest: +SKIP
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 from beaconforage.run import RunResult, run
 from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario
 
-try:
-    __version__ = version("beaconforage")
-except PackageNotFoundError:  # imported from a source tree that was never installed
-    __version__ = "0.0.0+unknown"
+
+def __getattr__(name: str) -> Any:
+    # The version is looked up when asked for: importlib.metadata costs a command 40 ms.
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return version("beaconforage")
+        except PackageNotFoundError:  # imported from a source tree that was never installed
+            return "0.0.0+unknown"
+    raise AttributeError(f"module 'beaconforage' has no attribute {name!r}")
 
 __all__ = [
     "Override",

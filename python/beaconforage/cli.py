@@ -36,18 +36,16 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from beaconforage.experiment import Experiment, experiment_path, load_experiment
+from beaconforage.errors import ResultsError, SweepError
 from beaconforage.run import Network, output_format, run
 from beaconforage.scenario import Override, ScenarioError, load_scenario
-from beaconforage.record import RecordingError
-from beaconforage.results import ResultsError
-from beaconforage.sweep import SweepError
+
+if TYPE_CHECKING:
+    from beaconforage.experiment import Experiment
 
 try:  # typer vendors click from 0.2x on; older releases raise click's own exceptions
     from typer import TyperException as _UsageError
@@ -135,8 +133,6 @@ def run_command(
     force: ForceOption = False,
 ) -> None:
     """Run one scenario with one seed; print a one-line summary."""
-    from beaconforage.record import Recorder
-
     with _user_errors():
         _check_seed(seed)
         _refuse_recording(scenario, "a scenario to run")
@@ -156,7 +152,11 @@ def run_command(
             _check_directory(out)
         if record is not None:
             _check_directory(record)
-        recorder = Recorder(loaded, seed, record_every) if record is not None else None
+        recorder = None
+        if record is not None:
+            from beaconforage.record import Recorder
+
+            recorder = Recorder(loaded, seed, record_every)
         with _progress(loaded.name, "steps") as progress:
             try:
                 result = run(loaded, seed, progress, recorder, network if beacons_on_network else None)
@@ -202,7 +202,7 @@ def _check_output(option: str, path: Path, inputs: Sequence[Path], force: bool) 
 
 def _refuse_recording(path: Path, wanted: str) -> None:
     """A recording given where a scenario is wanted: say which command takes it."""
-    from beaconforage.record import looks_like_recording
+    from beaconforage.files import looks_like_recording
 
     if looks_like_recording(path):
         raise ValueError(f"{path}: this is a recording, not {wanted}: use view --replay {path} or render {path}")
@@ -405,6 +405,8 @@ def sweep_command(
     ] = None,
 ) -> None:
     """Run every treatment x replicate of an experiment; resumes where a killed sweep stopped."""
+    from beaconforage.experiment import experiment_path, load_experiment
+    from beaconforage.results import RUNS
     from beaconforage.sweep import dask_client, run_sweep
 
     with _user_errors():
@@ -421,9 +423,9 @@ def sweep_command(
                     found.append(done)
                 show(done, total)
 
-            table = run_sweep(loaded, directory, workers, client, progress)
+            run_sweep(loaded, directory, workers, client, progress, load=False)
         seconds = time.perf_counter() - started
-    count = table[["treatment", "replicate"]].drop_duplicates().shape[0] if len(table) else 0
+    count = len(list((directory / RUNS).glob("t*-r*.parquet")))
     resumed = f"{found[0]} found done, {count - found[0]} run now, " if found and found[0] else ""
     typer.echo(f"{loaded.name}: {count} runs in {directory} ({resumed}{seconds:.1f} s)")
 
@@ -480,9 +482,16 @@ def reproduce_command(
     out: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("results"),
 ) -> None:
     """Every experiment of the paper, then one report of them all."""
-    from beaconforage.experiment import PAPER_EXPERIMENTS, PAPER_READINGS, load_reading, reading_path
+    from beaconforage.experiment import (
+        PAPER_EXPERIMENTS,
+        PAPER_READINGS,
+        experiment_path,
+        load_experiment,
+        load_reading,
+        reading_path,
+    )
     from beaconforage.report import build_report
-    from beaconforage.sweep import dask_client, run_sweep
+    from beaconforage.sweep import dask_client, local_workers, run_sweep
 
     with _user_errors():
         experiments = [load_experiment(experiment_path(name), runs) for name in PAPER_EXPERIMENTS]
@@ -494,14 +503,16 @@ def reproduce_command(
         client = dask_client(scheduler) if scheduler else None
         started = time.perf_counter()
         directories: dict[str | None, list[Path]] = {}
-        for experiment in experiments + variants:
-            directory = _results_directory(out, experiment)
-            reading_name = None if experiment.reading is None else experiment.reading.name
-            title = experiment.name if reading_name is None else f"{reading_name}/{experiment.name}"
-            with _progress(title, "runs") as progress:
-                run_sweep(experiment, directory, workers, client, progress)
-            typer.echo(f"{title}: done ({time.perf_counter() - started:.0f} s so far)", err=True)
-            directories.setdefault(reading_name, []).append(directory)
+        # One set of workers for every sweep: each starts (and imports) once.
+        with local_workers(1 if client is not None else workers) as pool:
+            for experiment in experiments + variants:
+                directory = _results_directory(out, experiment)
+                reading_name = None if experiment.reading is None else experiment.reading.name
+                title = experiment.name if reading_name is None else f"{reading_name}/{experiment.name}"
+                with _progress(title, "runs") as progress:
+                    run_sweep(experiment, directory, workers, client, progress, pool, load=False)
+                typer.echo(f"{title}: done ({time.perf_counter() - started:.0f} s so far)", err=True)
+                directories.setdefault(reading_name, []).append(directory)
         defaults = directories.pop(None)
         for reading_name, reading_directories in directories.items():
             build_report(reading_directories, out / "readings" / reading_name / "report")
@@ -687,7 +698,7 @@ def _user_errors() -> Iterator[None]:
     """Turn the errors a user can cause into `error: ...` and exit status 2."""
     try:
         yield
-    except (ScenarioError, SweepError, ResultsError, RecordingError, ValueError, OSError) as error:
+    except (ScenarioError, SweepError, ResultsError, ValueError, OSError) as error:  # a RecordingError is a ValueError
         _fail(str(error) or type(error).__name__)
     except ModuleNotFoundError as error:
         if error.name != "beaconforage._core":
@@ -736,6 +747,9 @@ def _progress(name: str, unit: str) -> Iterator[Callable[[int, int], None]]:
 
         yield log
         return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),

@@ -1,4 +1,6 @@
-"""Writing result files so that nothing is ever half written."""
+"""Result files: written so that nothing is ever half written, and known by their content.
+
+Light on purpose (pyarrow is loaded only to write Parquet): every command imports it."""
 
 from __future__ import annotations
 
@@ -7,13 +9,36 @@ import os
 import secrets
 from collections.abc import Iterator
 from pathlib import Path
+from collections.abc import Mapping, Sequence
 from typing import BinaryIO
 
-import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
+__all__ = [
+    "RECORDING_SUFFIX",
+    "atomic_file",
+    "csv_bytes",
+    "format_by_extension",
+    "looks_like_recording",
+    "parquet_bytes",
+    "write_atomically",
+]
 
-__all__ = ["atomic_file", "format_by_extension", "parquet_bytes", "write_atomically"]
+RECORDING_SUFFIX = ".bfrec"
+"""The file name ending of recordings (`run --record run.bfrec`)."""
+
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip's first entry, or an empty zip
+
+
+def looks_like_recording(path: str | Path) -> bool:
+    """Whether `path` is meant as a recording, by its content (a zip file's magic bytes)
+    or its name (`.bfrec`): a damaged one is still not a scenario."""
+    path = Path(path)
+    if path.suffix.lower() == RECORDING_SUFFIX:
+        return True
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(4) in _ZIP_MAGIC
+    except OSError:
+        return False
 
 
 def format_by_extension(path: str | Path, formats: dict[str, str], what: str) -> str:
@@ -28,13 +53,35 @@ def format_by_extension(path: str | Path, formats: dict[str, str], what: str) ->
     return formats[suffix]
 
 
-def parquet_bytes(frame: pd.DataFrame) -> bytes:
-    """`frame` as a Parquet file. Without pandas' metadata, the bytes depend only on the
-    data, not on the pandas version."""
-    table = pa.Table.from_pandas(frame, preserve_index=False).replace_schema_metadata(None)
+def parquet_bytes(columns: Mapping[str, Sequence[int | float | str]]) -> bytes:
+    """`columns` (name -> values, in order) as a Parquet file: Python ints as int64,
+    floats as float64, strings as large strings. No pandas and no metadata: the bytes depend
+    only on the data."""
+    import pyarrow as pa  # here: a command that writes no Parquet does not load it
+    import pyarrow.parquet as pq
+
+    table = pa.table({name: pa.array(values, type=_arrow_type(values)) for name, values in columns.items()})
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
+    # Files of a few rows: dictionaries, statistics and compression cost more time than
+    # they save space (a sweep writes thousands).
+    pq.write_table(table, sink, compression="none", use_dictionary=False, write_statistics=False)
     return sink.getvalue().to_pybytes()
+
+
+def _arrow_type(values: Sequence[int | float | str]) -> object:
+    import pyarrow as pa
+
+    first = values[0] if len(values) else 0
+    if isinstance(first, str):
+        return pa.large_string()  # as pandas gave it: files written before read the same
+    return pa.float64() if isinstance(first, float) else pa.int64()
+
+
+def csv_bytes(columns: Mapping[str, Sequence[int]]) -> bytes:
+    """Integer `columns` as CSV: a header, then one line per row, `\n` line ends."""
+    names = list(columns)
+    lines = [",".join(names)] + [",".join(map(str, row)) for row in zip(*(columns[n] for n in names))]
+    return ("\n".join(lines) + "\n").encode()
 
 
 def write_atomically(path: str | Path, data: bytes) -> None:

@@ -31,7 +31,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from beaconforage.files import atomic_file
+from beaconforage.files import RECORDING_SUFFIX as SUFFIX
+from beaconforage.files import atomic_file, looks_like_recording
 from beaconforage.snapshots import BEACON_FIELDS, ROBOT_FIELDS, Frame, layout_message
 
 if TYPE_CHECKING:
@@ -57,11 +58,7 @@ VERSION = 2
 """The recording format version this code writes; it reads every version up to it
 (version 1 has no `activity`)."""
 
-SUFFIX = ".bfrec"
-"""The file name ending of recordings (`run --record run.bfrec`)."""
-
 _HEADER = "header.json"
-_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip's first entry, or an empty zip
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: no wall clock in the bytes
 
 
@@ -245,19 +242,6 @@ class Recording:
     def index_at(self, step: int) -> int:
         """The last frame taken at or before `step` (the first frame for earlier steps)."""
         return max(0, int(np.searchsorted(self.steps, step, side="right")) - 1)
-
-
-def looks_like_recording(path: str | Path) -> bool:
-    """Whether `path` is meant as a recording, by its content (a zip file's magic bytes)
-    or its name (`.bfrec`): a damaged one is still not a scenario."""
-    path = Path(path)
-    if path.suffix.lower() == SUFFIX:
-        return True
-    try:
-        with open(path, "rb") as handle:
-            return handle.read(4) in _ZIP_MAGIC
-    except OSError:
-        return False
 
 
 def is_recording(path: str | Path) -> bool:

@@ -11,22 +11,21 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from beaconforage.errors import ResultsError
 from beaconforage.experiment import replicate_seed
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["MANIFEST", "RUNS", "ResultsError", "check_run", "load_manifest", "load_results"]
 
 MANIFEST = "experiment.json"
 RUNS = "runs"
-
-
-class ResultsError(Exception):
-    """A directory that is not (or not yet) usable sweep results; one line naming it."""
 
 
 def load_manifest(results_dir: str | Path) -> dict[str, Any]:
@@ -100,6 +99,8 @@ def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]
     manifest = load_manifest(directory)
     files = sorted(p for p in (directory / RUNS).glob("*.parquet") if not p.name.startswith("."))
     if not files:
+        import pandas as pd
+
         return manifest, pd.DataFrame()
     tables = []
     treatments = {int(t["index"]): t for t in manifest.get("treatments", [])}

@@ -11,17 +11,18 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-import pandas as pd
-from beaconforage.files import format_by_extension, parquet_bytes, write_atomically
+from beaconforage.files import csv_bytes, format_by_extension, parquet_bytes, write_atomically
 from beaconforage.scenario import Scenario
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from beaconforage.record import Recorder
 
 __all__ = ["OUTPUT_FORMATS", "Network", "RunResult", "output_format", "run"]
@@ -81,8 +82,10 @@ class RunResult:
     Attributes:
         scenario: The scenario that was run.
         seed: The seed it was run with.
-        measurements: One row per measurement (every `measure_every` steps and at the
-            last step), columns as `beaconforage._core.MEASUREMENT_COLUMNS`, all int64.
+        table: The measurements as columns: name -> one int per measurement (every
+            `measure_every` steps and at the last step), names as
+            `beaconforage._core.MEASUREMENT_COLUMNS`. `measurements` is the same as a
+            DataFrame.
         steps: Steps simulated.
         wall_time: Seconds the run took (setting up and stepping).
         network: What went over the network (`_core.Simulation.network_stats`), for a
@@ -91,10 +94,19 @@ class RunResult:
 
     scenario: Scenario
     seed: int
-    measurements: pd.DataFrame
+    table: dict[str, list[int]]
     steps: int
     wall_time: float
     network: dict[str, int] | None = None
+
+    @functools.cached_property
+    def measurements(self) -> pd.DataFrame:
+        """The measurements, one row each, every column int64 (pandas is loaded here, not
+        by a run: a command that prints a summary does without it)."""
+        import numpy as np
+        import pandas as pd
+
+        return pd.DataFrame({name: np.asarray(values, dtype=np.int64) for name, values in self.table.items()})
 
     @property
     def robot_steps_per_second(self) -> float:
@@ -103,9 +115,8 @@ class RunResult:
 
     def summary(self) -> str:
         """One line: pellets, beacons deployed, steps, time and speed."""
-        last = self.measurements.iloc[-1] if len(self.measurements) else None
-        pellets = int(last["pellets_delivered"]) if last is not None else 0
-        deployed = int(last["beacons_deployed"]) if last is not None else 0
+        pellets = self.table["pellets_delivered"][-1] if self.table["step"] else 0
+        deployed = self.table["beacons_deployed"][-1] if self.table["step"] else 0
         line = (
             f"pellets delivered {pellets}, beacons deployed {deployed}, {self.steps} steps, "
             f"{self.wall_time:.3g} s, {_si(self.robot_steps_per_second)} robot-steps/s"
@@ -130,7 +141,11 @@ class RunResult:
             ValueError: If the extension is neither `.csv` nor `.parquet`.
             OSError: If the file cannot be written.
         """
-        _write_atomically(self.measurements, Path(path))
+        path = Path(path)
+        kind = output_format(path)
+        if not path.parent.is_dir():
+            raise FileNotFoundError(f"{path}: directory {path.parent} does not exist")
+        write_atomically(path, csv_bytes(self.table) if kind == "csv" else parquet_bytes(self.table))
 
 
 def output_format(path: str | Path) -> str:
@@ -191,18 +206,8 @@ def run(
             progress(simulation.step, total)
     wall_time = time.perf_counter() - started
     columns = simulation.measurements()
-    measurements = pd.DataFrame(
-        {name: np.asarray(columns[name], dtype=np.int64) for name in _core.MEASUREMENT_COLUMNS}
-    )
-    return RunResult(scenario, seed, measurements, simulation.step, wall_time, simulation.network_stats())
-
-
-def _write_atomically(frame: pd.DataFrame, path: Path) -> None:
-    kind = output_format(path)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path}: directory {path.parent} does not exist")
-    data = frame.to_csv(index=False, lineterminator="\n").encode() if kind == "csv" else parquet_bytes(frame)
-    write_atomically(path, data)
+    table = {name: list(columns[name]) for name in _core.MEASUREMENT_COLUMNS}
+    return RunResult(scenario, seed, table, simulation.step, wall_time, simulation.network_stats())
 
 
 def _si(value: float) -> str:

@@ -19,6 +19,7 @@ import contextlib
 import ctypes
 import dataclasses
 import fcntl
+import functools
 import json
 import multiprocessing
 import os
@@ -26,23 +27,18 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from importlib.metadata import version as package_version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
-import pyarrow.parquet as pq
-
+from beaconforage.errors import SweepError
 from beaconforage.experiment import Experiment, replicate_seed
 from beaconforage.files import parquet_bytes, write_atomically
 from beaconforage.results import MANIFEST, RUNS, load_results
 
-__all__ = ["RunTask", "SweepError", "pending_tasks", "run_sweep", "run_task"]
+if TYPE_CHECKING:
+    import pandas as pd
 
-
-
-class SweepError(Exception):
-    """A sweep that cannot start or go on (one line, naming the directory)."""
+__all__ = ["RunTask", "SweepError", "local_workers", "pending_tasks", "run_sweep", "run_task"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,9 +65,10 @@ def run_file_name(treatment: int, replicate: int) -> str:
     return f"t{treatment:03d}-r{replicate:04d}.parquet"
 
 
-def run_task(task: RunTask) -> pd.DataFrame:
-    """Run one replicate: its measurement rows with the run's metadata. Pure but for
-    `wall_time`."""
+def run_task(task: RunTask) -> bytes:
+    """Run one replicate: its run file (Parquet), the measurement rows with the run's
+    metadata. Pure but for `wall_time`. The worker encodes it, so the sweep only writes
+    bytes (docs/results-format.md lists the columns)."""
     import beaconforage._core as _core
 
     started = time.perf_counter()
@@ -80,7 +77,7 @@ def run_task(task: RunTask) -> pd.DataFrame:
     wall_time = time.perf_counter() - started
     columns = simulation.measurements()
     rows = len(columns["step"])
-    frame = pd.DataFrame(
+    return parquet_bytes(
         {
             "experiment": [task.experiment] * rows,
             "treatment": [task.treatment] * rows,
@@ -90,11 +87,17 @@ def run_task(task: RunTask) -> pd.DataFrame:
             "seed": [task.seed] * rows,
             **{name: columns[name] for name in _core.MEASUREMENT_COLUMNS},
             "scenario_hash": [task.scenario_hash] * rows,
-            "version": [package_version("beaconforage")] * rows,
+            "version": [_version()] * rows,
             "wall_time": [wall_time] * rows,
         }
     )
-    return frame.astype({name: "int64" for name in ("treatment", "replicate", "seed", *_core.MEASUREMENT_COLUMNS)})
+
+
+@functools.cache
+def _version() -> str:
+    from importlib.metadata import version
+
+    return version("beaconforage")
 
 
 def manifest_of(experiment: Experiment) -> dict[str, Any]:
@@ -110,7 +113,7 @@ def manifest_of(experiment: Experiment) -> dict[str, Any]:
         "steps": first.steps,
         "measure_every": first.measure_every,
         "hash": experiment.fingerprint(),
-        "version": package_version("beaconforage"),
+        "version": _version(),
         "factors": [factor.model_dump() for factor in experiment.factors],
         "reading": None if experiment.reading is None else experiment.reading.model_dump(exclude={"source"}),
         "treatments": [
@@ -207,9 +210,9 @@ def pending_tasks(experiment: Experiment, out: Path) -> list[RunTask]:
     return tasks
 
 
-def store(out: Path, task: RunTask, frame: pd.DataFrame) -> None:
-    """Write one run's rows to its file in `out/runs`, atomically."""
-    write_atomically(out / RUNS / task.file_name, parquet_bytes(frame))
+def store(out: Path, task: RunTask, run_file: bytes) -> None:
+    """Write one run's file (`run_task`) to `out/runs`, atomically."""
+    write_atomically(out / RUNS / task.file_name, run_file)
 
 
 def _remove_leftovers(out: Path) -> None:
@@ -218,23 +221,36 @@ def _remove_leftovers(out: Path) -> None:
         leftover.unlink(missing_ok=True)
 
 
-def _local(tasks: list[RunTask], workers: int) -> Iterator[tuple[RunTask, pd.DataFrame]]:
-    if workers == 1:
-        for task in tasks:
-            yield task, run_task(task)
+@contextlib.contextmanager
+def local_workers(workers: int | None = None) -> Iterator[concurrent.futures.Executor | None]:
+    """Worker processes for `run_sweep(..., pool=...)`, started once for any number of
+    sweeps (`reproduce` runs one per experiment): each pays Python's start-up and imports
+    once. `workers` defaults to all cores; with 1, runs happen in this process (None).
+    Workers end with the block, or with this process however it ends."""
+    count = workers or os.cpu_count() or 1
+    if count == 1:
+        yield None
         return
     # spawn: no fork of a process whose progress bar runs a thread.
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_die_with_parent, initargs=(os.getpid(),)
+        count, mp_context=context, initializer=_die_with_parent, initargs=(os.getpid(),)
     ) as pool:
-        futures = {pool.submit(run_task, task): task for task in tasks}
-        try:
-            for future in concurrent.futures.as_completed(futures):
-                yield futures[future], future.result()
-        finally:
-            for future in futures:
-                future.cancel()
+        yield pool
+
+
+def _local(tasks: list[RunTask], pool: concurrent.futures.Executor | None) -> Iterator[tuple[RunTask, bytes]]:
+    if pool is None:
+        for task in tasks:
+            yield task, run_task(task)
+        return
+    futures = {pool.submit(run_task, task): task for task in tasks}
+    try:
+        for future in concurrent.futures.as_completed(futures):
+            yield futures[future], future.result()
+    finally:
+        for future in futures:
+            future.cancel()
 
 
 def _die_with_parent(parent: int) -> None:
@@ -250,7 +266,7 @@ def _die_with_parent(parent: int) -> None:
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def _dask(tasks: list[RunTask], client: Any) -> Iterator[tuple[RunTask, pd.DataFrame]]:
+def _dask(tasks: list[RunTask], client: Any) -> Iterator[tuple[RunTask, bytes]]:
     from distributed import as_completed
 
     futures = client.map(run_task, tasks, pure=False)
@@ -309,17 +325,23 @@ def run_sweep(
     workers: int | None = None,
     client: Any = None,
     progress: Callable[[int, int], None] | None = None,
-) -> pd.DataFrame:
+    pool: concurrent.futures.Executor | None = None,
+    load: bool = True,
+) -> pd.DataFrame | None:
     """Run every missing replicate of `experiment` into `out`; return the whole table.
 
     Args:
         experiment: From `load_experiment`.
         out: The results directory (created if needed; resumed if it holds this
             experiment).
-        workers: Local worker processes (default: all cores); ignored with `client`.
+        workers: Local worker processes (default: all cores); ignored with `client` or
+            `pool`.
         client: A `distributed.Client` to run on instead of local processes.
         progress: Called as `progress(done, total)` after each run, counting runs found
             already done.
+        pool: Local workers from `local_workers`, to share between sweeps.
+        load: False: return None rather than read every run file back (`reproduce`
+            reads them once, for its report).
 
     Raises:
         SweepError: If `out` holds another or a changed experiment, or another sweep is
@@ -327,16 +349,21 @@ def run_sweep(
     """
     out = Path(out)
     with _only_sweep(out):
-        return _sweep(experiment, out, workers, client, progress)
+        if client is not None or pool is not None:
+            _sweep(experiment, out, client, pool, progress)
+        else:
+            with local_workers(workers) as own:
+                _sweep(experiment, out, None, own, progress)
+    return load_results(out)[1] if load else None
 
 
 def _sweep(
     experiment: Experiment,
     out: Path,
-    workers: int | None,
     client: Any,
+    pool: concurrent.futures.Executor | None,
     progress: Callable[[int, int], None] | None,
-) -> pd.DataFrame:
+) -> None:
     prepare(experiment, out)
     _remove_leftovers(out)
     tasks = pending_tasks(experiment, out)
@@ -344,14 +371,10 @@ def _sweep(
     done = total - len(tasks)
     if progress is not None:
         progress(done, total)
-    results: Iterable[tuple[RunTask, pd.DataFrame]]
-    if client is not None:
-        results = _dask(tasks, client)
-    else:
-        results = _local(tasks, workers or os.cpu_count() or 1)
-    for task, frame in results:
-        store(out, task, frame)
+    results: Iterable[tuple[RunTask, bytes]]
+    results = _dask(tasks, client) if client is not None else _local(tasks, pool)
+    for task, run_file in results:
+        store(out, task, run_file)
         done += 1
         if progress is not None:
             progress(done, total)
-    return load_results(out)[1]
