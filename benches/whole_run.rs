@@ -31,9 +31,26 @@ fn run(bencher: Bencher, (name, seed): (&str, u64)) {
     });
 }
 
-/// Setting a run up: the world, the start places, the controllers.
-#[divan::bench(args = ["defaults", "validation"], sample_count = 20)]
+/// The defaults' density on a growing field (`beaconforage bench`'s scaling rows), every
+/// robot out from the start: the cost per robot-step should stay flat.
+#[divan::bench(args = ["scaling-100", "scaling-400", "scaling-1600", "scaling-6400"], sample_count = 3, sample_size = 1)]
+fn scaling(bencher: Bencher, name: &str) {
+    let scenario = scenario(name);
+    bencher.counter(ItemsCount::new(u64::from(scenario.robots.count) * scenario.steps)).bench(|| {
+        let mut simulation = Simulation::new(&scenario, 3).expect("the scenario sets up");
+        simulation.run_to_end();
+        simulation.measurements().last().map(|m| m.pellets_delivered)
+    });
+}
+
+/// Setting a run up and its first step (the release of every robot): the world, the
+/// start places, the controllers. It should cost in proportion to the robots.
+#[divan::bench(args = ["defaults", "validation", "scaling-100", "scaling-1600", "scaling-25600"], sample_count = 5, sample_size = 1)]
 fn setup(bencher: Bencher, name: &str) {
     let scenario = scenario(name);
-    bencher.bench(|| Simulation::new(&scenario, 3).expect("the scenario sets up"));
+    bencher.counter(ItemsCount::new(scenario.robots.count)).bench(|| {
+        let mut simulation = Simulation::new(&scenario, 3).expect("the scenario sets up");
+        simulation.advance(1);
+        simulation
+    });
 }

@@ -15,11 +15,14 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
     assert result.returncode == 0, result.stderr
     rows = [line for line in result.stdout.splitlines() if line.startswith("| ")]
     names = [row.split("|")[1].strip() for row in rows[2:]]
-    expected = ["defaults", "validation", "scaling, 100 robots", "scaling, 400 robots", "scaling, 1600 robots"]
+    expected = ["defaults", "validation", "validation, 64 robots"] + [
+        f"scaling, {robots} robots" for robots in ("100", "400", "1600", "6400", "25600")
+    ]
     assert names == expected
     for row in rows[2:]:
-        nanoseconds = float(row.split("|")[6])
+        nanoseconds = float(row.split("|")[7])
         assert nanoseconds > 0, f"no time measured in {row}"
+        assert row.split("|")[5].strip().endswith("%"), f"no setup share in {row}"
     assert "peak resident memory" in result.stdout
 
 

@@ -1,9 +1,11 @@
 """Benchmarks of the simulator: the workloads behind the speed figures in benches/RESULTS.md.
 
 Each workload is a scenario from `scenarios/` with overrides, run a few times; the figure
-is the median wall time. `scaling` keeps the density of robots and beacons fixed while the
-field grows, so its nanoseconds per robot-step show whether the spatial index does its job
-(they should stay flat).
+is the median wall time, setup included, with the setup's share beside it. `scaling` keeps
+the density of robots and beacons fixed while the field grows from 100 to 25,600 robots,
+so its nanoseconds per robot-step show whether the spatial index and the setup do their
+job (they should stay flat). The Rust benchmarks (`benches/*.rs`) run the same workloads
+from `benches/scenarios/`, which `write_rust_scenarios` writes.
 
 Example:
     >>> from beaconforage.bench import run_benchmarks
@@ -27,19 +29,14 @@ __all__ = ["BenchRow", "RUST_SCENARIOS", "WORKLOADS", "run_benchmarks", "rust_sc
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "scenarios"
 
-RUST_SCENARIOS: dict[str, tuple[str, dict[str, str]]] = {
-    "defaults": ("defaults.toml", {}),
-    "validation": ("validation.toml", {}),
-    "validation-64": ("validation.toml", {"robots.count": "64"}),
-}
-"""The scenarios of the Rust benchmarks (`benches/*.rs`), as `benches/scenarios/NAME.json`."""
 
 
 @dataclasses.dataclass(frozen=True)
 class Workload:
-    """A named scenario with overrides."""
+    """A named scenario with overrides; `key` names its file in `benches/scenarios/`."""
 
     name: str
+    key: str
     scenario: str
     overrides: dict[str, str]
     seed: int = 3
@@ -62,24 +59,29 @@ def _scaled(robots: int, steps: int) -> Workload:
         # large swarm waiting in the nest, and waiting robots cost nothing.
         "robots.release": "together",
     }
-    return Workload(f"scaling, {robots} robots", "defaults.toml", overrides)
+    return Workload(f"scaling, {robots} robots", f"scaling-{robots}", "defaults.toml", overrides)
 
 
 WORKLOADS: list[Workload] = [
-    Workload("defaults", "defaults.toml", {}),
-    Workload("validation", "validation.toml", {}, seed=1),
-    *(_scaled(robots, 6400) for robots in (100, 400, 1600)),
+    Workload("defaults", "defaults", "defaults.toml", {}),
+    Workload("validation", "validation", "validation.toml", {}, seed=1),
+    Workload("validation, 64 robots", "validation-64", "validation.toml", {"robots.count": "64"}, seed=1),
+    *(_scaled(robots, 3200) for robots in (100, 400, 1600, 6400, 25_600)),
 ]
+
+RUST_SCENARIOS: dict[str, Workload] = {workload.key: workload for workload in WORKLOADS}
+"""The workloads by file stem of `benches/scenarios/NAME.json`, which the Rust benchmarks read."""
 
 
 @dataclasses.dataclass(frozen=True)
 class BenchRow:
-    """One workload's figures."""
+    """One workload's figures: medians over the repeats."""
 
     name: str
     robots: int
     steps: int
     median_seconds: float
+    setup_seconds: float
     robot_steps_per_second: float
     nanoseconds_per_robot_step: float
     pellets_delivered: int
@@ -93,12 +95,10 @@ def run_benchmarks(
     for workload in WORKLOADS:
         if progress is not None:
             progress(workload.name)
-        overrides = dict(workload.overrides)
-        scenario = load_scenario(SCENARIOS / workload.scenario, overrides)
+        scenario = load_scenario(SCENARIOS / workload.scenario, workload.overrides)
         if quick:
-            scenario = load_scenario(
-                SCENARIOS / workload.scenario, overrides | {"steps": str(max(1, scenario.steps // 10))}
-            )
+            steps = str(max(1, scenario.steps // 10))
+            scenario = load_scenario(SCENARIOS / workload.scenario, workload.overrides | {"steps": steps})
         results = [run(scenario, workload.seed) for _ in range(repeat)]
         seconds = statistics.median(r.wall_time for r in results)
         robot_steps = scenario.robots.count * scenario.steps
@@ -108,9 +108,10 @@ def run_benchmarks(
                 robots=scenario.robots.count,
                 steps=scenario.steps,
                 median_seconds=seconds,
+                setup_seconds=statistics.median(r.setup_time for r in results),
                 robot_steps_per_second=robot_steps / seconds,
                 nanoseconds_per_robot_step=seconds * 1e9 / robot_steps,
-                pellets_delivered=int(results[0].measurements["pellets_delivered"].iloc[-1]),
+                pellets_delivered=results[0].table["pellets_delivered"][-1],
             )
         )
     return rows
@@ -119,13 +120,13 @@ def run_benchmarks(
 def rust_scenario(name: str) -> str:
     """The JSON the Rust benchmarks read for `name`: the scenario as the core takes it.
 
-    Refresh the files after a change of `scenarios/`:
+    Refresh the files after a change of `scenarios/` or of the workloads:
     `python -c "from beaconforage.bench import write_rust_scenarios; write_rust_scenarios()"`.
     """
     import json
 
-    file, overrides = RUST_SCENARIOS[name]
-    return json.dumps(load_scenario(SCENARIOS / file, overrides).to_core(), indent=1) + "\n"
+    workload = RUST_SCENARIOS[name]
+    return json.dumps(load_scenario(SCENARIOS / workload.scenario, workload.overrides).to_core(), indent=1) + "\n"
 
 
 def write_rust_scenarios() -> None:
@@ -142,12 +143,13 @@ def peak_memory_mib() -> float:
 def to_markdown(rows: list[BenchRow]) -> str:
     """The rows as a Markdown table, as benches/RESULTS.md keeps them."""
     lines = [
-        "| workload | robots | steps | median wall time | robot-steps/s | ns per robot-step | pellets |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| workload | robots | steps | median wall time | of it setup | robot-steps/s | ns per robot-step | pellets |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for row in rows:
+        share = row.setup_seconds / row.median_seconds if row.median_seconds > 0 else 0.0
         lines.append(
-            f"| {row.name} | {row.robots} | {row.steps:,} | {row.median_seconds:.3f} s | "
+            f"| {row.name} | {row.robots:,} | {row.steps:,} | {row.median_seconds:.3f} s | {share:.1%} | "
             f"{row.robot_steps_per_second / 1e6:.2f} M | {row.nanoseconds_per_robot_step:.0f} | "
             f"{row.pellets_delivered} |"
         )

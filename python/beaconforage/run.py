@@ -88,6 +88,7 @@ class RunResult:
             DataFrame.
         steps: Steps simulated.
         wall_time: Seconds the run took (setting up and stepping).
+        setup_time: Of `wall_time`, the seconds spent setting the run up.
         network: What went over the network (`_core.Simulation.network_stats`), for a
             run with its beacons on the network; None otherwise.
     """
@@ -97,6 +98,7 @@ class RunResult:
     table: dict[str, list[int]]
     steps: int
     wall_time: float
+    setup_time: float = 0.0
     network: dict[str, int] | None = None
 
     @functools.cached_property
@@ -194,6 +196,7 @@ def run(
     chunk = max(1, total // 100)  # about 1%: progress and Ctrl-C stay responsive
     started = time.perf_counter()
     simulation = _core.Simulation(scenario.to_core(), seed, None if network is None else network.to_core())
+    setup_time = time.perf_counter() - started
     if recorder is not None:
         recorder.observe(simulation)
     while not simulation.finished:
@@ -207,7 +210,7 @@ def run(
     wall_time = time.perf_counter() - started
     columns = simulation.measurements()
     table = {name: list(columns[name]) for name in _core.MEASUREMENT_COLUMNS}
-    return RunResult(scenario, seed, table, simulation.step, wall_time, simulation.network_stats())
+    return RunResult(scenario, seed, table, simulation.step, wall_time, setup_time, simulation.network_stats())
 
 
 def _si(value: float) -> str:

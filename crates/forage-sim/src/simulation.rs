@@ -178,6 +178,9 @@ impl Simulation {
 
     fn release_robots(&mut self) {
         let now = self.world.step;
+        // Nothing moves during this stage, so a start place found taken stays taken for
+        // the robots after: each search goes on from where the last one stopped.
+        let mut next_place = 0;
         for i in 0..self.world.robots.len() {
             let robot = &self.world.robots[i];
             if robot.released || robot.release_step >= now {
@@ -185,9 +188,12 @@ impl Simulation {
             }
             // The nearest free start place; with none free the robot waits in the nest.
             let world = &self.world;
-            let Some(&place) = world.start_places.iter().find(|&&place| is_free(world, place, None)) else {
+            let Some(offset) = world.start_places[next_place..].iter().position(|&place| is_free(world, place, None)) else {
+                next_place = world.start_places.len();
                 continue;
             };
+            next_place += offset;
+            let place = world.start_places[next_place];
             let nest = world.beacons.get(NEST).position;
             let robot = &mut self.world.robots[i];
             robot.position = place;
