@@ -20,9 +20,9 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
     ]
     assert names == expected
     for row in rows[2:]:
-        nanoseconds = float(row.split("|")[7])
+        nanoseconds = float(row.split("|")[8])
         assert nanoseconds > 0, f"no time measured in {row}"
-        assert row.split("|")[5].strip().endswith("%"), f"no setup share in {row}"
+        assert row.split("|")[6].strip().endswith("%"), f"no setup share in {row}"
     assert "peak resident memory" in result.stdout
 
 
