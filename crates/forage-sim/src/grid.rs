@@ -125,15 +125,14 @@ impl Grid {
         let (x0, x1) = (self.coordinate(center.x - radius, self.columns), self.coordinate(center.x + radius, self.columns));
         let (y0, y1) = (self.coordinate(center.y - radius, self.rows), self.coordinate(center.y + radius, self.rows));
         // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
-        // all of the last up to x1 (one word when, as usual, the box is narrow).
+        // all of the last up to x1.
         let (first_word, last_word) = (x0 / 64, x1 / 64);
         let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
-        // Exclusive ranges: an inclusive range's iterator costs a check per step.
-        for row in y0..y1 + 1 {
-            let words = &self.occupied[row * self.words_per_row..][..self.words_per_row];
-            let cells = &self.cells[row * self.columns..][..self.columns];
+        // Row by row, with the indices stepped rather than multiplied.
+        let (mut row_words, mut row_cells) = (y0 * self.words_per_row, y0 * self.columns);
+        for _ in y0..y1 + 1 {
             for w in first_word..last_word + 1 {
-                let mut bits = words[w];
+                let mut bits = self.occupied[row_words + w];
                 if w == first_word {
                     bits &= from_x0;
                 }
@@ -142,13 +141,15 @@ impl Grid {
                 }
                 // The occupied cells, lowest column first.
                 while bits != 0 {
-                    let column = w * 64 + bits.trailing_zeros() as usize;
+                    let cell = row_cells + w * 64 + bits.trailing_zeros() as usize;
                     bits &= bits - 1;
-                    for &item in &cells[column] {
+                    for &item in &self.cells[cell] {
                         visit(item, self.positions[item as usize]);
                     }
                 }
             }
+            row_words += self.words_per_row;
+            row_cells += self.columns;
         }
     }
 }
