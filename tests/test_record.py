@@ -150,7 +150,7 @@ def test_a_version_1_recording_reads_without_counters(tmp_path: Path) -> None:
 
 
 @pytest.mark.core
-def test_a_long_recording_costs_no_more_memory_than_the_run(tmp_path: Path) -> None:
+def test_a_long_recording_costs_no_more_memory_than_the_run_written_or_read(tmp_path: Path) -> None:
     import subprocess
     import sys
 
@@ -169,3 +169,17 @@ def test_a_long_recording_costs_no_more_memory_than_the_run(tmp_path: Path) -> N
     assert read_recording(tmp_path / "run.bfrec").steps[-1] == 6400
     # 6,401 frames of 100 robots and 162 beacons held in memory took about 70 MB.
     assert recording - plain < 30 * 2**20, f"recording took {(recording - plain) / 2**20:.0f} MB more"
+
+    # Reading it back maps the frames from disk: drawing the last one reads that one.
+    code = (
+        "import resource, sys\n"
+        "from beaconforage.record import read_recording\n"
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        f"recording = read_recording({str(tmp_path / 'run.bfrec')!r})\n"
+        "frame = recording.frame(len(recording) - 1)\n"
+        "assert frame.step == 6400\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before, file=sys.stderr)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    read = int(done.stderr.split()[-1]) * 1024
+    assert read < 30 * 2**20, f"reading the recording took {read / 2**20:.0f} MB"

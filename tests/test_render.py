@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from beaconforage import load_scenario
+from beaconforage import load_scenario, run
 from beaconforage.record import Recorder
 from beaconforage.render import every_kth, heat_grid, network_edges, render_recording, render_scenario
 from beaconforage.snapshots import Frame
@@ -86,7 +86,6 @@ def test_render_recording_png_gif_and_mp4(tmp_path: Path) -> None:
     from PIL import Image
 
     from beaconforage.record import read_recording
-    from beaconforage import run
 
     scenario = load_scenario(DEFAULTS, {"steps": "600"})
     recorder = Recorder(scenario, 1, every=50)
@@ -105,6 +104,20 @@ def test_render_recording_png_gif_and_mp4(tmp_path: Path) -> None:
     assert (tmp_path / "run.mp4").stat().st_size > 1000
     # A later frame differs from an earlier one: robots moved.
     assert (tmp_path / "last.png").read_bytes() != (tmp_path / "at-300.png").read_bytes()
+
+
+@pytest.mark.core
+def test_render_recording_reports_its_progress_frame_by_frame(tmp_path: Path) -> None:
+    from beaconforage.record import read_recording
+
+    scenario = load_scenario(SCENARIOS / "validation.toml", {"steps": "300"})
+    recorder = Recorder(scenario, seed=1, every=100)
+    run(scenario, 1, recorder=recorder)
+    recorder.save(tmp_path / "run.bfrec")
+    calls: list[tuple[int, int]] = []
+    count = render_recording(read_recording(tmp_path / "run.bfrec"), tmp_path / "run.gif", progress=lambda d, t: calls.append((d, t)))
+    assert count == 4
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
 
 
 @pytest.mark.core

@@ -343,7 +343,9 @@ def render_command(
         if looks_like_recording(source):
             if settings or steps is not None:
                 raise ValueError(f"{source} is a recording: --set and --steps change scenarios only")
-            count = render_recording(read_recording(source), out, every, step, **options)
+            recording = read_recording(source)
+            with _progress(str(source), "frames") as progress:
+                count = render_recording(recording, out, every, step, progress, **options)
         else:
             loaded = load_scenario(source, _overrides(settings, steps=steps))
             if step is not None and step > loaded.steps:

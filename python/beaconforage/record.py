@@ -270,11 +270,7 @@ def read_recording(path: str | Path) -> Recording:
             header = json.loads(archive.read(_HEADER))
             _check_header(path, header)
             arrays = {
-                name.removesuffix(".npy"): np.lib.format.read_array(
-                    io.BytesIO(archive.read(name)), allow_pickle=False
-                )
-                for name in names
-                if name.endswith(".npy")
+                name.removesuffix(".npy"): _mapped_array(archive, name) for name in names if name.endswith(".npy")
             }
     except FileNotFoundError:
         raise RecordingError(f"{path}: cannot read: No such file or directory") from None
@@ -318,6 +314,17 @@ def read_recording(path: str | Path) -> Recording:
         beacons={name: arrays[f"beacons/{name}"] for name in BEACON_FIELDS},
         activity=arrays["activity"],
     )
+
+
+def _mapped_array(archive: zipfile.ZipFile, name: str) -> np.ndarray:
+    """An entry's array, unpacked to a temporary file and mapped from it, which is unlinked
+    at once: frames are read from disk as they are used, so a long recording costs no
+    memory until drawn or replayed (the mapping outlives the file's name)."""
+    with tempfile.TemporaryDirectory(prefix="beaconforage-recording-") as directory:
+        unpacked = Path(directory) / "array.npy"
+        with archive.open(name) as entry, open(unpacked, "wb") as file:
+            shutil.copyfileobj(entry, file, 1 << 20)
+        return np.load(unpacked, mmap_mode="r", allow_pickle=False)
 
 
 def _check_header(path: Path, header: Any) -> None:

@@ -467,11 +467,13 @@ def render_recording(
     out: str | Path,
     every: int | None = None,
     step: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
     **options: Any,
 ) -> int:
     """Draw a recording into `out`: for `.png` the frame at `step` (the last taken at or
     before it) or the last; for `.gif` or `.mp4` its frames, or only the first in each
-    `every` steps and the last.
+    `every` steps and the last. `progress(done, total)` is called with the recording's
+    frames read so far.
 
     Returns:
         The number of frames drawn.
@@ -483,11 +485,18 @@ def render_recording(
         index = len(recording) - 1 if step is None else recording.index_at(step)
         frames: Iterable[Frame] = [recording.frame(index)]
     else:
-        frames = (recording.frame(index) for index in range(len(recording)))
+        frames = _read_frames(recording, progress)
         if every is not None:
             frames = every_kth(frames, every)
     title = f"{recording.scenario.get('name', 'recording')}, seed {recording.seed}"
     return render_frames(recording.layout, frames, out, title=title, **options)
+
+
+def _read_frames(recording: Recording, progress: Callable[[int, int], None] | None) -> Iterator[Frame]:
+    for index in range(len(recording)):
+        yield recording.frame(index)
+        if progress is not None:
+            progress(index + 1, len(recording))
 
 
 def _advance_to(simulation: Simulation, step: int, progress: Callable[[int, int], None] | None) -> Frame:
