@@ -58,6 +58,26 @@ def test_heat_is_highest_at_the_strongest_beacon() -> None:
     assert not heat_grid(LAYOUT, frame, "ferrying").any()
 
 
+def test_heat_layers_together_show_the_strongest_at_each_point_never_a_blend() -> None:
+    from beaconforage.render import STYLE, heat_image
+
+    layout = {"width": 100.0, "height": 100.0, "beacon_range": 20.0}
+    beacons = {
+        "x": np.array([20.0, 80.0]), "y": np.array([50.0, 50.0]), "kind": np.array([2, 2]),
+        "place": np.array([0, 0]), "deployed": np.array([True, True]),
+        "foraging": np.array([1.0, 0.0]), "ferrying": np.array([0.0, 1.0]), "wandering": np.array([0.0, 0.0]),
+    }
+    frame = Frame(step=0, pellets_delivered=0, robots={}, beacons=beacons, activity=np.zeros(0))
+    rgba = heat_image(layout, frame, ["foraging", "ferrying"])
+    to_rgb = lambda hex_: tuple(int(hex_[i : i + 2], 16) / 255 for i in (1, 3, 5))  # noqa: E731
+    colours = {tuple(np.round(c, 6)) for c in rgba[..., :3].reshape(-1, 3)}
+    assert colours == {tuple(np.round(to_rgb(STYLE["heat"][n]), 6)) for n in ("foraging", "ferrying")}
+    row = rgba.shape[0] // 2
+    assert tuple(rgba[row, 25, :3]) == to_rgb(STYLE["heat"]["foraging"])  # on the foraging beacon
+    assert tuple(rgba[row, 102, :3]) == to_rgb(STYLE["heat"]["ferrying"])  # on the ferrying one
+    assert rgba[row, 25, 3] == pytest.approx(STYLE["heat_alpha"], rel=0.05)
+
+
 def test_every_kth_keeps_multiples_and_the_last() -> None:
     frames = [Frame(step, 0, {}, {}, np.zeros(0, dtype=np.int64)) for step in (0, 10, 20, 30, 40, 45)]
     result = [frame.step for frame in every_kth(frames, 20)]

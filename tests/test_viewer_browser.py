@@ -82,6 +82,7 @@ def test_the_side_panel_shows_what_the_robots_did_so_far(page: Any) -> None:
     page.wait_for_function("!viewer.state.playing")
     step = page.evaluate("viewer.frame.step")
     page.wait_for_function(f"document.getElementById('status').innerText.includes('step {step} ')")
+    page.click("details[aria-label='what the robots did'] summary")  # folded until asked for
     panel = page.inner_text("#activity")
     shown = {line.split("\t")[0]: line.split("\t", 1)[1] for line in panel.splitlines() if "\t" in line}
     assert list(shown) == ["deploys", "deploys failed", "beacons", "MoveBeacon", "RemoveBeacon", "GoTo", "Panic", "time"]
@@ -111,7 +112,7 @@ def test_a_changed_probability_restarts_the_run_with_it(page: Any) -> None:
     page.click("#apply")
     page.wait_for_function("viewer.hello.probabilities.p_acquire === 0")
     assert page.locator("#error").is_hidden()
-    assert "restarts the run" in page.inner_text("#restart-note")
+    assert "restarts the run" in page.get_attribute("#apply", "title")
     page.wait_for_function("viewer.frame.step >= 1200")
     carried, deployed = page.evaluate(
         """() => {
@@ -144,10 +145,36 @@ def test_new_seed_and_hovering_a_robot_shows_its_state(page: Any) -> None:
     page.wait_for_selector("#tooltip:not([hidden])")
     text = page.inner_text("#tooltip")
     assert text.startswith("Robot "), text
-    assert "c = " in text and "p = " in text and "n = " in text and "program: " in text
+    # The paper's c, p and n, each said in words.
+    assert "beacon at hand (c): " in text and "came from (p): " in text and "going to (n): " in text, text
+    assert "program: " in text
     nest = page.evaluate("viewer.clientPoint(...viewer.hello.layout.nest.slice(0, 2))")
     page.mouse.click(*nest)
     assert page.inner_text("#inspector").startswith(("Beacon nest 0", "Robot ")), page.inner_text("#inspector")
+
+
+def test_at_1200_by_760_the_legend_and_the_probabilities_are_in_view(page: Any) -> None:
+    page.set_viewport_size({"width": 1200, "height": 760})
+    page.wait_for_timeout(100)
+    bottoms = page.evaluate("['#legend', '#probabilities', '#apply'].map((s) => document.querySelector(s).getBoundingClientRect().bottom)")
+    assert all(0 < bottom <= 760 for bottom in bottoms), f"below the fold: {bottoms}"
+
+
+def test_save_frame_downloads_the_field_as_a_png(page: Any) -> None:
+    page.click("#play")
+    page.wait_for_function("!viewer.state.playing")
+    with page.expect_download() as download:
+        page.click("#save-frame")
+    saved = download.value
+    step = page.evaluate("viewer.frame.step")
+    assert saved.suggested_filename == f"defaults-seed1-step{step}.png"
+    assert Path(saved.path()).read_bytes().startswith(b"\x89PNG")
+
+
+def test_the_chart_counts_pellets_per_15_minutes(page: Any) -> None:
+    # Windows end at multiples of 800 steps; each counts from the last sample at or before its end.
+    series = [[0, 0], [400, 2], [800, 5], [1200, 6], [1700, 9], [2000, 9]]
+    assert page.evaluate(f"viewer.pelletsPerWindow({series}, 800)") == [[800, 5], [1600, 1]]
 
 
 def test_heat_layers_switch_on_and_off(page: Any) -> None:

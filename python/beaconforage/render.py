@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import matplotlib
+import matplotlib.colors
+import matplotlib.patheffects
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PatchCollection
@@ -68,6 +70,7 @@ STYLE: dict[str, Any] = {
     "robot_ferrying": "#e67e22",
     "robot_edge": "#1b1b1b",
     "heading_length": 1.8,  # the heading tick, in robot radii from the centre
+    "pellet_radius": 0.32,  # a carried pellet, in robot radii: small, so the body's colour reads
     "beacon_deployed": "#34495e",
     "beacon_inactive": "#8e9aa0",
     "beacon_disused": "#b3bac1",  # a deployed beacon nobody updated lately: faded
@@ -124,6 +127,19 @@ def heat_grid(
         along_y = np.exp(-((ys - y) ** 2) / (2 * sigma**2))
         np.maximum(grid, weight * np.outer(along_y, along_x), out=grid)
     return grid
+
+
+def heat_image(layout: dict[str, Any], frame: Frame, pheromones: Sequence[str]) -> np.ndarray:
+    """The heat layers `pheromones` as one RGBA image (rows, columns, 4), row 0 at y = 0:
+    each point in the colour of the layer strongest there, so that layers never blend into
+    a muddy mix; its opacity is that layer's heat."""
+    grids = np.stack([heat_grid(layout, frame, name) for name in pheromones])
+    strongest = grids.argmax(axis=0)
+    colours = np.array([matplotlib.colors.to_rgb(STYLE["heat"][name]) for name in pheromones])
+    rgba = np.zeros((*grids.shape[1:], 4))
+    rgba[..., :3] = colours[strongest]
+    rgba[..., 3] = grids.max(axis=0) * STYLE["heat_alpha"]
+    return rgba
 
 
 def network_edges(layout: dict[str, Any], frame: Frame) -> list[tuple[int, int]]:
@@ -198,8 +214,8 @@ class FrameDrawing:
         axes.add_patch(
             Rectangle((0, 0), width, height, facecolor=STYLE["background"], edgecolor=STYLE["wall"], linewidth=3, zorder=0)
         )
-        for name in self.pheromones:
-            self._draw_heat(frame, name)
+        if self.pheromones:
+            self._draw_heat(frame)
         self._draw_edges(frame)
         self._draw_beacons(frame)
         self._draw_landmarks()
@@ -219,11 +235,8 @@ class FrameDrawing:
         self.figure.savefig(buffer, format="png", dpi=self.figure.dpi, metadata={"Software": None})
         return buffer.getvalue()
 
-    def _draw_heat(self, frame: Frame, pheromone: str) -> None:
-        grid = heat_grid(self.layout, frame, pheromone)
-        rgba = np.zeros((*grid.shape, 4))
-        rgba[..., :3] = matplotlib.colors.to_rgb(STYLE["heat"][pheromone])
-        rgba[..., 3] = grid * STYLE["heat_alpha"]
+    def _draw_heat(self, frame: Frame) -> None:
+        rgba = heat_image(self.layout, frame, self.pheromones)
         extent = (0, self.layout["width"], 0, self.layout["height"])
         self.axes.imshow(rgba, origin="lower", extent=extent, interpolation="bilinear", zorder=1)
 
@@ -261,10 +274,12 @@ class FrameDrawing:
         for name in ("nest", "food"):
             x, y, radius = self.layout[name]
             self.axes.add_patch(Circle((x, y), radius, facecolor=STYLE[name], edgecolor="none", alpha=0.85, zorder=4))
-            self.axes.annotate(
+            # Over the robots that crowd it (zorder 8), on a white halo.
+            label = self.axes.annotate(
                 name, (x, y + radius), xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
-                fontsize=9, color=STYLE[name], zorder=6,
+                fontsize=9, fontweight="bold", color=STYLE[name], zorder=8,
             )
+            label.set_path_effects([matplotlib.patheffects.withStroke(linewidth=2.5, foreground="white")])
 
     def _draw_robots(self, frame: Frame) -> None:
         # Robots not yet released wait inside the nest: they are not drawn in the field.
@@ -286,10 +301,9 @@ class FrameDrawing:
         self.axes.add_collection(LineCollection(segments, colors=STYLE["robot_edge"], linewidths=1.0, zorder=6))
         food = robots["food"]
         if food.any():
-            pellets = [Circle((x, y), radius * 0.5) for x, y in centres[food]]
-            self.axes.add_collection(
-                PatchCollection(pellets, facecolors=STYLE["food"], edgecolors="none", zorder=7)
-            )
+            # A small pellet: the body's colour still reads around it.
+            pellets = [Circle((x, y), radius * STYLE["pellet_radius"]) for x, y in centres[food]]
+            self.axes.add_collection(PatchCollection(pellets, facecolors=STYLE["food"], edgecolors="none", zorder=7))
         carrying = robots["beacons_carried"] > 0
         if carrying.any():
             # A carried beacon rides at the robot's back.

@@ -217,7 +217,10 @@
       input.addEventListener("input", () => input.classList.toggle("changed", input.value !== input.dataset.current));
       box.append(label, input);
     }
-    $("restart-note").textContent = live ? hello.note : "A recorded run: these are the values it was recorded with.";
+    // Live, the button says it restarts and its tooltip says how; a replay says why it is off.
+    $("apply").title = live ? hello.note : "";
+    $("restart-note").textContent = live ? "" : "A recorded run: these are the values it was recorded with.";
+    $("restart-note").hidden = live;
   }
 
   function changedProbabilities() {
@@ -242,6 +245,17 @@
       : { type: "restart" });
   });
   $("new-seed").addEventListener("click", () => send({ type: "restart", seed: null, probabilities: changedProbabilities() }));
+  $("save-frame").addEventListener("click", () => {
+    const { hello, frame } = viewer;
+    if (!hello || !frame) return;
+    field.toBlob((blob) => {
+      const link = document.createElement("a");
+      link.href = URL.createObjectURL(blob);
+      link.download = `${hello.name}-seed${hello.seed}-step${frame.step}.png`;
+      link.click();
+      URL.revokeObjectURL(link.href);
+    }, "image/png");
+  });
   $("speed").addEventListener("input", () => {
     if (!viewer.hello) return;
     const speed = viewer.hello.speeds[Number($("speed").value)];
@@ -277,7 +291,7 @@
     field.height = Math.max(1, Math.round(box.height * ratio));
     const chartBox = chart.getBoundingClientRect();
     chart.width = Math.max(1, Math.round(chartBox.width * ratio));
-    chart.height = Math.max(1, Math.round(140 * ratio));
+    chart.height = Math.max(1, Math.round(110 * ratio));
     dirty = true;
   }
 
@@ -319,12 +333,12 @@
   }
 
   // The heat of render.heat_grid: each deployed beacon's value relative to the frame's
-  // largest, spread as a Gaussian; the strongest beacon at a point wins.
+  // largest, spread as a Gaussian; the strongest beacon at a point wins. With several
+  // layers on, each point shows the layer that is strongest there (render.heat_image), so
+  // colours never mix into a muddy blend.
   const heatCanvas = document.createElement("canvas");
-  function drawHeat(ctx, g, layout, style, beacons, pheromone) {
-    const cells = 128;
-    const columns = Math.max(1, Math.round((cells * layout.width) / Math.max(layout.width, layout.height)));
-    const rows = Math.max(1, Math.round((cells * layout.height) / Math.max(layout.width, layout.height)));
+  function heatGrid(layout, style, beacons, pheromone, columns, rows) {
+    const grid = new Float32Array(rows * columns);
     const shown = [];
     let largest = 0;
     for (let i = 0; i < beacons.x.length; i++) {
@@ -333,8 +347,7 @@
       shown.push([beacons.x[i], beacons.y[i], value]);
       largest = Math.max(largest, value);
     }
-    if (largest <= 0) return;
-    const grid = new Float32Array(rows * columns);
+    if (largest <= 0) return grid;
     const sigma = style.heat_sigma * layout.beacon_range;
     const alongX = new Float32Array(columns);
     const alongY = new Float32Array(rows);
@@ -358,16 +371,28 @@
         }
       }
     }
+    return grid;
+  }
+
+  function drawHeat(ctx, g, layout, style, beacons, pheromones) {
+    if (!pheromones.length) return;
+    const cells = 128;
+    const columns = Math.max(1, Math.round((cells * layout.width) / Math.max(layout.width, layout.height)));
+    const rows = Math.max(1, Math.round((cells * layout.height) / Math.max(layout.width, layout.height)));
+    const grids = pheromones.map((name) => heatGrid(layout, style, beacons, name, columns, rows));
+    const colours = pheromones.map((name) => rgb(style.heat[name]));
     heatCanvas.width = columns;
     heatCanvas.height = rows;
     const hctx = heatCanvas.getContext("2d");
     const image = hctx.createImageData(columns, rows);
-    const [red, green, blue] = rgb(style.heat[pheromone]);
-    for (let k = 0; k < grid.length; k++) {
+    for (let k = 0; k < rows * columns; k++) {
+      let strongest = 0;
+      for (let layer = 1; layer < grids.length; layer++) if (grids[layer][k] > grids[strongest][k]) strongest = layer;
+      const [red, green, blue] = colours[strongest];
       image.data[4 * k] = red;
       image.data[4 * k + 1] = green;
       image.data[4 * k + 2] = blue;
-      image.data[4 * k + 3] = Math.round(255 * grid[k] * style.heat_alpha);
+      image.data[4 * k + 3] = Math.round(255 * grids[strongest][k] * style.heat_alpha);
     }
     hctx.putImageData(image, 0, 0);
     ctx.imageSmoothingEnabled = true;
@@ -399,9 +424,7 @@
     ctx.fillRect(g.x(0), g.y(layout.height), layout.width * g.scale, layout.height * g.scale);
 
     const beacons = frame.beacons;
-    for (const name of hello.pheromones) {
-      if (viewer.layers[name]) drawHeat(ctx, g, layout, style, beacons, name);
-    }
+    drawHeat(ctx, g, layout, style, beacons, hello.pheromones.filter((name) => viewer.layers[name]));
 
     if (viewer.layers.edges) {
       ctx.strokeStyle = style.edge;
@@ -446,13 +469,23 @@
       ctx.fillStyle = style[name];
       ctx.fill();
       ctx.globalAlpha = 1;
-      ctx.font = `${12 * px}px system-ui, sans-serif`;
-      ctx.textAlign = "center";
-      ctx.textBaseline = "bottom";
-      ctx.fillText(name, g.x(x), g.y(y + r) - 3 * px);
     }
 
     drawRobots(ctx, g, layout, style, frame.robots);
+
+    // The landmarks' names over the robots that crowd them, on a white halo.
+    for (const name of ["nest", "food"]) {
+      const [x, y, r] = layout[name];
+      ctx.font = `600 ${12 * px}px system-ui, sans-serif`;
+      ctx.textAlign = "center";
+      ctx.textBaseline = "bottom";
+      ctx.lineJoin = "round";
+      ctx.lineWidth = 3 * px;
+      ctx.strokeStyle = "rgba(255, 255, 255, 0.9)";
+      ctx.strokeText(name, g.x(x), g.y(y + r) - 3 * px);
+      ctx.fillStyle = style[name];
+      ctx.fillText(name, g.x(x), g.y(y + r) - 3 * px);
+    }
     drawSelection(ctx, g, layout, style);
 
     // The walls last, over anything that reaches the border.
@@ -479,8 +512,8 @@
       ctx.lineTo(x + style.heading_length * r * cos, y - style.heading_length * r * sin);
       ctx.lineWidth = 1.3 * px;
       ctx.stroke();
-      if (robots.food[i]) {
-        circle(ctx, x, y, r * 0.5);
+      if (robots.food[i]) { // a small pellet: the body's colour still reads around it
+        circle(ctx, x, y, r * style.pellet_radius);
         ctx.fillStyle = style.food;
         ctx.fill();
       }
@@ -558,6 +591,21 @@
       ctx.textAlign = tx > right - 14 * px ? "right" : "center";
       ctx.fillText(`${h} h`, Math.min(tx, right), bottom + 4 * px);
     }
+    // Pellets per 15 minutes, the paper's metric: each finished window as a bar, on a scale
+    // of its own (its largest at the right).
+    const windows = pelletsPerWindow(series, perHour / 4);
+    if (windows.length) {
+      const most = Math.max(1, ...windows.map(([, count]) => count));
+      ctx.fillStyle = getComputedStyle(document.documentElement).getPropertyValue("--chart-bar").trim() || "#f5cba7";
+      for (const [end, count] of windows) {
+        const x0 = x(end - perHour / 4), x1 = x(end);
+        const height = ((bottom - top) * count) / most;
+        ctx.fillRect(x0 + 0.5 * px, bottom - height, Math.max(1, x1 - x0 - 1 * px), height);
+      }
+      ctx.fillStyle = "#666";
+      ctx.textAlign = "right"; ctx.textBaseline = "top";
+      ctx.fillText(`${most} per 15 min`, right, top);
+    }
     if (series.length) {
       ctx.strokeStyle = hello.style.robot_ferrying;
       ctx.lineWidth = 1.8 * px;
@@ -573,6 +621,23 @@
       ctx.stroke();
     }
   }
+
+  // [window end, pellets delivered in the window] for every window of `length` steps the
+  // series has reached, from the last sample at or before each window's end.
+  function pelletsPerWindow(series, length) {
+    const windows = [];
+    if (!series.length || length <= 0) return windows;
+    let sample = 0, before = 0;
+    const last = series[series.length - 1][0];
+    for (let end = length; end <= last; end += length) {
+      while (sample + 1 < series.length && series[sample + 1][0] <= end) sample++;
+      const atEnd = series[sample][0] <= end ? series[sample][1] : 0;
+      windows.push([end, atEnd - before]);
+      before = atEnd;
+    }
+    return windows;
+  }
+  viewer.pelletsPerWindow = pelletsPerWindow; // for tests
 
   // --- hover and click: a robot's or a beacon's state ----------------------------------
 
@@ -618,7 +683,8 @@
         `<b>Robot ${i}</b>: ${mode}`,
         `program: ${hello.layout.programs[r.program[i]] || r.program[i]}`,
         `carries: ${r.food[i] ? "a food pellet" : "no food"}, ${r.beacons_carried[i]} beacon${r.beacons_carried[i] === 1 ? "" : "s"}`,
-        `c = ${beaconName(r.c[i])}, p = ${beaconName(r.p[i])}, n = ${beaconName(r.n[i])}`,
+        `beacon at hand (c): ${beaconName(r.c[i])}`,
+        `came from (p): ${beaconName(r.p[i])}, going to (n): ${beaconName(r.n[i])}`,
         `at (${r.x[i].toFixed(2)}, ${r.y[i].toFixed(2)}), heading ${((r.heading[i] * 180) / Math.PI).toFixed(0)}°`,
       ].join("<br>");
     }
@@ -683,7 +749,7 @@
     const entries = [
       ["robot", style.robot_foraging, "robot, foraging"],
       ["robot", style.robot_ferrying, "robot, ferrying"],
-      ["food", style.food, "carries food"],
+      ["food", style.food, "ferrying, with a pellet"],
       ["square", style.beacon_deployed, "carries a beacon"],
       ["dot", style.beacon_deployed, "deployed beacon"],
       ["ring", style.beacon_inactive, "inactive beacon"],
@@ -704,7 +770,10 @@
       ctx.fillStyle = colour;
       ctx.strokeStyle = colour;
       if (shape === "robot") { circle(ctx, 7, 7, 5.5); ctx.fill(); ctx.strokeStyle = style.robot_edge; ctx.stroke(); }
-      else if (shape === "food") { circle(ctx, 7, 7, 5.5); ctx.fillStyle = style.robot_ferrying; ctx.fill(); circle(ctx, 7, 7, 2.8); ctx.fillStyle = colour; ctx.fill(); }
+      else if (shape === "food") {
+        circle(ctx, 7, 7, 5.5); ctx.fillStyle = style.robot_ferrying; ctx.fill();
+        circle(ctx, 7, 7, 5.5 * style.pellet_radius); ctx.fillStyle = colour; ctx.fill();
+      }
       else if (shape === "square") ctx.fillRect(3, 3, 8, 8);
       else if (shape === "dot") { circle(ctx, 7, 7, 4.5); ctx.fill(); }
       else if (shape === "ring") { circle(ctx, 7, 7, 4.5); ctx.lineWidth = 1.5; ctx.stroke(); }
