@@ -512,74 +512,53 @@ fn constants_of(scenario: &Scenario) -> Constants {
 /// the field and clear of both landmarks. Enough places for four swarms are kept.
 fn start_places(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
     let wanted = 4 * (scenario.robots.count as usize).max(16);
+    let spacing = 2.0 * constants.robot_radius * scenario.robots.start_spacing;
+    let reach = libm::hypot(constants.width, constants.height);
+    // The nearest `wanted` places lie within the smallest radius that holds that many:
+    // start from the radius of a disk of them and double it until it does (or covers the
+    // field), rather than lay the lattice over the whole field.
+    let mut radius = (wanted as f64 * spacing * spacing * 3f64.sqrt() / 2.0 / core::f64::consts::PI).sqrt().min(reach);
+    let mut places = lattice_places(scenario, constants, radius);
+    while places.len() < wanted && radius < reach {
+        radius = (2.0 * radius).min(reach);
+        places = lattice_places(scenario, constants, radius);
+    }
+    places.into_iter().take(wanted).collect()
+}
+
+/// The places of D29's lattice within `radius` of the nest (all of them from the field's
+/// diagonal on), nearest first: by distance, then lattice row and column, which count from
+/// the nest and so do not depend on the radius.
+fn lattice_places(scenario: &Scenario, constants: &Constants, radius: f64) -> Vec<Vec2> {
     let r = constants.robot_radius;
     let spacing = 2.0 * r * scenario.robots.start_spacing;
     let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
     let landmarks = [(nest, scenario.nest.radius), (Vec2::new(scenario.food.x, scenario.food.y), scenario.food.radius)];
     let row_height = spacing * 3f64.sqrt() / 2.0;
     let reach = libm::hypot(constants.width, constants.height);
-    // The places within `radius` of the nest, as (distance, row, column, place): lattice
-    // indices count from the nest, so they do not depend on the radius.
-    let within = |radius: f64| {
-        let (columns, rows) = ((radius / spacing).ceil() as i64, (radius / row_height).ceil() as i64);
-        let mut candidates = Vec::new();
-        for row in -rows..=rows {
-            let shift = if row.rem_euclid(2) == 1 { spacing / 2.0 } else { 0.0 };
-            for column in -columns..=columns {
-                let at = nest + Vec2::new(column as f64 * spacing + shift, row as f64 * row_height);
-                let inside = at.x >= r && at.x <= constants.width - r && at.y >= r && at.y <= constants.height - r;
-                let clear = landmarks.iter().all(|&(center, radius)| at.distance(center) >= radius + r * 1.05);
-                let distance = at.distance(nest);
-                if inside && clear && (distance <= radius || radius >= reach) {
-                    candidates.push((distance, row, column, at));
-                }
+    let (radius, everywhere) = (radius.min(reach), radius >= reach);
+    let (columns, rows) = ((radius / spacing).ceil() as i64, (radius / row_height).ceil() as i64);
+    let mut candidates = Vec::new();
+    for row in -rows..=rows {
+        let shift = if row.rem_euclid(2) == 1 { spacing / 2.0 } else { 0.0 };
+        for column in -columns..=columns {
+            let at = nest + Vec2::new(column as f64 * spacing + shift, row as f64 * row_height);
+            let inside = at.x >= r && at.x <= constants.width - r && at.y >= r && at.y <= constants.height - r;
+            let clear = landmarks.iter().all(|&(center, radius)| at.distance(center) >= radius + r * 1.05);
+            let distance = at.distance(nest);
+            if inside && clear && (everywhere || distance <= radius) {
+                candidates.push((distance, row, column, at));
             }
         }
-        candidates
-    };
-    // The nearest `wanted` places lie within the smallest radius that holds that many:
-    // start from the radius of a disk of them and double it until it does (or covers the
-    // field), rather than lay the lattice over the whole field.
-    let mut radius = (wanted as f64 * spacing * row_height / core::f64::consts::PI).sqrt().min(reach);
-    let mut candidates = within(radius);
-    while candidates.len() < wanted && radius < reach {
-        radius = (2.0 * radius).min(reach);
-        candidates = within(radius);
     }
     candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
-    candidates.into_iter().take(wanted).map(|(.., at)| at).collect()
+    candidates.into_iter().map(|(.., at)| at).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::fixtures::{defaults, validation};
-
-    /// D29's places as first written: the lattice over the whole field, sorted.
-    fn every_place_sorted(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
-        let r = constants.robot_radius;
-        let spacing = 2.0 * r * scenario.robots.start_spacing;
-        let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
-        let food = Vec2::new(scenario.food.x, scenario.food.y);
-        let row_height = spacing * 3f64.sqrt() / 2.0;
-        let reach = libm::hypot(constants.width, constants.height);
-        let (columns, rows) = ((reach / spacing).ceil() as i64, (reach / row_height).ceil() as i64);
-        let mut candidates = Vec::new();
-        for row in -rows..=rows {
-            let shift = if row.rem_euclid(2) == 1 { spacing / 2.0 } else { 0.0 };
-            for column in -columns..=columns {
-                let at = nest + Vec2::new(column as f64 * spacing + shift, row as f64 * row_height);
-                let inside = at.x >= r && at.x <= constants.width - r && at.y >= r && at.y <= constants.height - r;
-                let clear = at.distance(nest) >= scenario.nest.radius + r * 1.05 && at.distance(food) >= scenario.food.radius + r * 1.05;
-                if inside && clear {
-                    candidates.push((at.distance(nest), row, column, at));
-                }
-            }
-        }
-        candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
-        let wanted = 4 * (scenario.robots.count as usize).max(16);
-        candidates.into_iter().take(wanted).map(|(.., at)| at).collect()
-    }
 
     /// The start places found by growing a disk around the nest are the nearest places of
     /// the whole lattice, in the same order: for a nest in a corner, in the middle, and for
@@ -594,7 +573,10 @@ mod tests {
         tall.robots.count = 128;
         for scenario in [defaults(), middle, crowded, tall] {
             let constants = constants_of(&scenario);
-            assert_eq!(start_places(&scenario, &constants), every_place_sorted(&scenario, &constants));
+            // D29 as first written: the lattice over the whole field, sorted.
+            let mut everywhere = lattice_places(&scenario, &constants, f64::INFINITY);
+            everywhere.truncate(4 * (scenario.robots.count as usize).max(16));
+            assert_eq!(start_places(&scenario, &constants), everywhere);
         }
     }
 }
