@@ -325,6 +325,45 @@ def test_sweep_then_report_from_the_command_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.core
+def test_a_sweep_from_the_command_line_varies_keys_without_an_experiment_file(tmp_path: Path) -> None:
+    scenario = tmp_path / "short.toml"
+    scenario.write_text((SCENARIOS / "validation.toml").read_text().replace("steps = 3200", "steps = 400"))
+    args = ["sweep", scenario, "--vary", "robots.count=2,4", "--vary", "p_occlude=0,0.5", "--runs", "2", "--out", tmp_path / "v"]
+    swept = beaconforage(*args, "--workers", "2")
+    assert swept.returncode == 0, swept.stderr
+    assert swept.stdout.startswith("short-vary-count-p-occlude: 8 runs in ")
+    manifest, table = load_results(tmp_path / "v")
+    assert [t["label"] for t in manifest["treatments"]] == [
+        "count=2, p_occlude=0", "count=2, p_occlude=0.5", "count=4, p_occlude=0", "count=4, p_occlude=0.5",
+    ]
+    assert [t["scenario"]["robots"]["count"] for t in manifest["treatments"]] == [2, 2, 4, 4]
+    # The same command resumes: nothing to run again, the same table.
+    again = beaconforage(*args)
+    assert re.search(r"\(8 found done, 0 run now, ", again.stdout), again.stdout
+    assert load_results(tmp_path / "v")[1].equals(table)
+    reported = beaconforage("report", tmp_path / "v")
+    assert reported.returncode == 0, reported.stderr
+    assert "factor `p_occlude` | p_occlude = 0, 0.5" in (tmp_path / "v" / "report" / "report.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("vary", "message"),
+    [
+        (["p_occlude=0,0.1,0"], "error: --vary p_occlude=0,0.1,0: 0 appears twice"),
+        (["p_occlude"], "error: --vary p_occlude: give a key and its values, as KEY=V1,V2,..."),
+        (["bogus=1,2"], "error: --vary bogus=1,2: unknown key 'bogus'"),
+        (["p_occlude=low,high"], "error: --vary p_occlude=low,high: 'low' is not a number"),
+        (["p_occlude=0,1", "probabilities.p_occlude=0.5"], "error: --vary probabilities.p_occlude: this key is varied twice"),
+    ],
+)
+def test_a_bad_vary_is_one_line_naming_it(tmp_path: Path, vary: list[str], message: str) -> None:
+    args = [arg for text in vary for arg in ("--vary", text)]
+    done = beaconforage("sweep", SCENARIOS / "validation.toml", *args, "--out", tmp_path / "v")
+    assert done.returncode == 2 and done.stderr == message + "\n", done.stderr
+    assert not (tmp_path / "v").exists(), "a refused sweep left a directory"
+
+
+@pytest.mark.core
 def test_sweep_under_a_reading_then_report_it_beside_the_defaults(tmp_path: Path) -> None:
     path = small_experiment(tmp_path, runs=2)
     reading = tmp_path / "wide.toml"

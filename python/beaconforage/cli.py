@@ -11,6 +11,7 @@
                                       [--seed S] [--set KEY=VALUE ...] [--pheromone NAME ...] [--force]
     beaconforage sweep EXPERIMENT [--runs N] [--workers N] [--scheduler ADDRESS] [--slurm]
                                   [--reading READING] [--out DIR]
+    beaconforage sweep SCENARIO --vary KEY=V1,V2,... [--vary ...] [--runs N] [--workers N] [--out DIR]
     beaconforage report DIR... [--out DIR]
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS]
                            [--readings all|NAME,...] [--out DIR]
@@ -379,11 +380,21 @@ def sweep_command(
     experiment: Annotated[
         str,
         typer.Argument(
-            metavar="EXPERIMENT",
-            help="An experiment file, or the name of one in scenarios/experiments.",
+            metavar="EXPERIMENT|SCENARIO",
+            help="An experiment file, or the name of one in scenarios/experiments; with --vary, a scenario file.",
             show_default=False,
         ),
     ],
+    vary: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--vary",
+            metavar="KEY=V1,V2,...",
+            help="Vary a key of the scenario over these values, without an experiment file; repeatable "
+            "(treatments are the cross product).",
+            show_default=False,
+        ),
+    ] = None,
     runs: RunsOption = None,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
@@ -406,13 +417,22 @@ def sweep_command(
         ),
     ] = None,
 ) -> None:
-    """Run every treatment x replicate of an experiment; resumes where a killed sweep stopped."""
-    from beaconforage.experiment import experiment_path, load_experiment
+    """Run every treatment x replicate of an experiment; resumes where a killed sweep stopped.
+
+    `sweep scenarios/defaults.toml --vary p_occlude=0,0.1,0.3 --runs 20` makes the experiment
+    on the spot: the same store, resumption and report as an experiment file's."""
+    from beaconforage.experiment import experiment_path, load_experiment, vary_experiment
     from beaconforage.results import RUNS
     from beaconforage.sweep import dask_client, run_sweep
 
     with _user_errors():
-        loaded = load_experiment(experiment_path(experiment), runs, reading)
+        if vary:
+            if reading is not None:
+                raise ValueError("--reading applies to the paper's experiment files, not to --vary")
+            _refuse_recording(Path(experiment), "a scenario to vary")
+            loaded = vary_experiment(experiment, vary, 100 if runs is None else runs)
+        else:
+            loaded = load_experiment(experiment_path(experiment), runs, reading)
         directory = out or _results_directory(Path("results"), loaded)
         client = dask_client(scheduler, slurm, workers) if scheduler or slurm else None
         started = time.perf_counter()

@@ -29,7 +29,17 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
-from beaconforage.scenario import Override, Scenario, ScenarioError, _format_value, _translate, read_toml, scenario_from
+from beaconforage.scenario import (
+    Override,
+    Scenario,
+    ScenarioError,
+    _format_value,
+    _parse_value,
+    _resolve_key,
+    _translate,
+    read_toml,
+    scenario_from,
+)
 
 __all__ = [
     "Experiment",
@@ -302,5 +312,56 @@ def load_experiment(path: str | Path, runs: int | None = None, reading: str | Pa
                     loaded.source, f"experiment {experiment.name} varies this key itself", f"set.{key}"
                 )
         experiment = experiment.model_copy(update={"reading": loaded})
+    experiment.treatments()  # every treatment must be a valid scenario: fail now, not mid-sweep
+    return experiment
+
+
+def vary_experiment(scenario: str | Path, varies: list[str], runs: int = 100) -> Experiment:
+    """An experiment made on the command line (`sweep SCENARIO --vary KEY=V1,V2,...`): the
+    scenario file as the base, one factor per `--vary` (a key as `--set` takes it, bare or
+    dotted, and its values), `runs` replicates. Its name, and so its seeds, come from the
+    scenario's file name and the keys, so the same command always makes the same runs.
+
+    Raises:
+        ScenarioError: For a missing scenario, a malformed `--vary`, an unknown key, a value
+            that is not a number, a value given twice, a key varied twice, or a treatment
+            that is not a valid scenario; one line naming the option and the value.
+    """
+    path = Path(scenario)
+    if not path.is_file():
+        raise ScenarioError(str(path), "no such scenario file")
+    factors = []
+    for text in varies:
+        key, equals, listed = text.partition("=")
+        option = f"--vary {text}"
+        if not equals or not key.strip() or not listed.strip():
+            raise ScenarioError(option, "give a key and its values, as KEY=V1,V2,...")
+        dotted = ".".join(_resolve_key(Override(key.strip(), listed, option)))
+        values = [_parse_value(value.strip()) for value in listed.split(",")]
+        for value in values:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ScenarioError(option, f"{value!r} is not a number")
+        repeated = sorted({v for v in values if values.count(v) > 1})
+        if repeated:  # two treatments alike, with seeds alike: the same runs twice
+            raise ScenarioError(option, f"{repeated[0]:g} appears twice")
+        name = dotted.rsplit(".", 1)[-1]
+        factors.append({"name": name, "label": name, "keys": [dotted], "values": values})
+    keys = [factor["keys"][0] for factor in factors]
+    for key in keys:
+        if keys.count(key) > 1:
+            raise ScenarioError(f"--vary {key}", "this key is varied twice")
+    stem = "".join(c if c.isalnum() else "-" for c in path.stem.lower()).strip("-") or "scenario"
+    data = {
+        "name": "-".join([stem if stem[0].isalpha() else f"s-{stem}", "vary", *(f["name"].replace("_", "-") for f in factors)]),
+        "description": f"{path.name} with {', '.join(keys)} varied (from the command line).",
+        "scenario": path.name,
+        "runs": runs,
+        "factors": factors,
+        "source": str(path),
+    }
+    try:
+        experiment = Experiment.model_validate(data)
+    except ValidationError as error:
+        raise ScenarioError(f"--vary {' --vary '.join(varies)}", error.errors(include_url=False)[0]["msg"]) from None
     experiment.treatments()  # every treatment must be a valid scenario: fail now, not mid-sweep
     return experiment
