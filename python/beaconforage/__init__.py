@@ -8,11 +8,14 @@ Example:
     >>> scenario = bf.load_scenario("scenarios/validation.toml", {"robots.count": "8"})
     >>> result = bf.run(scenario, seed=1)
     >>> result.measurements["pellets_delivered"].iloc[-1]  # doctest: +SKIP
+    >>> sim = bf.Simulation(scenario, seed=1)  # or step it yourself (docs/stepping.md)
+    >>> sim.step(800), len(sim.robots)  # doctest: +SKIP
+    (800, 8)
 """
 
 from typing import Any
 
-from beaconforage.run import RunResult, run
+from beaconforage.run import RunResult, Simulation, run
 from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario
 
 
@@ -32,6 +35,7 @@ __all__ = [
     "RunResult",
     "Scenario",
     "ScenarioError",
+    "Simulation",
     "__version__",
     "load_scenario",
     "run",

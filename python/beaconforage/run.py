@@ -1,31 +1,39 @@
-"""Run one scenario with one seed and collect its measurements.
+"""Run one scenario with one seed: all at once (`run`), or step by step (`Simulation`).
 
 Example:
-    >>> from beaconforage import load_scenario, run
+    >>> from beaconforage import Simulation, load_scenario, run
     >>> result = run(load_scenario("scenarios/validation.toml"), seed=1)
     >>> print(result.summary())  # doctest: +SKIP
     pellets delivered 17, beacons deployed 26, 3200 steps, 0.05 s, 512k robot-steps/s
     >>> result.save("validation.parquet")  # doctest: +SKIP
+    >>> sim = Simulation("scenarios/validation.toml", seed=1)
+    >>> sim.step(800)
+    800
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from beaconforage.files import csv_bytes, format_by_extension, parquet_bytes, write_atomically
-from beaconforage.scenario import Scenario
+from beaconforage.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:
+    import numpy as np
     import pandas as pd
 
     from beaconforage.record import Recorder
 
-__all__ = ["OUTPUT_FORMATS", "Network", "RunResult", "output_format", "run"]
+__all__ = ["OUTPUT_FORMATS", "PHEROMONES", "Network", "RunResult", "Simulation", "output_format", "run"]
+
+PHEROMONES = ("foraging", "ferrying", "wandering")
+"""The pheromones a beacon holds (SPEC section 3)."""
 
 _U64_MAX = 2**64 - 1
 
@@ -101,6 +109,18 @@ class RunResult:
     setup_time: float = 0.0
     network: dict[str, int] | None = None
 
+    @classmethod
+    def of(cls, simulation: Simulation, wall_time: float, setup_time: float) -> RunResult:
+        """What `simulation` has measured so far, with these timings."""
+        import beaconforage._core as _core
+
+        columns = simulation.core.measurements()
+        table = {name: list(columns[name]) for name in _core.MEASUREMENT_COLUMNS}
+        return cls(
+            simulation.scenario, simulation.seed, table, simulation.now, wall_time, setup_time,
+            simulation.core.network_stats(),
+        )
+
     @functools.cached_property
     def measurements(self) -> pd.DataFrame:
         """The measurements, one row each, every column int64 (pandas is loaded here, not
@@ -150,6 +170,154 @@ class RunResult:
         write_atomically(path, csv_bytes(self.table) if kind == "csv" else parquet_bytes(self.table))
 
 
+class Simulation:
+    """One run of `scenario` with `seed`, to step and look at from a notebook or a script:
+    the object `run` steps. Looking changes nothing: a run is the same looked at or not.
+
+    Args:
+        scenario: A scenario (`load_scenario`), or the path of a scenario file.
+        seed: Any integer from 0 to 2**64 - 1.
+        network: Put the beacons on the network (see `run`).
+
+    Raises:
+        ValueError: If the seed is out of range or the simulator cannot set the scenario
+            up; ScenarioError for a scenario file that is not valid.
+
+    Example (docs/stepping.md has more):
+        >>> sim = Simulation("scenarios/validation.toml", seed=1)
+        >>> sim.step(800), len(sim.robots)
+        (800, 8)
+    """
+
+    def __init__(self, scenario: Scenario | str | Path, seed: int = 1, network: Network | None = None) -> None:
+        if not isinstance(scenario, Scenario):
+            scenario = load_scenario(scenario)
+        if not 0 <= seed <= _U64_MAX:
+            raise ValueError(f"seed {seed} is out of range (0 to 2**64 - 1)")
+        import beaconforage._core as _core  # here, so that scenario work needs no compiled code
+
+        self.scenario = scenario
+        self.seed = seed
+        self.core = _core.Simulation(scenario.to_core(), seed, None if network is None else network.to_core())
+        """The compiled simulation itself (`beaconforage._core.Simulation`)."""
+        self._layout: dict[str, Any] | None = None
+
+    @property
+    def now(self) -> int:
+        """Steps done so far."""
+        return self.core.step
+
+    @property
+    def finished(self) -> bool:
+        """Whether all the scenario's steps are done."""
+        return self.core.finished
+
+    def step(self, steps: int = 1) -> int:
+        """Run `steps` more steps (never past the scenario's end); return the step reached.
+        Ctrl-C stops it within a fraction of a second.
+
+        Raises:
+            ValueError: For a negative `steps`.
+        """
+        if steps < 0:
+            raise ValueError(f"steps {steps}: cannot step backwards")
+        self.core.advance(steps)
+        return self.core.step
+
+    @property
+    def layout(self) -> dict[str, Any]:
+        """The field and its landmarks, and the names of the snapshot codes
+        (`beaconforage._core.Simulation.layout`)."""
+        if self._layout is None:
+            self._layout = self.core.layout()
+        return self._layout
+
+    @property
+    def robots(self) -> pd.DataFrame:
+        """The robots now, one row each (index: robot id): `x`, `y`, `heading` (radians),
+        `released`, `ferrying`, `food`, `beacons_carried`, `c`, `p`, `n` (beacon ids, -1
+        for none) and `program` (the motor program's name)."""
+        import pandas as pd
+
+        robots = pd.DataFrame(_lists(self.core.snapshot()["robots"]))
+        robots["program"] = pd.Categorical.from_codes(robots["program"], self.layout["programs"])
+        robots.index.name = "robot"
+        return robots
+
+    @property
+    def beacons(self) -> pd.DataFrame:
+        """The beacons now, one row each (index: beacon id; 0 is the nest, 1 the food):
+        `kind` (nest, food, beacon), `x`, `y`, `place` (its name), `deployed`, `lock` (the
+        robot holding it, -1 for none), `disused` and the pheromones `foraging`,
+        `ferrying` and `wandering`."""
+        import pandas as pd
+
+        beacons = pd.DataFrame(_lists(self.core.snapshot()["beacons"])).set_index("id")
+        beacons["kind"] = pd.Categorical.from_codes(beacons["kind"], ["nest", "food", "beacon"])
+        beacons["place"] = pd.Categorical.from_codes(beacons["place"], self.layout["places"])
+        beacons.index.name = "beacon"
+        return beacons
+
+    @property
+    def measurements(self) -> pd.DataFrame:
+        """The measurement rows taken so far (as `RunResult.measurements`)."""
+        return RunResult.of(self, 0.0, 0.0).measurements
+
+    @property
+    def counters(self) -> pd.Series:
+        """What the robots did from step 0 to now, summed over robots: the controllers'
+        counters and the world's time use (`docs/results-format.md` names them)."""
+        import pandas as pd
+
+        return pd.Series(self.core.snapshot()["activity"], index=self.layout["activity"], name=self.now, dtype="int64")
+
+    def pheromone_field(self, kind: str, resolution: float = 1.0) -> np.ndarray:
+        """The pheromone `kind` over the field as the beacons hold it, sampled at the centres
+        of square cells of side `resolution`: each point takes the value of the nearest
+        deployed beacon in range of it (what a robot standing there would read first), NaN
+        where none is. Shape (rows, columns), row 0 at y = 0.
+
+        Raises:
+            ValueError: For an unknown pheromone or a resolution that is not a positive
+                number small enough for a grid of at most 16 million points.
+        """
+        import numpy as np
+
+        if kind not in PHEROMONES:
+            raise ValueError(f"pheromone {kind!r}: unknown (use {', '.join(PHEROMONES)})")
+        layout = self.layout
+        width, height = layout["width"], layout["height"]
+        if not (isinstance(resolution, (int, float)) and resolution > 0 and math.isfinite(resolution)):
+            raise ValueError(f"resolution {resolution!r}: a positive number of field units")
+        columns, rows = math.ceil(width / resolution), math.ceil(height / resolution)
+        if columns * rows > 16_000_000:
+            raise ValueError(f"resolution {resolution!r}: {columns} x {rows} points, more than 16 million")
+        beacons = _lists(self.core.snapshot()["beacons"])
+        place_field = layout["places"].index("field")
+        shown = [i for i in range(len(beacons["id"])) if beacons["deployed"][i] and beacons["place"][i] == place_field]
+        bx, by = np.array([beacons["x"][i] for i in shown]), np.array([beacons["y"][i] for i in shown])
+        values = np.array([beacons[kind][i] for i in shown], dtype=np.float64)
+        # Range counts from a landmark's edge (D20), from a regular beacon's centre.
+        edges = {0: layout["nest"][2], 1: layout["food"][2]}
+        radii = np.array([edges.get(beacons["kind"][i], 0.0) for i in shown])
+        field = np.full((rows, columns), np.nan)
+        if not shown:
+            return field
+        xs = (np.arange(columns) + 0.5) * resolution
+        for row in range(rows):  # a row at a time: memory stays (columns x beacons)
+            y = (row + 0.5) * resolution
+            gaps = np.hypot(xs[:, None] - bx[None, :], y - by[None, :]) - radii[None, :]
+            nearest = gaps.argmin(axis=1)
+            reached = gaps[np.arange(columns), nearest] <= layout["beacon_range"]
+            field[row, reached] = values[nearest[reached]]
+        return field
+
+
+def _lists(table: dict[str, Any]) -> dict[str, list[Any]]:
+    """A snapshot's columns as lists (the core gives one-byte codes as bytes)."""
+    return {name: list(values) for name, values in table.items()}
+
+
 def output_format(path: str | Path) -> str:
     """The format (`csv` or `parquet`) for a measurements file, from its extension.
 
@@ -188,29 +356,22 @@ def run(
         OSError: If the motes' sockets cannot be had (with `network`).
         ModuleNotFoundError: If the Rust extension was not built (`make build`).
     """
-    if not 0 <= seed <= _U64_MAX:
-        raise ValueError(f"seed {seed} is out of range (0 to 2**64 - 1)")
-    import beaconforage._core as _core  # here, so that scenario work needs no compiled code
-
     total = scenario.steps
     chunk = max(1, total // 100)  # about 1%: progress and Ctrl-C stay responsive
     started = time.perf_counter()
-    simulation = _core.Simulation(scenario.to_core(), seed, None if network is None else network.to_core())
+    simulation = Simulation(scenario, seed, network)
     setup_time = time.perf_counter() - started
     if recorder is not None:
-        recorder.observe(simulation)
+        recorder.observe(simulation.core)
     while not simulation.finished:
         if recorder is None:
-            simulation.advance(chunk)
+            simulation.step(chunk)
         else:
-            simulation.advance(min(chunk, recorder.steps_to_next(simulation.step)))
-            recorder.observe(simulation)
+            simulation.step(min(chunk, recorder.steps_to_next(simulation.now)))
+            recorder.observe(simulation.core)
         if progress is not None:
-            progress(simulation.step, total)
-    wall_time = time.perf_counter() - started
-    columns = simulation.measurements()
-    table = {name: list(columns[name]) for name in _core.MEASUREMENT_COLUMNS}
-    return RunResult(scenario, seed, table, simulation.step, wall_time, setup_time, simulation.network_stats())
+            progress(simulation.now, total)
+    return RunResult.of(simulation, time.perf_counter() - started, setup_time)
 
 
 def _si(value: float) -> str:
