@@ -59,7 +59,8 @@ def test_heat_is_highest_at_the_strongest_beacon() -> None:
 
 
 def test_heat_layers_together_show_the_strongest_at_each_point_never_a_blend() -> None:
-    from beaconforage.render import STYLE, heat_image
+    from beaconforage.render import heat_image
+    from beaconforage.style import STYLE
 
     layout = {"width": 100.0, "height": 100.0, "beacon_range": 20.0}
     beacons = {

@@ -290,3 +290,12 @@ def test_pages_past_the_limit_are_turned_away() -> None:
             await page.close()
 
     guarded_client(Guard(max_pages=2), conversation)
+
+
+def test_the_viewer_loads_no_plotting_library() -> None:
+    import subprocess
+    import sys
+
+    probe = "import sys, beaconforage.viewer.server; print('matplotlib' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False", "the viewer imports matplotlib (for its colours?)"

@@ -327,7 +327,8 @@ def render_command(
 ) -> None:
     """Draw a run or a recording without a browser: a PNG frame, a GIF or an MP4."""
     from beaconforage.record import looks_like_recording, read_recording
-    from beaconforage.render import PHEROMONES, output_kind, render_recording, render_scenario
+    from beaconforage.render import output_kind, render_recording, render_scenario
+    from beaconforage.run import PHEROMONES
 
     with _user_errors():
         # Mistakes in the options fail before any work.

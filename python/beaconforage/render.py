@@ -4,7 +4,7 @@ The drawing is the browser viewer's (`viewer/static/viewer.js`): the field and i
 an optional pheromone heat layer, the network's edges (deployed beacons within beacon
 range of each other), beacons styled by status, nest and food, and robots coloured by
 mode with a heading mark, a food pellet or a carried beacon. Colours and sizes are shared
-through `STYLE`, which the page also receives.
+through `style.STYLE`, which the page also receives.
 
 matplotlib is driven through `Figure` and the Agg canvas only (no pyplot, no display);
 drawing reads frames and never touches the model or its randomness.
@@ -34,7 +34,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 
 from beaconforage.files import format_by_extension, write_atomically
+from beaconforage.run import PHEROMONES
 from beaconforage.snapshots import KIND_REGULAR, STEPS_PER_HOUR, Frame, layout_message
+from beaconforage.style import STYLE
 
 if TYPE_CHECKING:
     from beaconforage._core import Simulation
@@ -43,11 +45,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "OUTPUT_KINDS",
-    "PHEROMONES",
-    "STYLE",
     "FrameDrawing",
     "every_kth",
     "heat_grid",
+    "heat_image",
     "network_edges",
     "output_kind",
     "render_frames",
@@ -57,32 +58,6 @@ __all__ = [
 
 OUTPUT_KINDS: dict[str, str] = {".png": "png", ".gif": "gif", ".mp4": "mp4"}
 """Picture formats by file extension."""
-
-PHEROMONES = ("foraging", "ferrying", "wandering")
-"""The beacons' pheromones, each of which can be drawn as a heat layer."""
-
-STYLE: dict[str, Any] = {
-    "background": "#f6f4ee",
-    "wall": "#3d3d3d",
-    "nest": "#c0392b",
-    "food": "#27ae60",
-    "robot_foraging": "#2471a3",
-    "robot_ferrying": "#e67e22",
-    "robot_edge": "#1b1b1b",
-    "heading_length": 1.8,  # the heading tick, in robot radii from the centre
-    "pellet_radius": 0.32,  # a carried pellet, in robot radii: small, so the body's colour reads
-    "beacon_deployed": "#34495e",
-    "beacon_inactive": "#8e9aa0",
-    "beacon_disused": "#b3bac1",  # a deployed beacon nobody updated lately: faded
-    "beacon_locked": "#d4ac0d",
-    "edge": "#7f8c8d",
-    "heat": {"foraging": "#27ae60", "ferrying": "#c0392b", "wandering": "#8e44ad"},
-    "edge_alpha": 0.45,
-    "heat_alpha": 0.55,
-    "heat_sigma": 0.2,  # kernel width as a fraction of beacon range
-}
-"""Colours and sizes of the picture, shared with the browser viewer."""
-
 
 def output_kind(path: str | Path) -> str:
     """The picture format (`png`, `gif` or `mp4`) for a file, from its extension.

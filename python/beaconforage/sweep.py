@@ -25,7 +25,6 @@ import multiprocessing
 import os
 import signal
 import sys
-import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,6 +33,8 @@ from beaconforage.errors import SweepError
 from beaconforage.experiment import Experiment, replicate_seed
 from beaconforage.files import parquet_bytes, write_atomically
 from beaconforage.results import MANIFEST, RUNS, load_results
+from beaconforage.run import run
+from beaconforage.scenario import Scenario
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -51,7 +52,7 @@ class RunTask:
     values: dict[str, float | int]
     replicate: int
     seed: int
-    scenario: dict[str, Any]
+    scenario: Scenario
     scenario_hash: str
 
     @property
@@ -66,17 +67,11 @@ def run_file_name(treatment: int, replicate: int) -> str:
 
 
 def run_task(task: RunTask) -> bytes:
-    """Run one replicate: its run file (Parquet), the measurement rows with the run's
-    metadata. Pure but for `wall_time`. The worker encodes it, so the sweep only writes
-    bytes (docs/results-format.md lists the columns)."""
-    import beaconforage._core as _core
-
-    started = time.perf_counter()
-    simulation = _core.Simulation(task.scenario, task.seed)
-    simulation.advance(simulation.total_steps)
-    wall_time = time.perf_counter() - started
-    columns = simulation.measurements()
-    rows = len(columns["step"])
+    """Run one replicate (`run.run`, as `beaconforage run` does): its run file (Parquet),
+    the measurement rows with the run's metadata. Pure but for `wall_time`. The worker
+    encodes it, so the sweep only writes bytes (docs/results-format.md lists the columns)."""
+    result = run(task.scenario, task.seed)
+    rows = len(result.table["step"])
     return parquet_bytes(
         {
             "experiment": [task.experiment] * rows,
@@ -85,10 +80,10 @@ def run_task(task: RunTask) -> bytes:
             **{name: [float(value)] * rows for name, value in task.values.items()},
             "replicate": [task.replicate] * rows,
             "seed": [task.seed] * rows,
-            **{name: columns[name] for name in _core.MEASUREMENT_COLUMNS},
+            **result.table,
             "scenario_hash": [task.scenario_hash] * rows,
             "version": [_version()] * rows,
-            "wall_time": [wall_time] * rows,
+            "wall_time": [result.wall_time] * rows,
         }
     )
 
@@ -197,8 +192,8 @@ def pending_tasks(experiment: Experiment, out: Path) -> list[RunTask]:
     done = {path.name for path in (out / RUNS).glob("*.parquet")}
     tasks = []
     for treatment in experiment.treatments():
-        scenario = treatment.scenario.to_core()
-        scenario_hash = treatment.scenario.scenario_hash()
+        scenario = treatment.scenario
+        scenario_hash = scenario.scenario_hash()
         for replicate in range(experiment.runs):
             if run_file_name(treatment.index, replicate) in done:
                 continue

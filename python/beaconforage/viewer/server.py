@@ -35,7 +35,8 @@ from typing import Any, Protocol
 from aiohttp import WSMsgType, web
 
 from beaconforage.record import Recording
-from beaconforage.render import PHEROMONES, STYLE
+from beaconforage.run import PHEROMONES
+from beaconforage.style import STYLE
 from beaconforage.scenario import Override, ProbabilitySpec, Scenario, ScenarioError, read_toml, scenario_from
 from beaconforage.snapshots import STEPS_PER_HOUR, Frame, layout_message
 
