@@ -3,7 +3,8 @@
 
 VENV := .venv
 PYTHON := $(VENV)/bin/python
-# The project's runtime and test dependencies, read from pyproject.toml (one list only).
+# The project's runtime and test dependencies, read from pyproject.toml (one list only);
+# `make lock` resolves them into requirements.lock, which is what .venv gets.
 DEPENDENCIES = $(shell python3 -c 'import shlex, tomllib; p = tomllib.load(open("pyproject.toml", "rb"))["project"]; print(shlex.join(p["dependencies"] + p["optional-dependencies"]["dev"]))')
 # Rust sources and manifests: the extension is rebuilt when any of them changes.
 RUST_SOURCES := Cargo.toml $(wildcard Cargo.lock) $(shell find crates -name "*.rs" -o -name Cargo.toml 2>/dev/null)
@@ -18,15 +19,25 @@ CHROMIUM := /usr/bin/chromium
 # libcoap3-bin installs it as coap-client-notls (and -gnutls, -openssl), not coap-client.
 COAP_CLIENT := /usr/bin/coap-client-notls
 
-.PHONY: .venv build demo test clean chromium coap-client
+.PHONY: .venv build demo test clean chromium coap-client lock
 
 .venv: $(VENV)/.installed
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml requirements.lock
 	python3 -m venv $(VENV)
 	$(PYTHON) -m pip install -q -U pip
-	$(PYTHON) -m pip install -q maturin $(DEPENDENCIES)
+	$(PYTHON) -m pip install -q -r requirements.lock
 	touch $@
+
+# Resolve pyproject.toml's dependencies afresh (newest versions) and pin them all.
+lock:
+	rm -rf .lock-venv
+	python3 -m venv .lock-venv
+	.lock-venv/bin/python -m pip install -q -U pip
+	.lock-venv/bin/python -m pip install -q maturin $(DEPENDENCIES)
+	{ head -n 2 requirements.lock; .lock-venv/bin/python -m pip freeze; } > requirements.lock.new
+	mv requirements.lock.new requirements.lock
+	rm -rf .lock-venv
 
 build: $(VENV)/.built
 

@@ -161,7 +161,7 @@ def test_a_bad_reading_file_is_refused_with_file_key_and_value(tmp_path: Path, t
 
 
 def test_an_unknown_reading_is_refused_in_one_line() -> None:
-    with pytest.raises(ScenarioError, match="d99-none.toml: cannot read"):
+    with pytest.raises(ScenarioError, match=r"d99-none: no such file, nor one of that name in readings/ \(d12-first, "):
         load_experiment(EXPERIMENTS / "occlusion.toml", reading="d99-none")
 
 

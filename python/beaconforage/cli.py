@@ -69,7 +69,9 @@ app = typer.Typer(
 def run_command(
     scenario: Annotated[
         Path,
-        typer.Argument(metavar="SCENARIO", help="A scenario TOML file.", show_default=False),
+        typer.Argument(
+            metavar="SCENARIO", help="A scenario TOML file, or a packaged one by name (defaults, validation).", show_default=False
+        ),
     ],
     robots: Annotated[
         int | None, typer.Option("--robots", help="Override robots.count.", show_default=False)
@@ -230,7 +232,9 @@ SetOption = Annotated[
 def view_command(
     scenario: Annotated[
         Path | None,
-        typer.Argument(metavar="SCENARIO", help="A scenario TOML file to run live.", show_default=False),
+        typer.Argument(
+            metavar="SCENARIO", help="A scenario TOML file to run live, or a packaged one by name.", show_default=False
+        ),
     ] = None,
     replay: Annotated[
         Path | None,
@@ -292,7 +296,9 @@ def _has_browser() -> bool:
 def render_command(
     source: Annotated[
         Path,
-        typer.Argument(metavar="SCENARIO|FILE", help="A scenario TOML file, or a recording.", show_default=False),
+        typer.Argument(
+            metavar="SCENARIO|FILE", help="A scenario TOML file (or a packaged one by name), or a recording.", show_default=False
+        ),
     ],
     out: Annotated[
         Path, typer.Option("--out", help="run.mp4, run.gif (every K steps) or frame.png (one frame).", show_default=False)

@@ -33,10 +33,12 @@ from beaconforage.scenario import (
     Override,
     Scenario,
     ScenarioError,
+    SCENARIOS,
     _format_value,
     _parse_value,
     _resolve_key,
     _translate,
+    named_file,
     read_toml,
     scenario_from,
 )
@@ -231,7 +233,7 @@ def replicate_seed(experiment: str, values: dict[str, float | int], replicate: i
     return int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "big") & _SEED_MASK
 
 
-EXPERIMENTS = Path(__file__).resolve().parents[2] / "scenarios" / "experiments"
+EXPERIMENTS = SCENARIOS / "experiments"
 READINGS = EXPERIMENTS / "readings"
 
 PAPER_EXPERIMENTS = ["validation", "occlusion", "removal", "reliability", "strip-removal"]
@@ -244,20 +246,13 @@ PAPER_READINGS = ["d12-first", "d14-per-look", "d21-first", "d30-first", "d46-to
 def experiment_path(name_or_path: str | Path) -> Path:
     """An experiment file given as a path, or by name (`occlusion`) from
     scenarios/experiments."""
-    return _named(name_or_path, EXPERIMENTS)
+    return named_file(name_or_path, EXPERIMENTS)
 
 
 def reading_path(name_or_path: str | Path) -> Path:
     """A reading file given as a path, or by name (`d12-first`) from
     scenarios/experiments/readings."""
-    return _named(name_or_path, READINGS)
-
-
-def _named(name_or_path: str | Path, folder: Path) -> Path:
-    path = Path(name_or_path)
-    if path.suffix or path.exists():
-        return path
-    return folder / f"{name_or_path}.toml"
+    return named_file(name_or_path, READINGS)
 
 
 def load_reading(path: str | Path) -> Reading:
@@ -327,7 +322,7 @@ def vary_experiment(scenario: str | Path, varies: list[str], runs: int = 100) ->
             that is not a number, a value given twice, a key varied twice, or a treatment
             that is not a valid scenario; one line naming the option and the value.
     """
-    path = Path(scenario)
+    path = named_file(scenario)
     if not path.is_file():
         raise ScenarioError(str(path), "no such scenario file")
     factors = []

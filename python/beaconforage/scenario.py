@@ -722,6 +722,27 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(source, "invalid TOML: values nested too deeply") from None
 
 
+SCENARIOS = Path(__file__).resolve().parent / "scenarios"
+"""The scenarios that ship with the package (the repository's `scenarios/` links here)."""
+
+
+def named_file(name_or_path: str | Path, folder: Path = SCENARIOS) -> Path:
+    """A file given as a path, or by name (`defaults`, `occlusion`) from `folder` (the
+    packaged scenarios): a name has no suffix and is no path that exists.
+
+    Raises:
+        ScenarioError: For a name that is no file of `folder` either, listing those.
+    """
+    path = Path(name_or_path)
+    if path.suffix or path.exists():
+        return path
+    named = folder / f"{name_or_path}.toml"
+    if not named.is_file():
+        known = ", ".join(sorted(p.stem for p in folder.glob("*.toml")))
+        raise ScenarioError(str(name_or_path), f"no such file, nor one of that name in {folder.name}/ ({known})")
+    return named
+
+
 def load_scenario(
     path: str | Path,
     overrides: Mapping[str, str] | Sequence[Override] | None = None,
@@ -729,7 +750,8 @@ def load_scenario(
     """Read, override and validate a scenario file.
 
     Args:
-        path: A TOML scenario file.
+        path: A TOML scenario file, or the name of one that ships with the package
+            (`defaults`, `validation`; see `named_file`).
         overrides: `KEY=VALUE` changes applied in order on top of the file, each key a
             dotted path or an unambiguous bare leaf name, each value a TOML value; as a
             mapping (`{"p_occlude": "0.3"}`) or as `Override`s.
@@ -746,6 +768,7 @@ def load_scenario(
         >>> scenario.probabilities.p_occlude
         0.3
     """
+    path = named_file(path)
     return scenario_from(read_toml(path), str(path), overrides)
 
 

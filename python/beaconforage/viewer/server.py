@@ -37,7 +37,7 @@ from aiohttp import WSMsgType, web
 from beaconforage.record import Recording
 from beaconforage.run import PHEROMONES
 from beaconforage.style import STYLE
-from beaconforage.scenario import Override, ProbabilitySpec, Scenario, ScenarioError, read_toml, scenario_from
+from beaconforage.scenario import Override, ProbabilitySpec, Scenario, ScenarioError, named_file, read_toml, scenario_from
 from beaconforage.snapshots import STEPS_PER_HOUR, Frame, layout_message
 
 __all__ = ["SPEEDS", "LiveSource", "ReplaySource", "Source", "make_app", "serve"]
@@ -116,7 +116,7 @@ class LiveSource:
     ) -> None:
         import beaconforage._core as core
 
-        self.path = Path(path)
+        self.path = named_file(path)
         self.overrides = list(overrides)
         self.probabilities = dict(probabilities or {})
         self.seed = seed
