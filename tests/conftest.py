@@ -22,6 +22,15 @@ REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = REPO / "scenarios"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _ctrl_c_reaches_the_commands() -> None:
+    """Tests stop the commands they start with Ctrl-C (SIGINT). A test run started in the
+    background, where the shell ignores SIGINT (`make test &`), would pass that on to every
+    command, and Python keeps an inherited ignore; restore the default for them."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def _core_import_error() -> str | None:
     try:
         importlib.import_module("beaconforage._core")
