@@ -234,7 +234,9 @@ def local_workers(workers: int | None = None) -> Iterator[concurrent.futures.Exe
         yield pool
 
 
-def _local(tasks: list[RunTask], pool: concurrent.futures.Executor | None) -> Iterator[tuple[RunTask, bytes]]:
+def _results(tasks: list[RunTask], pool: concurrent.futures.Executor | None) -> Iterator[tuple[RunTask, bytes]]:
+    """Each task with its run file as it finishes: on `pool` (local workers, or a Dask
+    cluster through `Client.get_executor`), or one after another here."""
     if pool is None:
         for task in tasks:
             yield task, run_task(task)
@@ -259,18 +261,6 @@ def _die_with_parent(parent: int) -> None:
 
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def _dask(tasks: list[RunTask], client: Any) -> Iterator[tuple[RunTask, bytes]]:
-    from distributed import as_completed
-
-    futures = client.map(run_task, tasks, pure=False)
-    by_key = {future.key: task for future, task in zip(futures, tasks)}
-    try:
-        for future in as_completed(futures):
-            yield by_key[future.key], future.result()
-    finally:
-        client.cancel(futures)
 
 
 def dask_client(scheduler: str | None = None, slurm: bool = False, jobs: int | None = None) -> Any:
@@ -367,7 +357,9 @@ def _sweep(
     if progress is not None:
         progress(done, total)
     results: Iterable[tuple[RunTask, bytes]]
-    results = _dask(tasks, client) if client is not None else _local(tasks, pool)
+    # Dask's executor runs each task as a task of its own (pure=False: runs are never
+    # merged by their arguments' hash), so one loop serves both.
+    results = _results(tasks, client.get_executor(pure=False) if client is not None else pool)
     for task, run_file in results:
         store(out, task, run_file)
         done += 1
