@@ -69,7 +69,8 @@ WORKLOADS: list[Workload] = [
 ]
 
 RUST_SCENARIOS: dict[str, Workload] = {workload.key: workload for workload in WORKLOADS}
-"""The workloads by file stem of `benches/scenarios/NAME.json`, which the Rust benchmarks read."""
+"""The workloads by file stem of `benches/scenarios/NAME.json`, which the Rust benchmarks read
+(and the Rust tests, `forage_sim::fixtures`)."""
 
 
 @dataclasses.dataclass(frozen=True)
