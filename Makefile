@@ -64,6 +64,7 @@ $(COAP_CLIENT):
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
 # instead of skipping.
 test: build chromium coap-client
+	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
 	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil --features forage-mote/host
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 
