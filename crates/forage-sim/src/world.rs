@@ -281,8 +281,9 @@ impl World {
             })
             .collect();
         // Cells fit the most frequent query, a move's collision sweep (two radii plus a
-        // step): it then touches at most 2 x 2 cells. Occlusion queries, ten times rarer,
-        // reach a little further and touch a few more.
+        // step): its box is two cells wide, so it touches 3 x 3 cells. Other cells would
+        // visit robots in another order, which the sweeps' exact ties depend on (the
+        // fingerprints would move). Occlusion queries, ten times rarer, touch up to 6 x 6.
         let reach = 2.0 * constants.robot_radius + constants.forward_speed;
         Ok(World {
             step: 0,
