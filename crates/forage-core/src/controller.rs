@@ -684,19 +684,30 @@ fn both_zero_or_both_not(pheromones: &Pheromones) -> bool {
 
 /// The largest angular gap between angularly consecutive neighbors as seen from the robot:
 /// (bearing of its middle, its width). One neighbor leaves a full turn. Each neighbor's
-/// gap runs to the nearest bearing counter-clockwise of it: quadratic, but with no buffer
-/// and no limit on the number of neighbors, and called once per deploy decision.
+/// gap runs to the nearest bearing counter-clockwise of it: quadratic, with no limit on
+/// the number of neighbors, and called once or twice per deploy decision.
 fn largest_gap(neighbors: &[Neighbor]) -> (f64, f64) {
     use core::f64::consts::TAU;
+    // Each bearing taken once: on the stack for the usual few dozen neighbors, so a
+    // warm run allocates nothing here.
+    let (mut stack, mut heap) = ([0.0; 64], Vec::new());
+    let bearings: &mut [f64] = if neighbors.len() <= stack.len() {
+        &mut stack[..neighbors.len()]
+    } else {
+        heap.resize(neighbors.len(), 0.0);
+        &mut heap
+    };
+    for (bearing, neighbor) in bearings.iter_mut().zip(neighbors) {
+        *bearing = wrap_angle(neighbor.offset.angle());
+    }
     let mut best = (0.0, -1.0);
-    for (i, from) in neighbors.iter().enumerate() {
-        let start = wrap_angle(from.offset.angle());
-        let width = neighbors
+    for (i, &start) in bearings.iter().enumerate() {
+        let width = bearings
             .iter()
             .enumerate()
             .filter(|&(j, _)| j != i)
-            .map(|(_, to)| {
-                let turn = wrap_angle(to.offset.angle()) - start;
+            .map(|(_, &to)| {
+                let turn = to - start;
                 if turn <= 0.0 { turn + TAU } else { turn }
             })
             .fold(TAU, f64::min);
