@@ -15,6 +15,7 @@ Example:
 
 from typing import Any
 
+from beaconforage.checkpoint import Checkpoints
 from beaconforage.run import RunResult, Simulation, run
 from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario
 
@@ -31,6 +32,7 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'beaconforage' has no attribute {name!r}")
 
 __all__ = [
+    "Checkpoints",
     "Override",
     "RunResult",
     "Scenario",

@@ -70,6 +70,20 @@ class Simulation:
         many steps were asked for.
         """
 
+    def state_digest(self) -> str:
+        """SHA-256 (64 hex digits) of the whole state outside the controllers' coroutines:
+        the world with its constants and random stream, every robot's mailbox and the
+        measurements. Equal runs at equal steps have equal digests (checkpoints, D52)."""
+
+    def amend(self, scenario: dict[str, Any]) -> None:
+        """From now on, run under `scenario` (a fork, D52). It may differ from the scenario
+        in force only in `name`, `steps` (after the current step), the events after the
+        current step, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table.
+
+        Raises:
+            ValueError: One line, for any other change, or with the beacons on the network.
+        """
+
     @property
     def step(self) -> int:
         """Steps done so far."""

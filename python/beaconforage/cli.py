@@ -2,8 +2,12 @@
 
     beaconforage run SCENARIO [--robots N] [--seed S] [--steps T] [--set KEY=VALUE ...]
                               [--out FILE.csv|FILE.parquet] [--record FILE [--record-every K]] [--force]
+                              [--checkpoint-every K [--checkpoint FILE]]
                               [--beacons-on-network [--loss P] [--duplication P] [--delay MS]
                                                     [--double-send] [--key-file PATH]]
+    beaconforage run --resume FILE [--out ...] [--record ...] [--checkpoint-every K]
+    beaconforage run --fork FILE [--at STEP] [--steps T] [--set KEY=VALUE ...] [--out ...]
+                                 [--record ...] [--checkpoint-every K --checkpoint NEW]
     beaconforage view SCENARIO [--seed S] [--set KEY=VALUE ...] [--host H] [--port P]
                                [--speed STEPS] [--no-browser]
     beaconforage view --replay FILE [--host H] [--port P] [--speed STEPS] [--no-browser]
@@ -30,6 +34,7 @@ prints one line `error: ...` on stderr and exits with status 2.
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import string
 import sys
@@ -41,11 +46,12 @@ from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
 
-from beaconforage.errors import ResultsError, SweepError
+from beaconforage.errors import CheckpointError, ResultsError, SweepError
 from beaconforage.run import Network, output_format, run
-from beaconforage.scenario import Override, ScenarioError, load_scenario
+from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario, scenario_from
 
 if TYPE_CHECKING:
+    from beaconforage.checkpoint import Checkpointer
     from beaconforage.experiment import Experiment
 
 try:  # typer vendors click from 0.2x on; older releases raise click's own exceptions
@@ -68,15 +74,19 @@ app = typer.Typer(
 @app.command("run")
 def run_command(
     scenario: Annotated[
-        Path,
+        Path | None,
         typer.Argument(
-            metavar="SCENARIO", help="A scenario TOML file, or a packaged one by name (defaults, validation).", show_default=False
+            metavar="SCENARIO",
+            help="A scenario TOML file, or a packaged one by name (defaults, validation); not with --resume or --fork.",
+            show_default=False,
         ),
-    ],
+    ] = None,
     robots: Annotated[
         int | None, typer.Option("--robots", help="Override robots.count.", show_default=False)
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Random seed (0 to 2**64 - 1).")] = 1,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Random seed (0 to 2**64 - 1); default 1.", show_default=False)
+    ] = None,
     steps: Annotated[
         int | None, typer.Option("--steps", help="Override steps.", show_default=False)
     ] = None,
@@ -133,43 +143,176 @@ def run_command(
             show_default=False,
         ),
     ] = None,
+    checkpoint_every: Annotated[
+        int | None,
+        typer.Option(
+            "--checkpoint-every",
+            metavar="K",
+            min=1,
+            help="Checkpoint the run every K steps (for --resume and --fork).",
+            show_default=False,
+        ),
+    ] = None,
+    checkpoint: Annotated[
+        Path | None,
+        typer.Option(
+            "--checkpoint",
+            metavar="FILE",
+            help="Where --checkpoint-every writes (default NAME-seedS.checkpoint.json, or beside --out).",
+            show_default=False,
+        ),
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option(
+            "--resume",
+            metavar="FILE",
+            help="Continue the run of a checkpoint file from its last checkpoint.",
+            show_default=False,
+        ),
+    ] = None,
+    fork: Annotated[
+        Path | None,
+        typer.Option(
+            "--fork",
+            metavar="FILE",
+            help="Continue the run of a checkpoint file with the --set changes (p_occlude, events, world.*, ...).",
+            show_default=False,
+        ),
+    ] = None,
+    at: Annotated[
+        int | None,
+        typer.Option("--at", metavar="STEP", help="With --fork: the checkpoint to fork at (default the last).", show_default=False),
+    ] = None,
     force: ForceOption = False,
 ) -> None:
     """Run one scenario with one seed; print a one-line summary."""
     with _user_errors():
-        _check_seed(seed)
-        _refuse_recording(scenario, "a scenario to run")
-        inputs = [scenario] + ([key_file] if key_file is not None else [])
+        if seed is not None:
+            _check_seed(seed)
+        inputs = [path for path in (scenario, key_file, resume, fork) if path is not None]
+        if beacons_on_network and (checkpoint_every is not None or resume is not None or fork is not None):
+            raise ValueError("--beacons-on-network: checkpoints replay a run in process; they are not taken of this one")
+        plan = _run_plan(scenario, seed, _overrides(settings, robots, steps), resume, fork, at, checkpoint_every, checkpoint, out, force)
         for option, path in (("--out", out), ("--record", record)):
             if path is not None:
                 _check_output(option, path, inputs, force)
-        if out is not None and record is not None and out.resolve() == record.resolve():
-            raise ValueError(f"--out {out} and --record {record}: the same file")
+                _check_directory(path)
+        outputs = [path.resolve() for path in (out, record, plan.path) if path is not None]
+        if len(set(outputs)) < len(outputs):
+            raise ValueError(f"--out {out}, --record {record} and --checkpoint {plan.path}: two of them are the same file")
         key = _read_key_file(key_file) if key_file is not None else None
         network = Network(loss, duplication, delay, double_send, key)
         if not beacons_on_network and network != Network():
             raise ValueError("--loss, --duplication, --delay, --double-send and --key-file need --beacons-on-network")
-        loaded = load_scenario(scenario, _overrides(settings, robots, steps))
         if out is not None:
             output_format(out)  # refuse a bad extension before a long run, not after
-            _check_directory(out)
-        if record is not None:
-            _check_directory(record)
         recorder = None
         if record is not None:
             from beaconforage.record import Recorder
 
-            recorder = Recorder(loaded, seed, record_every)
-        with _progress(loaded.name, "steps") as progress:
+            recorder = Recorder(plan.final, plan.seed, record_every)
+        with _progress(plan.final.name, "steps") as progress:
             try:
-                result = run(loaded, seed, progress, recorder, network if beacons_on_network else None)
+                result = run(plan.first, plan.seed, progress, recorder, network if beacons_on_network else None, plan.checkpointer)
             except ValueError as error:  # the core refused the set-up: name the file too
-                raise ScenarioError(str(scenario), str(error)) from None
+                raise ScenarioError(str(plan.source), str(error)) from None
         if out is not None:
             result.save(out)
         if recorder is not None and record is not None:
             recorder.save(record)
     typer.echo(result.summary())
+    if plan.checkpointer is not None and plan.path is not None:
+        marks = plan.checkpointer.checkpoints.marks
+        last = f"the last at step {marks[-1].step}" if marks else "none taken"
+        typer.echo(f"checkpoints in {plan.path}: {len(marks)}, {last}", err=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class _RunPlan:
+    """What `run` runs: set up with `first` and `seed`, taken along by `checkpointer`
+    (replaying, forking, checkpointing) to the end of `final`."""
+
+    source: Path
+    first: Scenario
+    final: Scenario
+    seed: int
+    checkpointer: Checkpointer | None = None
+    path: Path | None = None
+
+
+def _run_plan(
+    scenario: Path | None,
+    seed: int | None,
+    overrides: list[Override],
+    resume: Path | None,
+    fork: Path | None,
+    at: int | None,
+    every: int | None,
+    checkpoint: Path | None,
+    out: Path | None,
+    force: bool,
+) -> _RunPlan:
+    """A fresh run of SCENARIO, or one resumed or forked from a checkpoint file."""
+    from beaconforage.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, Checkpoints, Phase, check_fork
+
+    given = [name for name, value in (("SCENARIO", scenario), ("--resume", resume), ("--fork", fork)) if value is not None]
+    if len(given) != 1:
+        raise ValueError(f"{' and '.join(given) if given else 'nothing to run'}: give one of SCENARIO, --resume FILE, --fork FILE")
+    if at is not None and fork is None:
+        raise ValueError(f"--at {at}: only with --fork")
+    if checkpoint is not None and every is None and resume is None:
+        raise ValueError(f"--checkpoint {checkpoint}: only with --checkpoint-every (or --resume)")
+    if scenario is not None:
+        _refuse_recording(scenario, "a scenario to run")
+        loaded = load_scenario(scenario, overrides)
+        seed = 1 if seed is None else seed
+        if every is None:
+            return _RunPlan(scenario, loaded, loaded, seed)
+        path = checkpoint or (
+            out.with_name(out.stem + CHECKPOINT_SUFFIX) if out is not None else Path(f"{loaded.name}-seed{seed}{CHECKPOINT_SUFFIX}")
+        )
+        _check_output("--checkpoint", path, [scenario], force)
+        _check_directory(path)
+        checkpointer = Checkpointer(Checkpoints(seed, (Phase(0, loaded),)), path, every)
+        return _RunPlan(scenario, loaded, loaded, seed, checkpointer, path)
+    source = resume or fork
+    assert source is not None
+    _refuse_recording(source, "a checkpoint file")
+    parent = Checkpoints.load(source)
+    if seed is not None:
+        raise ValueError(f"--seed {seed}: a resumed or forked run keeps its checkpoint's seed ({parent.seed})")
+    if resume is not None:
+        if overrides:
+            raise ValueError(f"{overrides[0].source}: --resume continues the run unchanged; --fork {resume} changes it")
+        mark = parent.mark()
+        path = checkpoint or resume
+        if path != resume:
+            _check_output("--checkpoint", path, [resume], force)
+            _check_directory(path)
+        checkpointer = Checkpointer(parent, path, every or parent.every, replay_to=mark.step, source=str(resume))
+        return _RunPlan(resume, parent.phases[0].scenario, parent.scenario, parent.seed, checkpointer, path)
+    assert fork is not None
+    try:
+        mark = parent.mark(at)
+    except ValueError as error:
+        raise ValueError(f"{fork}: {error}") from None
+    base = parent.upto(mark.step)
+    changed = scenario_from(base.scenario.to_core(), f"{fork} at step {mark.step}", overrides)
+    try:
+        check_fork(base.scenario, changed, mark.step)
+    except ValueError as error:
+        raise ValueError(f"--fork {fork} at step {mark.step}: {error}") from None
+    path = None
+    if every is not None:
+        if checkpoint is None:
+            raise ValueError(f"--checkpoint-every {every} with --fork: name the fork's own file with --checkpoint FILE")
+        _check_output("--checkpoint", checkpoint, [fork], force)
+        _check_directory(checkpoint)
+        path = checkpoint
+    plan = dataclasses.replace(base, phases=base.phases + (Phase(mark.step, changed),))
+    checkpointer = Checkpointer(plan, path, every, replay_to=mark.step, source=str(fork))
+    return _RunPlan(fork, base.phases[0].scenario, changed, parent.seed, checkpointer, path)
 
 
 def _overrides(settings: list[str] | None, robots: int | None = None, steps: int | None = None) -> list[Override]:
@@ -727,7 +870,7 @@ def _user_errors() -> Iterator[None]:
     """Turn the errors a user can cause into `error: ...` and exit status 2."""
     try:
         yield
-    except (ScenarioError, SweepError, ResultsError, ValueError, OSError) as error:  # a RecordingError is a ValueError
+    except (ScenarioError, SweepError, ResultsError, CheckpointError, ValueError, OSError) as error:  # a RecordingError is a ValueError
         _fail(str(error) or type(error).__name__)
     except ModuleNotFoundError as error:
         if error.name != "beaconforage._core":

@@ -3,7 +3,7 @@ of their own so that the command line can catch them without loading what raises
 
 from __future__ import annotations
 
-__all__ = ["ResultsError", "SweepError"]
+__all__ = ["CheckpointError", "ResultsError", "SweepError"]
 
 
 class SweepError(Exception):
@@ -12,3 +12,8 @@ class SweepError(Exception):
 
 class ResultsError(Exception):
     """A directory that is not (or not yet) usable sweep results; one line naming it."""
+
+
+class CheckpointError(Exception):
+    """A checkpoint file that cannot be read, or a replay that does not meet it; one line
+    naming the file."""

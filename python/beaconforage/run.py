@@ -17,12 +17,13 @@ import dataclasses
 import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from beaconforage.checkpoint import Checkpointer, Checkpoints, Mark, Phase, check_fork
 from beaconforage.files import csv_bytes, format_by_extension, parquet_bytes, write_atomically
-from beaconforage.scenario import Scenario, load_scenario
+from beaconforage.scenario import Override, Scenario, load_scenario, scenario_from
 
 if TYPE_CHECKING:
     import numpy as np
@@ -200,7 +201,70 @@ class Simulation:
         self.seed = seed
         self.core = _core.Simulation(scenario.to_core(), seed, None if network is None else network.to_core())
         """The compiled simulation itself (`beaconforage._core.Simulation`)."""
+        self.phases: list[Phase] = [Phase(0, scenario)]
+        """The scenario in force from step 0 on, then each `amend`'s, with its step."""
         self._layout: dict[str, Any] | None = None
+
+    @classmethod
+    def resume(cls, checkpoints: Checkpoints, at: int | None = None) -> Simulation:
+        """The run of `checkpoints`, replayed to its mark at step `at` (default: the last)
+        and checked against it (see `beaconforage.checkpoint`).
+
+        Raises:
+            ValueError: If there is no mark at `at`.
+            CheckpointError: If the replay reaches another state than the mark's.
+        """
+        mark = checkpoints.mark(at)
+        checkpoints = checkpoints.upto(mark.step)
+        simulation = cls(checkpoints.phases[0].scenario, checkpoints.seed)
+        checkpointer = Checkpointer(checkpoints, replay_to=mark.step)
+        while simulation.now < mark.step:
+            simulation.step(min(mark.step - simulation.now, checkpointer.steps_to_next(simulation.now)))
+            checkpointer.observe(simulation)
+        return simulation
+
+    @classmethod
+    def fork(
+        cls, checkpoints: Checkpoints, changes: Mapping[str, str] | Sequence[Override], at: int | None = None
+    ) -> Simulation:
+        """The run of `checkpoints` resumed at its mark at `at` (default: the last), then
+        amended with `changes` (`amend`): the same swarm from there on, under changed
+        settings."""
+        simulation = cls.resume(checkpoints, at)
+        simulation.amend(changes)
+        return simulation
+
+    def amend(self, changes: Scenario | Mapping[str, str] | Sequence[Override]) -> None:
+        """From now on, run under a changed scenario: `changes` as overrides of the
+        scenario in force (as `load_scenario` takes them), or the whole new scenario. Only
+        what the world decides from step to step may change: `steps`, the events still to
+        come, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table
+        (`beaconforage.checkpoint.FORKABLE`).
+
+        Raises:
+            ScenarioError: If an override is malformed or a value invalid.
+            ValueError: If a change is not one a running simulation can take; it names the key.
+        """
+        if isinstance(changes, Scenario):
+            scenario = changes
+        else:
+            scenario = scenario_from(self.scenario.to_core(), f"the scenario in force at step {self.now}", changes)
+        check_fork(self.scenario, scenario, self.now)
+        self.core.amend(scenario.to_core())
+        self.scenario = scenario
+        if self.phases[-1].start == self.now:
+            self.phases[-1] = Phase(self.now, scenario)
+        else:
+            self.phases.append(Phase(self.now, scenario))
+
+    def state_digest(self) -> str:
+        """A digest (64 hex digits) of the whole state outside the controllers' coroutines:
+        equal for equal runs at equal steps, on any machine."""
+        return self.core.state_digest()
+
+    def checkpoint(self) -> Checkpoints:
+        """Checkpoints of this run with one mark, now: `Simulation.resume` replays them."""
+        return Checkpoints(self.seed, tuple(self.phases), (Mark(self.now, self.state_digest()),))
 
     @property
     def now(self) -> int:
@@ -333,6 +397,7 @@ def run(
     progress: Callable[[int, int], None] | None = None,
     recorder: Recorder | None = None,
     network: Network | None = None,
+    checkpointer: Checkpointer | None = None,
 ) -> RunResult:
     """Simulate `scenario` with `seed`; the result depends on nothing else.
 
@@ -346,6 +411,9 @@ def run(
             the same with or without it.
         network: Put the beacons on the network (`Network`). Without faults the run is
             the in-process run, measurement for measurement.
+        checkpointer: Marks the run every so many steps, and replays it to a checkpoint
+            and on (`beaconforage.checkpoint`); the measurements are those of the run
+            taken in one go.
 
     Returns:
         The measurements and timings.
@@ -354,6 +422,7 @@ def run(
         ValueError: If the seed is out of range or the simulator cannot set the scenario
             up (e.g. the robots do not fit in the field); the message is one line.
         OSError: If the motes' sockets cannot be had (with `network`).
+        CheckpointError: If a replay does not meet its checkpoint.
         ModuleNotFoundError: If the Rust extension was not built (`make build`).
     """
     total = scenario.steps
@@ -363,12 +432,13 @@ def run(
     setup_time = time.perf_counter() - started
     if recorder is not None:
         recorder.observe(simulation.core)
+    observers = [observer for observer in (recorder, checkpointer) if observer is not None]
     while not simulation.finished:
-        if recorder is None:
-            simulation.step(chunk)
-        else:
-            simulation.step(min(chunk, recorder.steps_to_next(simulation.now)))
+        simulation.step(min([chunk] + [observer.steps_to_next(simulation.now) for observer in observers]))
+        if recorder is not None:
             recorder.observe(simulation.core)
+        if checkpointer is not None:
+            checkpointer.observe(simulation)
         if progress is not None:
             progress(simulation.now, total)
     return RunResult.of(simulation, time.perf_counter() - started, setup_time)

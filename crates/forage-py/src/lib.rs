@@ -35,8 +35,7 @@ impl Simulation {
     #[new]
     #[pyo3(signature = (scenario, seed, network=None))]
     fn new(scenario: &Bound<'_, PyDict>, seed: u64, network: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let scenario: Scenario = pythonize::depythonize(scenario)
-            .map_err(|e| PyValueError::new_err(format!("scenario does not match the core's schema: {e}")))?;
+        let scenario = scenario_of(scenario)?;
         let Some(network) = network else {
             let inner = unwound(|| forage_sim::Simulation::new(&scenario, seed))?.map_err(|e| PyValueError::new_err(e.0))?;
             return Ok(Simulation { inner, network: None });
@@ -98,6 +97,20 @@ impl Simulation {
             py.check_signals()?;
         }
         Ok(())
+    }
+
+    /// The state digest (`forage_sim::Simulation::state_digest`), as 64 hex digits.
+    fn state_digest(&self) -> String {
+        self.inner.state_digest().iter().map(|byte| format!("{byte:02x}")).collect()
+    }
+
+    /// From now on, run under `scenario` (`forage_sim::Simulation::amend`).
+    fn amend(&mut self, scenario: &Bound<'_, PyDict>) -> PyResult<()> {
+        if self.network.is_some() {
+            return Err(PyValueError::new_err("a run with its beacons on the network cannot be forked"));
+        }
+        let scenario = scenario_of(scenario)?;
+        self.inner.amend(&scenario).map_err(|e| PyValueError::new_err(e.0))
     }
 
     #[getter]
@@ -184,6 +197,11 @@ impl Simulation {
 /// `work()`, with a Rust panic turned into a Python RuntimeError (an `Exception`, which a
 /// notebook or a sweep catches, unlike PyO3's PanicException): a panic is a bug of the
 /// simulator, never of the input, which Python validated.
+/// A scenario dict (`Scenario.to_core()`) as the core's type.
+fn scenario_of(scenario: &Bound<'_, PyDict>) -> PyResult<Scenario> {
+    pythonize::depythonize(scenario).map_err(|e| PyValueError::new_err(format!("scenario does not match the core's schema: {e}")))
+}
+
 fn unwound<T>(work: impl FnOnce() -> T) -> PyResult<T> {
     let outer = CATCHING.with(|catching| catching.replace(true));
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));

@@ -182,3 +182,12 @@ pub enum EventSpec {
     /// robots inside it to its nearer border.
     StripRemoval { step: u64, width: f64 },
 }
+
+impl EventSpec {
+    /// The step at whose end the event is applied.
+    pub fn step(&self) -> u64 {
+        match *self {
+            EventSpec::StripRemoval { step, .. } => step,
+        }
+    }
+}

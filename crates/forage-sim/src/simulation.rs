@@ -15,9 +15,9 @@ use crate::events::apply_events;
 use crate::measure::{Measurement, Totals};
 use crate::motion::{advance_programs, is_free, Program};
 use crate::port::{open, Exchange, Port, Reply, SharedExchange, SimBody, SimLink};
-use crate::scenario::{EventSpec, Scenario};
+use crate::scenario::Scenario;
 use crate::sensing::check_sight;
-use crate::world::{Answer, RemoteBeacons, SetupError, World, NEST};
+use crate::world::{constants_of, Answer, RemoteBeacons, SetupError, World, NEST};
 
 /// A controller that makes this many calls in one step without starting a motor program
 /// is stuck in a loop: a bug, reported loudly rather than hanging the run.
@@ -49,9 +49,8 @@ struct Driver {
 pub struct Simulation {
     world: World,
     drivers: Vec<Driver>,
-    steps: u64,
-    measure_every: u64,
-    events: Vec<EventSpec>,
+    /// The scenario in force: the one set up, or the last `amend`'s.
+    scenario: Scenario,
     measurements: Vec<Measurement>,
     /// The totals at the last measurement, which the next one's windows count from.
     measured: Totals,
@@ -101,9 +100,7 @@ impl Simulation {
         Simulation {
             world,
             drivers,
-            steps: scenario.steps,
-            measure_every: scenario.measure_every,
-            events: scenario.events.clone(),
+            scenario: scenario.clone(),
             measurements: Vec::new(),
             measured: Totals::default(),
         }
@@ -129,13 +126,13 @@ impl Simulation {
         self.run_controllers();
         advance_programs(&mut self.world);
         check_sight(&mut self.world);
-        apply_events(&mut self.world, &self.events);
+        apply_events(&mut self.world, &self.scenario.events);
         self.record_measurements();
     }
 
     /// Run up to `steps` more steps, never past the scenario's length.
     pub fn advance(&mut self, steps: u64) {
-        for _ in 0..steps.min(self.steps - self.world.step) {
+        for _ in 0..steps.min(self.scenario.steps - self.world.step) {
             self.step();
         }
     }
@@ -152,12 +149,12 @@ impl Simulation {
 
     /// The scenario's length in steps.
     pub fn total_steps(&self) -> u64 {
-        self.steps
+        self.scenario.steps
     }
 
     /// Has the run reached its last step?
     pub fn finished(&self) -> bool {
-        self.world.step >= self.steps
+        self.world.step >= self.scenario.steps
     }
 
     /// The measurement series so far.
@@ -168,6 +165,58 @@ impl Simulation {
     /// The world, read-only (for views and tests).
     pub fn world(&self) -> &World {
         &self.world
+    }
+
+    /// A digest (SHA-256) of all the state the run's future depends on outside the
+    /// controllers' coroutines: the world (its constants and random stream too), every
+    /// mailbox and the measurements. Checkpoints store it, and a replay to their step must
+    /// meet it (docs/decisions.md, D52). Each value is hashed as Rust prints it for
+    /// debugging, which writes every float exactly, in a fixed layout.
+    pub fn state_digest(&self) -> [u8; 32] {
+        use sha2::{Digest, Sha256};
+        use std::fmt::Write;
+        struct Hashing(Sha256);
+        impl Write for Hashing {
+            fn write_str(&mut self, text: &str) -> std::fmt::Result {
+                self.0.update(text.as_bytes());
+                Ok(())
+            }
+        }
+        let mut hashing = Hashing(Sha256::new());
+        // The random stream prints no state of its own: its position does.
+        let written = write!(hashing, "{:?}|{}|{:?}|{:?}", self.world, self.world.rng.get_word_pos(), self.measurements, self.measured)
+            .and_then(|()| self.drivers.iter().try_for_each(|driver| write!(hashing, "|{:?}", *open(&driver.exchange))));
+        written.expect("hashing never fails");
+        hashing.0.finalize().into()
+    }
+
+    /// A fork: from now on, run under `scenario`. It may differ from the scenario in force
+    /// only in what the world decides from step to step (`name`, `steps`, the events not
+    /// yet applied, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table); the
+    /// controllers' parameters live in their suspended coroutines, and the rest is fixed
+    /// when the run is set up. The run must not have reached the new `steps` already.
+    pub fn amend(&mut self, scenario: &Scenario) -> Result<(), SetupError> {
+        let now = self.world.step;
+        let old = &self.scenario;
+        let mut same_fixed_part = old.clone();
+        same_fixed_part.name.clone_from(&scenario.name);
+        same_fixed_part.steps = scenario.steps;
+        same_fixed_part.world = scenario.world.clone();
+        let p = &mut same_fixed_part.probabilities;
+        (p.p_give_up, p.p_occlude, p.p_unreliable) =
+            (scenario.probabilities.p_give_up, scenario.probabilities.p_occlude, scenario.probabilities.p_unreliable);
+        same_fixed_part.events = old.events.iter().filter(|e| e.step() <= now).chain(scenario.events.iter().filter(|e| e.step() > now)).cloned().collect();
+        if same_fixed_part != *scenario {
+            return Err(SetupError(format!(
+                "a fork at step {now} may change only name, steps, events after step {now}, p_give_up, p_occlude, p_unreliable and world.*"
+            )));
+        }
+        if scenario.steps <= now {
+            return Err(SetupError(format!("steps = {}: the fork is at step {now} already", scenario.steps)));
+        }
+        self.world.constants = constants_of(scenario);
+        self.scenario = scenario.clone();
+        Ok(())
     }
 
     fn tick_remote_beacons(&mut self) {
@@ -247,7 +296,7 @@ impl Simulation {
 
     fn record_measurements(&mut self) {
         let now = self.world.step;
-        if now % self.measure_every == 0 || now == self.steps {
+        if now % self.scenario.measure_every == 0 || now == self.scenario.steps {
             let totals = Totals::of(&self.world);
             self.measurements.push(Measurement::of(&self.world, &totals, &self.measured));
             self.measured = totals;

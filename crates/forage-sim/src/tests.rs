@@ -114,6 +114,51 @@ fn same_seed_gives_the_same_run_and_another_seed_another() {
 }
 
 #[test]
+fn equal_runs_have_equal_digests_and_a_step_changes_it() {
+    let scenario = validation();
+    let (mut a, mut b) = (Simulation::new(&scenario, 2).unwrap(), Simulation::new(&scenario, 2).unwrap());
+    a.advance(300);
+    b.advance(300);
+    assert_eq!(a.state_digest(), b.state_digest());
+    b.advance(1);
+    assert_ne!(a.state_digest(), b.state_digest(), "the digest missed a step");
+    let mut c = Simulation::new(&scenario, 3).unwrap();
+    c.advance(300);
+    assert_ne!(a.state_digest(), c.state_digest(), "the digest missed the seed");
+}
+
+#[test]
+fn an_amended_run_changes_only_what_a_fork_may_change() {
+    let scenario = validation();
+    let mut sim = Simulation::new(&scenario, 2).unwrap();
+    sim.advance(500);
+    let before = sim.state_digest();
+    let mut controller_change = scenario.clone();
+    controller_change.probabilities.p_follow = 0.5;
+    let mut fixed_change = scenario.clone();
+    fixed_change.robots.count += 1;
+    let mut past_event = scenario.clone();
+    past_event.events.push(EventSpec::StripRemoval { step: 400, width: 10.0 });
+    let mut too_short = scenario.clone();
+    too_short.steps = 500;
+    for refused in [controller_change, fixed_change, past_event, too_short] {
+        assert!(sim.amend(&refused).is_err(), "a fork took {refused:?}");
+        assert_eq!(sim.state_digest(), before, "a refused fork changed the run");
+    }
+    let mut fork = scenario.clone();
+    fork.probabilities.p_occlude = 0.5;
+    fork.world.lost_sight_wait = 3;
+    fork.steps = 5000;
+    fork.events.push(EventSpec::StripRemoval { step: 600, width: 10.0 });
+    sim.amend(&fork).unwrap();
+    assert_eq!(sim.world().constants.p_occlude, 0.5);
+    assert_eq!(sim.total_steps(), 5000);
+    assert_ne!(sim.state_digest(), before, "the digest covers the constants");
+    sim.advance(200);
+    assert!(sim.world().beacons.list.iter().any(|b| b.place == Place::Removed), "the new event acted");
+}
+
+#[test]
 fn staggered_release_sends_robots_out_one_at_a_time() {
     let mut sim = Simulation::new(&validation(), 1).unwrap();
     let mut released_at = vec![];

@@ -475,7 +475,7 @@ pub enum Answer {
     Started(Program),
 }
 
-fn constants_of(scenario: &Scenario) -> Constants {
+pub(crate) fn constants_of(scenario: &Scenario) -> Constants {
     let robots = &scenario.robots;
     let p = &scenario.probabilities;
     let world = &scenario.world;
