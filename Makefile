@@ -18,8 +18,11 @@ CHROMIUM := /usr/bin/chromium
 # The foreign-client tests of the beacon protocol use libcoap's coap-client; Debian's
 # libcoap3-bin installs it as coap-client-notls (and -gnutls, -openssl), not coap-client.
 COAP_CLIENT := /usr/bin/coap-client-notls
+# The Slurm tests start a one-node cluster of Debian's slurm-wlm, with munge for its
+# authentication, and stop it after them (tests/test_slurm.py).
+SLURMD := /usr/sbin/slurmd
 
-.PHONY: .venv build demo test clean chromium coap-client lock
+.PHONY: .venv build demo test clean chromium coap-client slurm lock
 
 .venv: $(VENV)/.installed
 
@@ -61,9 +64,15 @@ $(COAP_CLIENT):
 	apt-get update -q
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libcoap3-bin
 
+slurm: $(SLURMD)
+
+$(SLURMD):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q slurm-wlm munge
+
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
 # instead of skipping.
-test: build chromium coap-client
+test: build chromium coap-client slurm
 	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
 	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil --features forage-mote/host
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
