@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import beaconforage as bf
+from beaconforage.checkpoint import Checkpointer
 from beaconforage.errors import CheckpointError
 from conftest import REPO, assert_one_error_line, beaconforage, command
 
@@ -235,3 +236,81 @@ def test_an_existing_checkpoint_file_is_replaced_only_with_force(tmp_path: Path)
     assert_one_error_line(
         refused, f"error: --checkpoint {tmp_path / 'v.checkpoint.json'}: the file exists (--force overwrites it)"
     )
+
+
+def test_a_checkpoint_taken_right_after_a_change_resumes() -> None:
+    sim = bf.Simulation("validation", seed=3)
+    sim.step(700)
+    sim.amend({"p_occlude": "0.4"})
+    checkpoints = sim.checkpoint()
+    resumed = bf.Simulation.resume(checkpoints)
+    assert resumed.state_digest() == sim.state_digest() and resumed.scenario.probabilities.p_occlude == 0.4
+    forked = bf.Simulation.fork(checkpoints, {"p_unreliable": "0.1"})
+    again = bf.Simulation.resume(forked.checkpoint())
+    assert again.state_digest() == forked.state_digest()
+    assert [p.start for p in again.phases] == [0, 700]
+    at_zero = bf.Simulation("validation", seed=3).checkpoint()
+    assert bf.Checkpoints.from_document(json.loads(at_zero.to_json()), "memory").marks[0].step == 0
+
+
+def test_a_fork_at_the_end_runs_on_as_a_longer_run_would(tmp_path: Path) -> None:
+    parent = tmp_path / "v.json"
+    assert beaconforage("run", "validation", "--checkpoint-every", "1600", "--checkpoint", parent).returncode == 0
+    args = ["--record-every", "400"]
+    fork = beaconforage("run", "--fork", parent, "--set", "steps=4800", "--out", tmp_path / "f.csv", "--record", tmp_path / "f.rec", *args)
+    assert fork.returncode == 0, fork.stderr
+    fresh = beaconforage("run", "validation", "--steps", "4800", "--out", tmp_path / "n.csv", "--record", tmp_path / "n.rec", *args)
+    assert fresh.returncode == 0, fresh.stderr
+    assert (tmp_path / "f.csv").read_bytes() == (tmp_path / "n.csv").read_bytes()
+    assert (tmp_path / "f.rec").read_bytes() == (tmp_path / "n.rec").read_bytes()
+    seen: list[tuple[int, int]] = []
+    plan, mark = bf.Checkpoints.load(parent).fork({"steps": "4800"})
+    result = bf.run(plan.phases[0].scenario, plan.seed, lambda done, total: seen.append((done, total)),
+                    checkpointer=Checkpointer(plan, replay_to=mark.step))
+    assert result.steps == 4800 and seen[-1] == (4800, 4800) and {total for _, total in seen} == {4800}
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (lambda d: {**d, "marks": []}, "no checkpoint taken yet"),
+        (lambda d: {**d, "marks": [{"step": 10**6, "digest": "0" * 64}]}, "marks[0].step: 1000000: a step after the mark before, and not after the run's end"),
+        (lambda d: {**d, "marks": [{"step": 2**70, "digest": "0" * 64}]}, "marks[0].step"),
+        (lambda d: {**d, "marks": ["x"]}, "marks[0]: 'x': a table {step, digest}"),
+        (lambda d: {**d, "phases": ["x"]}, "phases[0]: 'x': a table {start, scenario}"),
+        (lambda d: {**d, "phases": d["phases"] + [{"start": 5000, "scenario": d["phases"][0]["scenario"]}]}, "phases[1].start: 5000"),
+        (
+            lambda d: {**d, "phases": d["phases"] + [{"start": 100, "scenario": {**d["phases"][0]["scenario"], "seed_never": 1}}]},
+            "phases[1].scenario",
+        ),
+    ],
+)
+def test_an_inconsistent_checkpoint_file_is_refused(tmp_path: Path, edit, expected: str) -> None:  # type: ignore[no-untyped-def]
+    good = tmp_path / "good.json"
+    assert beaconforage("run", "validation", "--checkpoint-every", "1000", "--checkpoint", good).returncode == 0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(edit(json.loads(good.read_bytes()))))
+    for command_line in (["--resume", bad], ["--fork", bad, "--set", "p_occlude=0.3"]):
+        result = beaconforage("run", *command_line)
+        assert_one_error_line(result)
+        assert f"{bad}: " in result.stderr and expected in result.stderr, result.stderr
+
+
+def test_resume_and_its_checkpoint_file_by_any_name(tmp_path: Path) -> None:
+    c = tmp_path / "c.json"
+    assert beaconforage("run", "validation", "--checkpoint-every", "1000", "--checkpoint", c).returncode == 0
+    same = beaconforage("run", "--resume", c, "--checkpoint", tmp_path / "." / "c.json")
+    assert same.returncode == 0, same.stderr
+    by_hand = tmp_path / "hand.json"
+    sim = bf.Simulation("validation", seed=1)
+    sim.step(500)
+    sim.checkpoint().save(by_hand)
+    refused = beaconforage("run", "--resume", by_hand, "--checkpoint", tmp_path / "other.json")
+    assert_one_error_line(refused)
+    assert "holds no interval between checkpoints; give --checkpoint-every K" in refused.stderr
+    assert beaconforage("run", "--resume", by_hand).returncode == 0, "no interval, no new checkpoints: still a run"
+    clash = beaconforage("run", "validation", "--checkpoint-every", "10", "--checkpoint", tmp_path / "x", "--record", tmp_path / "x")
+    assert_one_error_line(clash)
+    assert f"--record {tmp_path / 'x'} and --checkpoint {tmp_path / 'x'}: two of them are the same file" in clash.stderr
+    missing = beaconforage("run", "validation", "--checkpoint-every", "10", "--out", tmp_path / "nodir" / "x.csv")
+    assert_one_error_line(missing, f"error: {tmp_path / 'nodir' / 'x.csv'}: directory {tmp_path / 'nodir'} does not exist")

@@ -76,12 +76,10 @@ class Simulation:
         measurements. Equal runs at equal steps have equal digests (checkpoints, D52)."""
 
     def amend(self, scenario: dict[str, Any]) -> None:
-        """From now on, run under `scenario` (a fork, D52). It may differ from the scenario
-        in force only in `name`, `steps` (after the current step), the events after the
-        current step, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table.
+        """From now on, run under `scenario` (a fork, D52), if `fork_refusal` allows it.
 
         Raises:
-            ValueError: One line, for any other change, or with the beacons on the network.
+            ValueError: `fork_refusal`'s reason, or with the beacons on the network.
         """
 
     @property
@@ -120,6 +118,12 @@ class Simulation:
         measurement series' window columns counted from step 0). Taking a snapshot
         changes nothing in the run.
         """
+
+def fork_refusal(in_force: dict[str, Any], fork: dict[str, Any], at: int) -> str | None:
+    """Why a run under the scenario `in_force`, at step `at`, cannot go on under `fork`
+    (D52), or None: the first key a fork may not change (only `name`, `steps`, the events
+    after `at`, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table may), with its
+    new value and why; or events up to `at` changed, or `steps` not after `at`."""
 
 def serve_motes(
     count: int,

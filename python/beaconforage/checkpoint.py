@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from beaconforage.errors import CheckpointError
 from beaconforage.files import write_atomically
-from beaconforage.scenario import Scenario, ScenarioError, scenario_from
+from beaconforage.scenario import Override, Scenario, ScenarioError, scenario_from
 
 if TYPE_CHECKING:
     from beaconforage.run import Simulation
@@ -38,14 +38,6 @@ FORMAT = "beaconforage checkpoints"
 VERSION = 1
 CHECKPOINT_SUFFIX = ".checkpoint.json"
 """How checkpoint files are named by default: `NAME-seedS.checkpoint.json`."""
-
-FORKABLE = ("name", "steps", "events", "probabilities.p_give_up", "probabilities.p_occlude", "probabilities.p_unreliable")
-"""What a fork may change (with every key of the `world` table): what the world decides
-from step to step. The controllers' parameters live in their suspended coroutines, and
-the rest is fixed when the run is set up."""
-
-_CONTROLLER_KEYS = ("controller.", "probabilities.")
-
 
 @dataclasses.dataclass(frozen=True)
 class Mark:
@@ -99,6 +91,21 @@ class Checkpoints:
                 return mark
         shown = ", ".join(str(m.step) for m in self.marks[:12]) + (", ..." if len(self.marks) > 12 else "")
         raise ValueError(f"no checkpoint at step {step} (there are at steps {shown})")
+
+    def fork(self, changes: Mapping[str, str] | Sequence[Override], at: int | None = None) -> tuple[Checkpoints, Mark]:
+        """The plan of a fork at the mark at step `at` (default the last), and that mark:
+        these checkpoints up to it, then the scenario in force there changed by `changes`
+        (overrides, as `load_scenario` takes them) from that step on.
+
+        Raises:
+            ValueError: If there is no mark at `at`, or a change is one a fork cannot make.
+            ScenarioError: If an override is malformed or a value invalid.
+        """
+        mark = self.mark(at)
+        base = self.upto(mark.step)
+        changed = scenario_from(base.scenario.to_core(), f"the scenario in force at step {mark.step}", changes)
+        check_fork(base.scenario, changed, mark.step)
+        return dataclasses.replace(base, phases=base.phases + (Phase(mark.step, changed),)), mark
 
     def upto(self, step: int) -> Checkpoints:
         """These checkpoints as they were at the mark at `step`: later marks dropped, and
@@ -163,23 +170,31 @@ class Checkpoints:
             raise fail("marks", "a list of {step, digest}")
         phases: list[Phase] = []
         for i, entry in enumerate(phases_data):
-            start = entry.get("start") if isinstance(entry, dict) else None
-            previous = phases[-1].start if phases else -1
-            if not isinstance(start, int) or isinstance(start, bool) or start <= previous or (i == 0) != (start == 0):
-                raise fail(f"phases[{i}].start", f"{start!r}: the first phase starts at 0, each later one after the one before")
-            data = entry.get("scenario")
+            if not isinstance(entry, dict):
+                raise fail(f"phases[{i}]", f"{entry!r}: a table {{start, scenario}}")
+            start, data = entry.get("start"), entry.get("scenario")
+            if not _is_step(start) or (i == 0) != (start == 0) or (phases and not phases[-1].start < start <= phases[-1].scenario.steps):
+                raise fail(f"phases[{i}].start", f"{start!r}: the first phase starts at 0, each later one after the one before and by its end")
             if not isinstance(data, dict):
                 raise fail(f"phases[{i}].scenario", "a scenario table")
             try:
-                phases.append(Phase(start, scenario_from(data, f"{source}: phases[{i}].scenario")))
+                scenario = scenario_from(data, f"{source}: phases[{i}].scenario")
+                if phases:
+                    check_fork(phases[-1].scenario, scenario, start)
             except ScenarioError as error:
                 raise CheckpointError(str(error)) from None
+            except ValueError as error:
+                raise fail(f"phases[{i}].scenario", str(error)) from None
+            phases.append(Phase(start, scenario))
         marks: list[Mark] = []
         for i, entry in enumerate(marks_data):
-            step = entry.get("step") if isinstance(entry, dict) else None
-            digest = entry.get("digest") if isinstance(entry, dict) else None
-            if not isinstance(step, int) or isinstance(step, bool) or step <= (marks[-1].step if marks else 0):
-                raise fail(f"marks[{i}].step", f"{step!r}: a step after the mark before (and after 0)")
+            if not isinstance(entry, dict):
+                raise fail(f"marks[{i}]", f"{entry!r}: a table {{step, digest}}")
+            step, digest = entry.get("step"), entry.get("digest")
+            # A mark is the state before its step's phase change: the phase before is in force.
+            in_force = [p for p in phases if p.start < step or p.start == 0][-1].scenario if _is_step(step) else None
+            if in_force is None or step <= (marks[-1].step if marks else -1) or step > in_force.steps:
+                raise fail(f"marks[{i}].step", f"{step!r}: a step after the mark before, and not after the run's end")
             if not (isinstance(digest, str) and len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)):
                 raise fail(f"marks[{i}].digest", f"{digest!r}: 64 lowercase hex digits")
             marks.append(Mark(step, digest))
@@ -187,47 +202,23 @@ class Checkpoints:
 
 
 def check_fork(in_force: Scenario, fork: Scenario, at: int) -> None:
-    """Refuse a fork at step `at` from `in_force` to `fork` that changes what a fork cannot.
+    """Refuse a fork at step `at` from `in_force` to `fork` that changes what a fork cannot:
+    only `name`, `steps` (after `at`), the events after `at`, `p_give_up`, `p_occlude`,
+    `p_unreliable` and the `world` table may change (`_core.fork_refusal`, the rule the
+    simulator itself applies).
 
     Raises:
         ValueError: Naming the first key that may not change, its new value and why.
     """
-    old, new = _flat(in_force.to_core()), _flat(fork.to_core())
-    for key in sorted(old.keys() | new.keys()):
-        if old.get(key) == new.get(key) or key == "events":
-            continue
-        if key in FORKABLE or key.startswith("world."):
-            continue
-        why = (
-            "the controllers' parameters live in their suspended coroutines and cannot change during a run"
-            if key.startswith(_CONTROLLER_KEYS)
-            else "it is fixed when the run is set up"
-        )
-        raise ValueError(f"{key} = {new.get(key)!r}: a fork cannot change it ({why}); start a new run instead")
-    past = [e for e in in_force.to_core()["events"] if e["step"] <= at]
-    kept = [e for e in fork.to_core()["events"] if e["step"] <= at]
-    if past != kept:
-        raise ValueError(
-            f"events = {kept!r}: the events up to step {at} have happened already ({past!r}); a fork changes only later ones"
-        )
-    if fork.steps <= at:
-        raise ValueError(f"steps = {fork.steps}: the fork is at step {at} already")
-    if at == in_force.steps and at % in_force.measure_every != 0:
-        raise ValueError(
-            f"steps = {fork.steps}: the run ended at step {at} with a short last measurement window "
-            f"(measure_every = {in_force.measure_every}); a longer fork would keep that row in its middle"
-        )
+    from beaconforage._core import fork_refusal
+
+    refusal = fork_refusal(in_force.to_core(), fork.to_core(), at)
+    if refusal is not None:
+        raise ValueError(refusal)
 
 
-def _flat(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """A scenario dict's values by dotted key (lists, such as events, as one value)."""
-    flat: dict[str, Any] = {}
-    for key, value in table.items():
-        if isinstance(value, Mapping):
-            flat.update(_flat(value, f"{prefix}{key}."))
-        else:
-            flat[prefix + key] = value
-    return flat
+def _is_step(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 2**64 - 1
 
 
 class Checkpointer:
@@ -255,13 +246,18 @@ class Checkpointer:
         source: str = "checkpoint",
     ) -> None:
         if every is not None and every < 1:
-            raise ValueError(f"--checkpoint-every {every}: at least 1 step")
+            raise ValueError(f"every {every}: at least 1 step between checkpoints")
         self.checkpoints = dataclasses.replace(checkpoints, every=every if every is not None else checkpoints.every)
         self.path = path
         self.every = every
         self._to_meet = [mark for mark in checkpoints.marks if mark.step <= replay_to]
         self.source = source
         self._pending = list(checkpoints.phases[1:])
+
+    @property
+    def final(self) -> Scenario:
+        """The scenario the run ends under (its last phase's)."""
+        return self.checkpoints.scenario
 
     def steps_to_next(self, step: int) -> int:
         """Steps from `step` to the next step this has something to do at."""
@@ -279,8 +275,8 @@ class Checkpointer:
             if digest != wanted:
                 raise CheckpointError(
                     f"{self.source}: the replay reached another state at step {now} than the one checkpointed "
-                    f"(digest {digest[:12]}..., not {wanted[:12]}...): this build of beaconforage "
-                    "runs this scenario differently, so the run cannot be continued; start it again"
+                    f"(digest {digest[:12]}..., not {wanted[:12]}...): the file was edited, or this build of "
+                    "beaconforage runs the scenario differently; the run cannot be continued, start it again"
                 )
         last = self.checkpoints.marks[-1].step if self.checkpoints.marks else 0
         if self.every is not None and (now % self.every == 0 or simulation.finished) and now > last:

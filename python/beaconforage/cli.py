@@ -5,7 +5,7 @@
                               [--checkpoint-every K [--checkpoint FILE]]
                               [--beacons-on-network [--loss P] [--duplication P] [--delay MS]
                                                     [--double-send] [--key-file PATH]]
-    beaconforage run --resume FILE [--out ...] [--record ...] [--checkpoint-every K]
+    beaconforage run --resume FILE [--out ...] [--record ...] [--checkpoint-every K] [--checkpoint FILE]
     beaconforage run --fork FILE [--at STEP] [--steps T] [--set KEY=VALUE ...] [--out ...]
                                  [--record ...] [--checkpoint-every K --checkpoint NEW]
     beaconforage view SCENARIO [--seed S] [--set KEY=VALUE ...] [--host H] [--port P]
@@ -193,14 +193,13 @@ def run_command(
         inputs = [path for path in (scenario, key_file, resume, fork) if path is not None]
         if beacons_on_network and (checkpoint_every is not None or resume is not None or fork is not None):
             raise ValueError("--beacons-on-network: checkpoints replay a run in process; they are not taken of this one")
-        plan = _run_plan(scenario, seed, _overrides(settings, robots, steps), resume, fork, at, checkpoint_every, checkpoint, out, force)
         for option, path in (("--out", out), ("--record", record)):
             if path is not None:
-                _check_output(option, path, inputs, force)
-                _check_directory(path)
-        outputs = [path.resolve() for path in (out, record, plan.path) if path is not None]
-        if len(set(outputs)) < len(outputs):
-            raise ValueError(f"--out {out}, --record {record} and --checkpoint {plan.path}: two of them are the same file")
+                _new_output(option, path, inputs, force)
+        plan = _run_plan(scenario, seed, _overrides(settings, robots, steps), resume, fork, at, checkpoint_every, checkpoint, out, force)
+        outputs = {option: path for option, path in (("--out", out), ("--record", record), ("--checkpoint", plan.path)) if path is not None}
+        if len({path.resolve() for path in outputs.values()}) < len(outputs):
+            raise ValueError(f"{' and '.join(f'{o} {p}' for o, p in outputs.items())}: two of them are the same file")
         key = _read_key_file(key_file) if key_file is not None else None
         network = Network(loss, duplication, delay, double_send, key)
         if not beacons_on_network and network != Network():
@@ -254,7 +253,7 @@ def _run_plan(
     force: bool,
 ) -> _RunPlan:
     """A fresh run of SCENARIO, or one resumed or forked from a checkpoint file."""
-    from beaconforage.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, Checkpoints, Phase, check_fork
+    from beaconforage.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, Checkpoints, Phase
 
     given = [name for name, value in (("SCENARIO", scenario), ("--resume", resume), ("--fork", fork)) if value is not None]
     if len(given) != 1:
@@ -272,8 +271,7 @@ def _run_plan(
         path = checkpoint or (
             out.with_name(out.stem + CHECKPOINT_SUFFIX) if out is not None else Path(f"{loaded.name}-seed{seed}{CHECKPOINT_SUFFIX}")
         )
-        _check_output("--checkpoint", path, [scenario], force)
-        _check_directory(path)
+        _new_output("--checkpoint", path, [scenario], force)
         checkpointer = Checkpointer(Checkpoints(seed, (Phase(0, loaded),)), path, every)
         return _RunPlan(scenario, loaded, loaded, seed, checkpointer, path)
     source = resume or fork
@@ -282,37 +280,36 @@ def _run_plan(
     parent = Checkpoints.load(source)
     if seed is not None:
         raise ValueError(f"--seed {seed}: a resumed or forked run keeps its checkpoint's seed ({parent.seed})")
-    if resume is not None:
-        if overrides:
-            raise ValueError(f"{overrides[0].source}: --resume continues the run unchanged; --fork {resume} changes it")
-        mark = parent.mark()
-        path = checkpoint or resume
-        if path != resume:
-            _check_output("--checkpoint", path, [resume], force)
-            _check_directory(path)
-        checkpointer = Checkpointer(parent, path, every or parent.every, replay_to=mark.step, source=str(resume))
-        return _RunPlan(resume, parent.phases[0].scenario, parent.scenario, parent.seed, checkpointer, path)
-    assert fork is not None
+    if resume is not None and overrides:
+        raise ValueError(f"{overrides[0].source}: --resume continues the run unchanged; --fork {resume} changes it")
     try:
         mark = parent.mark(at)
     except ValueError as error:
-        raise ValueError(f"{fork}: {error}") from None
-    base = parent.upto(mark.step)
-    changed = scenario_from(base.scenario.to_core(), f"{fork} at step {mark.step}", overrides)
-    try:
-        check_fork(base.scenario, changed, mark.step)
-    except ValueError as error:
-        raise ValueError(f"--fork {fork} at step {mark.step}: {error}") from None
-    path = None
-    if every is not None:
-        if checkpoint is None:
+        raise ValueError(f"{source}: {error}") from None
+    if resume is not None:
+        plan = parent
+        every = every or parent.every
+        path = (checkpoint or resume) if every is not None else checkpoint
+    else:
+        try:
+            plan, _ = parent.fork(overrides, mark.step)
+        except ValueError as error:
+            raise ValueError(f"--fork {fork} at step {mark.step}: {error}") from None
+        if every is not None and checkpoint is None:
             raise ValueError(f"--checkpoint-every {every} with --fork: name the fork's own file with --checkpoint FILE")
-        _check_output("--checkpoint", checkpoint, [fork], force)
-        _check_directory(checkpoint)
         path = checkpoint
-    plan = dataclasses.replace(base, phases=base.phases + (Phase(mark.step, changed),))
-    checkpointer = Checkpointer(plan, path, every, replay_to=mark.step, source=str(fork))
-    return _RunPlan(fork, base.phases[0].scenario, changed, parent.seed, checkpointer, path)
+    if path is not None and every is None:
+        raise ValueError(f"--checkpoint {path}: {source} holds no interval between checkpoints; give --checkpoint-every K")
+    if path is not None and not (resume is not None and path.exists() and path.resolve() == resume.resolve()):
+        _new_output("--checkpoint", path, [source], force)
+    checkpointer = Checkpointer(plan, path, every, replay_to=mark.step, source=str(source))
+    return _RunPlan(source, plan.phases[0].scenario, plan.scenario, parent.seed, checkpointer, path)
+
+
+def _new_output(option: str, path: Path, inputs: Sequence[Path], force: bool) -> None:
+    """`path` may be written as the output of `option` (see `_check_output`), in a directory that exists."""
+    _check_output(option, path, inputs, force)
+    _check_directory(path)
 
 
 def _overrides(settings: list[str] | None, robots: int | None = None, steps: int | None = None) -> list[Override]:
@@ -482,8 +479,7 @@ def render_command(
     with _user_errors():
         # Mistakes in the options fail before any work.
         kind = output_kind(out)
-        _check_directory(out)
-        _check_output("--out", out, [source], force)
+        _new_output("--out", out, [source], force)
         _check_seed(seed)
         if step is not None and kind != "png":
             raise ValueError(f"--step {step} picks one picture: use it with a .png --out")

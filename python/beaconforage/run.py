@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from beaconforage.checkpoint import Checkpointer, Checkpoints, Mark, Phase, check_fork
+from beaconforage.errors import CheckpointError
 from beaconforage.files import csv_bytes, format_by_extension, parquet_bytes, write_atomically
 from beaconforage.scenario import Override, Scenario, load_scenario, scenario_from
 
@@ -203,43 +204,43 @@ class Simulation:
         """The compiled simulation itself (`beaconforage._core.Simulation`)."""
         self.phases: list[Phase] = [Phase(0, scenario)]
         """The scenario in force from step 0 on, then each `amend`'s, with its step."""
+        self._digest_before_change = ""
         self._layout: dict[str, Any] | None = None
 
     @classmethod
     def resume(cls, checkpoints: Checkpoints, at: int | None = None) -> Simulation:
-        """The run of `checkpoints`, replayed to its mark at step `at` (default: the last)
-        and checked against it (see `beaconforage.checkpoint`).
+        """The run of `checkpoints`, replayed to its mark at step `at` (default: the last),
+        checked against every mark on the way, and with a phase starting there in force
+        (see `beaconforage.checkpoint`).
 
         Raises:
             ValueError: If there is no mark at `at`.
-            CheckpointError: If the replay reaches another state than the mark's.
+            CheckpointError: If the replay reaches another state than a mark's.
         """
         mark = checkpoints.mark(at)
-        checkpoints = checkpoints.upto(mark.step)
         simulation = cls(checkpoints.phases[0].scenario, checkpoints.seed)
-        checkpointer = Checkpointer(checkpoints, replay_to=mark.step)
-        while simulation.now < mark.step:
-            simulation.step(min(mark.step - simulation.now, checkpointer.steps_to_next(simulation.now)))
-            checkpointer.observe(simulation)
+        _step_along(simulation, mark.step, Checkpointer(checkpoints, replay_to=mark.step))
         return simulation
 
     @classmethod
     def fork(
         cls, checkpoints: Checkpoints, changes: Mapping[str, str] | Sequence[Override], at: int | None = None
     ) -> Simulation:
-        """The run of `checkpoints` resumed at its mark at `at` (default: the last), then
-        amended with `changes` (`amend`): the same swarm from there on, under changed
-        settings."""
-        simulation = cls.resume(checkpoints, at)
-        simulation.amend(changes)
-        return simulation
+        """The run of `checkpoints` resumed at its mark at `at` (default: the last) under
+        changed settings (`Checkpoints.fork`): the same swarm from there on.
+
+        Raises:
+            ValueError: If there is no mark at `at` or a change is one a fork cannot make.
+            ScenarioError: If an override is malformed or a value invalid.
+            CheckpointError: If the replay reaches another state than a mark's.
+        """
+        plan, mark = checkpoints.fork(changes, at)
+        return cls.resume(plan, mark.step)
 
     def amend(self, changes: Scenario | Mapping[str, str] | Sequence[Override]) -> None:
         """From now on, run under a changed scenario: `changes` as overrides of the
         scenario in force (as `load_scenario` takes them), or the whole new scenario. Only
-        what the world decides from step to step may change: `steps`, the events still to
-        come, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table
-        (`beaconforage.checkpoint.FORKABLE`).
+        what the world decides from step to step may change (`checkpoint.check_fork`).
 
         Raises:
             ScenarioError: If an override is malformed or a value invalid.
@@ -250,6 +251,9 @@ class Simulation:
         else:
             scenario = scenario_from(self.scenario.to_core(), f"the scenario in force at step {self.now}", changes)
         check_fork(self.scenario, scenario, self.now)
+        if self.now > 0 and self.phases[-1].start != self.now:
+            # A checkpoint is the state before its step's change (D52): keep that state's digest.
+            self._digest_before_change = self.state_digest()
         self.core.amend(scenario.to_core())
         self.scenario = scenario
         if self.phases[-1].start == self.now:
@@ -264,7 +268,9 @@ class Simulation:
 
     def checkpoint(self) -> Checkpoints:
         """Checkpoints of this run with one mark, now: `Simulation.resume` replays them."""
-        return Checkpoints(self.seed, tuple(self.phases), (Mark(self.now, self.state_digest()),))
+        changed_now = self.now > 0 and self.phases[-1].start == self.now
+        digest = self._digest_before_change if changed_now else self.state_digest()
+        return Checkpoints(self.seed, tuple(self.phases), (Mark(self.now, digest),))
 
     @property
     def now(self) -> int:
@@ -425,23 +431,43 @@ def run(
         CheckpointError: If a replay does not meet its checkpoint.
         ModuleNotFoundError: If the Rust extension was not built (`make build`).
     """
-    total = scenario.steps
-    chunk = max(1, total // 100)  # about 1%: progress and Ctrl-C stay responsive
     started = time.perf_counter()
     simulation = Simulation(scenario, seed, network)
     setup_time = time.perf_counter() - started
     if recorder is not None:
         recorder.observe(simulation.core)
-    observers = [observer for observer in (recorder, checkpointer) if observer is not None]
-    while not simulation.finished:
-        simulation.step(min([chunk] + [observer.steps_to_next(simulation.now) for observer in observers]))
-        if recorder is not None:
-            recorder.observe(simulation.core)
+    _step_along(simulation, _U64_MAX, checkpointer, recorder, progress)
+    return RunResult.of(simulation, time.perf_counter() - started, setup_time)
+
+
+def _step_along(
+    simulation: Simulation,
+    until: int,
+    checkpointer: Checkpointer | None = None,
+    recorder: Recorder | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> None:
+    """Step `simulation` to step `until` or its end, in chunks of about 1% (progress and
+    Ctrl-C stay responsive), stopping wherever `checkpointer` or `recorder` has something
+    to do. The checkpointer looks first, so that a fork's scenario is in force when the
+    recorder sees the step.
+
+    Raises:
+        CheckpointError: If the run ends before `until` with a checkpointer to replay it.
+    """
+    total = (checkpointer.final if checkpointer is not None else simulation.scenario).steps
+    chunk = max(1, total // 100)
+    observers = [observer for observer in (checkpointer, recorder) if observer is not None]
+    while simulation.now < until and not simulation.finished:
+        simulation.step(min([chunk, until - simulation.now] + [o.steps_to_next(simulation.now) for o in observers]))
         if checkpointer is not None:
             checkpointer.observe(simulation)
+        if recorder is not None:
+            recorder.observe(simulation.core)
         if progress is not None:
             progress(simulation.now, total)
-    return RunResult.of(simulation, time.perf_counter() - started, setup_time)
+    if checkpointer is not None and until != _U64_MAX and simulation.now != until:
+        raise CheckpointError(f"{checkpointer.source}: the run ended at step {simulation.now}, before step {until}")
 
 
 def _si(value: float) -> str:

@@ -194,14 +194,21 @@ impl Simulation {
     }
 }
 
-/// `work()`, with a Rust panic turned into a Python RuntimeError (an `Exception`, which a
-/// notebook or a sweep catches, unlike PyO3's PanicException): a panic is a bug of the
-/// simulator, never of the input, which Python validated.
 /// A scenario dict (`Scenario.to_core()`) as the core's type.
 fn scenario_of(scenario: &Bound<'_, PyDict>) -> PyResult<Scenario> {
     pythonize::depythonize(scenario).map_err(|e| PyValueError::new_err(format!("scenario does not match the core's schema: {e}")))
 }
 
+/// Why a run under `in_force` at step `at` cannot go on under `fork`, or None
+/// (`forage_sim::scenario::fork_refusal`).
+#[pyfunction]
+fn fork_refusal(in_force: &Bound<'_, PyDict>, fork: &Bound<'_, PyDict>, at: u64) -> PyResult<Option<String>> {
+    Ok(forage_sim::scenario::fork_refusal(&scenario_of(in_force)?, &scenario_of(fork)?, at))
+}
+
+/// `work()`, with a Rust panic turned into a Python RuntimeError (an `Exception`, which a
+/// notebook or a sweep catches, unlike PyO3's PanicException): a panic is a bug of the
+/// simulator, never of the input, which Python validated.
 fn unwound<T>(work: impl FnOnce() -> T) -> PyResult<T> {
     let outer = CATCHING.with(|catching| catching.replace(true));
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
@@ -368,6 +375,7 @@ fn run_campaign<'py>(
 fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     keep_panic_messages();
     module.add_class::<Simulation>()?;
+    module.add_function(wrap_pyfunction!(fork_refusal, module)?)?;
     module.add_function(wrap_pyfunction!(serve_motes, module)?)?;
     module.add_function(wrap_pyfunction!(run_campaign, module)?)?;
     module.add("MEASUREMENT_COLUMNS", columns())?;

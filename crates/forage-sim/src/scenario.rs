@@ -191,3 +191,67 @@ impl EventSpec {
         }
     }
 }
+
+/// What a fork may change (D52), with every key of the `world` table: what the world
+/// decides from step to step. The controllers' parameters live in their suspended
+/// coroutines, and the rest is fixed when the run is set up.
+pub const FORKABLE: [&str; 6] =
+    ["name", "steps", "events", "probabilities.p_give_up", "probabilities.p_occlude", "probabilities.p_unreliable"];
+
+/// Why a run under `in_force`, at step `at`, cannot go on under `fork`: the first key
+/// (dotted, in key order) that may not change, its new value and why; `None` if it can.
+/// Events up to `at` have happened and must stay; `steps` must lie after `at`.
+pub fn fork_refusal(in_force: &Scenario, fork: &Scenario, at: u64) -> Option<String> {
+    let (old, new) = (dotted(in_force), dotted(fork));
+    for (key, value) in &new {
+        if old.get(key) == Some(value) || FORKABLE.contains(&key.as_str()) || key.starts_with("world.") {
+            continue;
+        }
+        let why = if key.starts_with("controller.") || key.starts_with("probabilities.") {
+            "the controllers' parameters live in their suspended coroutines and cannot change during a run"
+        } else {
+            "it is fixed when the run is set up"
+        };
+        return Some(format!("{key} = {value}: a fork cannot change it ({why}); start a new run instead"));
+    }
+    let happened = |scenario: &Scenario| scenario.events.iter().filter(|e| e.step() <= at).cloned().collect::<Vec<_>>();
+    let (past, kept) = (happened(in_force), happened(fork));
+    if past != kept {
+        let json = |events: &[EventSpec]| serde_json::to_string(events).expect("events serialize");
+        return Some(format!(
+            "events = {}: the events up to step {at} have happened already ({}); a fork changes only later ones",
+            json(&kept),
+            json(&past)
+        ));
+    }
+    if fork.steps <= at {
+        return Some(format!("steps = {}: the fork is at step {at} already", fork.steps));
+    }
+    if at == in_force.steps && at % in_force.measure_every != 0 {
+        return Some(format!(
+            "steps = {}: the run ended at step {at} with a short last measurement window (measure_every = {}); \
+             a longer fork would keep that row in its middle",
+            fork.steps, in_force.measure_every
+        ));
+    }
+    None
+}
+
+/// A scenario's values by dotted key, in key order (lists, such as events, as one value).
+fn dotted(scenario: &Scenario) -> std::collections::BTreeMap<String, serde_json::Value> {
+    fn walk(prefix: &str, value: serde_json::Value, into: &mut std::collections::BTreeMap<String, serde_json::Value>) {
+        match value {
+            serde_json::Value::Object(table) => {
+                for (key, value) in table {
+                    walk(&format!("{prefix}{key}."), value, into);
+                }
+            }
+            leaf => {
+                into.insert(prefix.trim_end_matches('.').to_string(), leaf);
+            }
+        }
+    }
+    let mut flat = std::collections::BTreeMap::new();
+    walk("", serde_json::to_value(scenario).expect("a scenario serializes"), &mut flat);
+    flat
+}

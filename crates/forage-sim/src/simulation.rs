@@ -15,7 +15,7 @@ use crate::events::apply_events;
 use crate::measure::{Measurement, Totals};
 use crate::motion::{advance_programs, is_free, Program};
 use crate::port::{open, Exchange, Port, Reply, SharedExchange, SimBody, SimLink};
-use crate::scenario::Scenario;
+use crate::scenario::{fork_refusal, Scenario};
 use crate::sensing::check_sight;
 use crate::world::{constants_of, Answer, RemoteBeacons, SetupError, World, NEST};
 
@@ -190,29 +190,10 @@ impl Simulation {
         hashing.0.finalize().into()
     }
 
-    /// A fork: from now on, run under `scenario`. It may differ from the scenario in force
-    /// only in what the world decides from step to step (`name`, `steps`, the events not
-    /// yet applied, `p_give_up`, `p_occlude`, `p_unreliable` and the `world` table); the
-    /// controllers' parameters live in their suspended coroutines, and the rest is fixed
-    /// when the run is set up. The run must not have reached the new `steps` already.
+    /// A fork: from now on, run under `scenario`, if `fork_refusal` allows it (D52).
     pub fn amend(&mut self, scenario: &Scenario) -> Result<(), SetupError> {
-        let now = self.world.step;
-        let old = &self.scenario;
-        let mut same_fixed_part = old.clone();
-        same_fixed_part.name.clone_from(&scenario.name);
-        same_fixed_part.steps = scenario.steps;
-        same_fixed_part.world = scenario.world.clone();
-        let p = &mut same_fixed_part.probabilities;
-        (p.p_give_up, p.p_occlude, p.p_unreliable) =
-            (scenario.probabilities.p_give_up, scenario.probabilities.p_occlude, scenario.probabilities.p_unreliable);
-        same_fixed_part.events = old.events.iter().filter(|e| e.step() <= now).chain(scenario.events.iter().filter(|e| e.step() > now)).cloned().collect();
-        if same_fixed_part != *scenario {
-            return Err(SetupError(format!(
-                "a fork at step {now} may change only name, steps, events after step {now}, p_give_up, p_occlude, p_unreliable and world.*"
-            )));
-        }
-        if scenario.steps <= now {
-            return Err(SetupError(format!("steps = {}: the fork is at step {now} already", scenario.steps)));
+        if let Some(why) = fork_refusal(&self.scenario, scenario, self.world.step) {
+            return Err(SetupError(why));
         }
         self.world.constants = constants_of(scenario);
         self.scenario = scenario.clone();
