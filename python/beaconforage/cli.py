@@ -23,6 +23,7 @@
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
                             [--key-file PATH [--closed-reads]]
                             [--group ADDR:PORT | --no-group] [--state FILE]
+    beaconforage mote conform coap://HOST[:PORT] [--key-file PATH [--closed-reads]] [--group ADDR:PORT] [--timeout S]
     beaconforage mote campaign [--robots N] [--beacons N] [--rounds N] [--loss P]
                                [--duplication P] [--delay MS] [--double-send] [--seed S]
 
@@ -35,6 +36,7 @@ prints one line `error: ...` on stderr and exits with status 2.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import signal
 import string
 import sys
@@ -787,6 +789,79 @@ def mote_serve_command(
             serve_motes(count, bind, ready, seconds, tick_ms, key, not closed_reads, group=group, join_group=not no_group, state=state)
         except KeyboardInterrupt:
             typer.echo("motes stopped", err=True)
+
+
+@mote_app.command("conform")
+def mote_conform_command(
+    address: Annotated[
+        str, typer.Argument(metavar="coap://HOST[:PORT]", help="The mote to check (port 5683 if none is given).", show_default=False)
+    ],
+    key_file: Annotated[
+        Path | None,
+        typer.Option("--key-file", metavar="PATH", help="The mote's swarm key, 64 hex digits (section 9).", show_default=False),
+    ] = None,
+    closed_reads: Annotated[bool, typer.Option("--closed-reads", help="With --key-file: the mote wants tags on reads too.")] = False,
+    group: Annotated[
+        str | None,
+        typer.Option("--group", metavar="ADDR:PORT", help="Also check discovery by multicast on this group (section 4).", show_default=False),
+    ] = None,
+    timeout: Annotated[
+        float, typer.Option("--timeout", min=0.05, max=60, help="Seconds to wait for an answer before sending again.")
+    ] = 2.0,
+) -> None:
+    """Check a mote of anyone's making against docs/protocol.md, section by section.
+
+    Prints PASS or FAIL per section, and exits 1 if any failed. It changes the mote's
+    pheromones, status and lock (and puts back the status it found): use a mote set aside
+    for testing."""
+    with _user_errors():
+        host, port = _coap_address(address)
+        group_address = _group_address(group) if group is not None else None
+        if closed_reads and key_file is None:
+            raise ValueError("--closed-reads needs --key-file")
+        key = _read_key_file(key_file) if key_file is not None else None
+        from beaconforage.conform import conform
+
+        results = conform(host, port, key, not closed_reads, group_address, timeout)
+        first = next(results)  # the mote probed: an unreachable one is an error before any output
+        typer.echo(f"conformance of coap://{address.split('://', 1)[-1]} to docs/protocol.md, version 1")
+        outcomes = []
+        for outcome in itertools.chain([first], results):
+            outcomes.append(outcome)
+            verdict = "PASS" if outcome.passed else "FAIL"
+            detail = f"({outcome.checks} checks)" if outcome.passed else f"at check {outcome.checks}: {outcome.failure}"
+            typer.echo(f"{verdict}  {outcome.section:<9} {outcome.title} {detail}")
+    failed = sum(not outcome.passed for outcome in outcomes)
+    typer.echo(f"{len(outcomes)} sections: {len(outcomes) - failed} passed, {failed} failed")
+    if failed:
+        raise typer.Exit(1)
+
+
+def _coap_address(text: str) -> tuple[str, int]:
+    """`coap://HOST[:PORT][/...]` as (host, port); IPv6 hosts in brackets."""
+    import urllib.parse
+
+    parsed = urllib.parse.urlsplit(text)
+    try:
+        port = parsed.port
+    except ValueError:
+        port = -1
+    if parsed.scheme != "coap" or not parsed.hostname or port == -1:
+        raise ValueError(f"{text}: not a mote's address (coap://HOST[:PORT], e.g. coap://127.0.0.1:5683)")
+    return parsed.hostname, port or 5683
+
+
+def _group_address(text: str) -> tuple[str, int]:
+    """`ADDR:PORT` of a multicast group."""
+    import ipaddress
+
+    address, _, port = text.rpartition(":")
+    try:
+        if not (ipaddress.ip_address(address.strip("[]")).is_multicast and 0 < int(port) < 65536):
+            raise ValueError
+    except ValueError:
+        raise ValueError(f"--group {text}: a multicast ADDR:PORT, e.g. 224.0.1.187:5683") from None
+    return address.strip("[]"), int(port)
 
 
 def _read_key_file(path: Path) -> bytes:
