@@ -74,7 +74,7 @@ $(SLURMD):
 # instead of skipping.
 test: build chromium coap-client slurm
 	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
-	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil --features forage-mote/host
+	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil -p forage-robot --features forage-mote/host
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 
 clean:

@@ -1,0 +1,8 @@
+//! forage-robot: the paper's robot on real hardware (SPEC.md section 7): a computer that
+//! decides and sees, over a motor board that drives two wheels with encoders and reads
+//! five IR distance sensors, two bump switches and a one-beacon gripper.
+//!
+//! So far, the motor board's serial protocol ([`motor_board`], `docs/motor-board.md`):
+//! framed binary with a version, a CRC and sequence numbers, both ends of it.
+
+pub mod motor_board;
