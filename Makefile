@@ -21,8 +21,12 @@ COAP_CLIENT := /usr/bin/coap-client-notls
 # The Slurm tests start a one-node cluster of Debian's slurm-wlm, with munge for its
 # authentication, and stop it after them (tests/test_slurm.py).
 SLURMD := /usr/sbin/slurmd
+# The motor board's firmware is built with Debian's gcc-avr and avr-libc and tested in
+# simavr (libsimavr-dev) by crates/forage-robot/tests/firmware_in_simavr.rs.
+AVR_GCC := /usr/bin/avr-gcc
+SIMAVR_HEADER := /usr/include/simavr/sim_avr.h
 
-.PHONY: .venv build demo test clean chromium coap-client slurm lock
+.PHONY: .venv build demo test clean chromium coap-client slurm firmware lock
 
 .venv: $(VENV)/.installed
 
@@ -70,13 +74,20 @@ $(SLURMD):
 	apt-get update -q
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q slurm-wlm munge
 
+firmware: $(AVR_GCC) $(SIMAVR_HEADER)
+	$(MAKE) -C firmware
+
+$(AVR_GCC) $(SIMAVR_HEADER):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc-avr avr-libc binutils-avr simavr libsimavr-dev
+
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
 # instead of skipping.
-test: build chromium coap-client slurm
+test: build chromium coap-client slurm firmware
 	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
 	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil -p forage-robot --features forage-mote/host
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 
 clean:
-	rm -rf $(VENV) target python/beaconforage/_core*.so .pytest_cache
+	rm -rf $(VENV) target python/beaconforage/_core*.so .pytest_cache firmware/build
 	find python tests -name __pycache__ -type d -prune -exec rm -rf {} +
