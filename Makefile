@@ -25,8 +25,11 @@ SLURMD := /usr/sbin/slurmd
 # simavr (libsimavr-dev) by crates/forage-robot/tests/firmware_in_simavr.rs.
 AVR_GCC := /usr/bin/avr-gcc
 SIMAVR_HEADER := /usr/include/simavr/sim_avr.h
+# The robot's camera finds the beacons' AprilTags with Debian's libapriltag
+# (crates/forage-robot/src/camera.rs, through the shim in crates/forage-robot/native).
+APRILTAG_HEADER := /usr/include/apriltag/apriltag.h
 
-.PHONY: .venv build demo test clean chromium coap-client slurm firmware lock
+.PHONY: .venv build demo test clean chromium coap-client slurm firmware apriltag lock
 
 .venv: $(VENV)/.installed
 
@@ -81,11 +84,19 @@ $(AVR_GCC) $(SIMAVR_HEADER):
 	apt-get update -q
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc-avr avr-libc binutils-avr simavr libsimavr-dev
 
+apriltag: $(APRILTAG_HEADER)
+
+$(APRILTAG_HEADER):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libapriltag-dev
+
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
 # instead of skipping.
-test: build chromium coap-client slurm firmware
+test: build chromium coap-client slurm firmware apriltag
 	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
 	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil -p forage-robot --features forage-mote/host
+	$(VENV)/bin/ruff check python tests
+	$(PYTHON) -m mypy.stubtest beaconforage._core
 	BEACONFORAGE_REQUIRE_CORE=1 $(PYTHON) -m pytest -q
 
 clean:

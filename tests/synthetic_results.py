@@ -10,7 +10,6 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-
 from beaconforage.experiment import replicate_seed
 
 BASE_COLUMNS = [

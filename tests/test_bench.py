@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from beaconforage.bench import RUST_SCENARIOS, rust_scenario
 from conftest import REPO, beaconforage
 

@@ -9,9 +9,8 @@ import subprocess
 import time
 from pathlib import Path
 
-import pytest
-
 import beaconforage as bf
+import pytest
 from beaconforage.checkpoint import Checkpointer
 from beaconforage.errors import CheckpointError
 from conftest import REPO, assert_one_error_line, beaconforage, command

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from beaconforage import load_scenario, run
 from conftest import REPO, SCENARIOS, assert_one_error_line, beaconforage
 from synthetic_results import MEASUREMENT_COLUMNS
@@ -218,7 +217,7 @@ def test_run_api_returns_measurements_and_reports_progress() -> None:
 @pytest.mark.core
 def test_run_api_save_refuses_unknown_extension(tmp_path: Path) -> None:
     result = run(load_scenario(VALIDATION, {"steps": "100"}), seed=1)
-    with pytest.raises(ValueError, match="unknown output format '.json'"):
+    with pytest.raises(ValueError, match=r"unknown output format '\.json'"):
         result.save(tmp_path / "m.json")
     assert list(tmp_path.iterdir()) == []
 

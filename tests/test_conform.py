@@ -12,7 +12,6 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-
 from beaconforage.conform import mac_input, sign
 from conftest import assert_one_error_line, beaconforage, loopback_multicast_missing, serving
 
@@ -45,7 +44,7 @@ def test_our_host_conforms_with_multicast() -> None:
     with serving(1) as port:
         result = beaconforage("mote", "conform", f"coap://127.0.0.1:{port}", "--group", f"224.0.1.187:{port + 1}")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert verdicts(result.stdout) == {section: "PASS" for section in [*SECTIONS, "4"]}, result.stdout
+    assert verdicts(result.stdout) == dict.fromkeys([*SECTIONS, "4"], "PASS"), result.stdout
     assert result.stdout.rstrip().endswith("13 sections: 13 passed, 0 failed")
 
 
@@ -57,12 +56,12 @@ def test_our_keyed_host_conforms_with_open_and_closed_reads(tmp_path: Path) -> N
         result = beaconforage("mote", "conform", f"coap://127.0.0.1:{port}", "--key-file", key)
         unkeyed = beaconforage("mote", "conform", f"coap://127.0.0.1:{port}")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert verdicts(result.stdout) == {section: "PASS" for section in SECTIONS}
+    assert verdicts(result.stdout) == dict.fromkeys(SECTIONS, "PASS")
     assert_one_error_line(unkeyed, f"error: coap://127.0.0.1:{port}: the mote wants a swarm-key tag on writes: give --key-file")
     with serving(1, "--key-file", key, "--closed-reads", guard=f"; swarm key from {key}, reads closed") as port:
         closed = beaconforage("mote", "conform", f"coap://127.0.0.1:{port}", "--key-file", key, "--closed-reads")
     assert closed.returncode == 0, closed.stdout + closed.stderr
-    assert verdicts(closed.stdout) == {section: "PASS" for section in SECTIONS}
+    assert verdicts(closed.stdout) == dict.fromkeys(SECTIONS, "PASS")
 
 
 @contextmanager

@@ -16,7 +16,6 @@ import hashlib
 import json
 
 import pytest
-
 from beaconforage import load_scenario, run
 from conftest import SCENARIOS
 

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import MOTE_COUNT, STATE_KEYS, assert_one_error_line, beaconforage, serving
 
 pytestmark = pytest.mark.core
@@ -58,7 +57,7 @@ def read_state(port: int, tmp_path: Path) -> dict[int, object]:
 def test_coap_client_reads_a_beacons_state(motes: int, tmp_path: Path) -> None:
     for beacon in range(MOTE_COUNT):
         state = read_state(motes + beacon, tmp_path)
-        assert STATE_KEYS <= set(state), state
+        assert set(state) >= STATE_KEYS, state
         assert (state[0], state[1], state[2]) == (beacon, min(beacon, 2), 1), "id, kind (nest, food, regular), deployed"
         assert (state[3], state[4], state[5]) == (0.0, 0.0, 0.0)
         assert state[12] == 1125 and state[10] is False and 7 not in state

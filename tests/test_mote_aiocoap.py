@@ -26,7 +26,6 @@ from aiocoap import (
 )
 from aiocoap.numbers import Code, ContentFormat
 from aiocoap.util import linkformat
-
 from conftest import MOTE_COUNT, STATE_KEYS
 
 pytestmark = pytest.mark.core
@@ -110,7 +109,7 @@ def test_aiocoap_discovers_the_beacon_resource(motes: int, client: Client) -> No
 def test_aiocoap_reads_a_beacons_state(motes: int, client: Client) -> None:
     for beacon in range(MOTE_COUNT):
         state, etag = read_state(client, motes + beacon)
-        assert STATE_KEYS <= set(state), state
+        assert set(state) >= STATE_KEYS, state
         assert (state[0], state[1], state[2]) == (beacon, min(beacon, 2), 1), "id, kind (nest, food, regular), deployed"
         assert state[12] == 1125 and 7 not in state, state
         assert len(etag) == 8

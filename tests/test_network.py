@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from conftest import SCENARIOS, assert_one_error_line, beaconforage
 
 pytestmark = pytest.mark.core

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from synthetic_results import write_results
-
 from beaconforage.paper import PAPER, calibration, event_step, strip_recovery
 from beaconforage.results import load_results
 from beaconforage.stats import analyse
+from synthetic_results import write_results
 
 
 def stats_of(directory: Path):
@@ -57,7 +56,7 @@ def test_validation_checks_agree_with_a_swarm_shaped_like_the_paper(tmp_path: Pa
 def test_validation_without_128_robots_cannot_decide_paralysis(tmp_path: Path):
     directory = write_results(tmp_path / "v", "validation", [("robots", "robots", [1, 2, 4, 8, 16, 32, 64])],
                               validation_window, metric="pellets_delivered")
-    checks = dict((finding.claim, verdict) for finding, verdict in PAPER["validation"].check(stats_of(directory)))
+    checks = {finding.claim: verdict for finding, verdict in PAPER["validation"].check(stats_of(directory))}
     verdict = checks["With 128 robots the swarm is paralyzed."]
     assert verdict == (None, "cannot decide: no 128-robot treatment in the results")
 

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from beaconforage import load_scenario, run
 from beaconforage.record import FORMAT, Recorder, RecordingError, is_recording, read_recording
 from beaconforage.snapshots import BEACON_FIELDS, ROBOT_FIELDS, STEPS_PER_HOUR, Frame

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from beaconforage import load_scenario, run
 from beaconforage.record import Recorder
 from beaconforage.render import every_kth, heat_grid, network_edges, render_recording, render_scenario
@@ -104,9 +103,8 @@ def test_render_scenario_writes_a_picture(tmp_path: Path, suffix: str) -> None:
 
 @pytest.mark.core
 def test_render_recording_png_gif_and_mp4(tmp_path: Path) -> None:
-    from PIL import Image
-
     from beaconforage.record import read_recording
+    from PIL import Image
 
     scenario = load_scenario(DEFAULTS, {"steps": "600"})
     recorder = Recorder(scenario, 1, every=50)

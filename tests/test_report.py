@@ -9,11 +9,10 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from synthetic_results import write_results
-
 from beaconforage.figures import figure_bytes, plot_experiment, time_ticks
 from beaconforage.report import build_report
 from beaconforage.results import ResultsError, load_results
+from synthetic_results import write_results
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 OCCLUSION_MEANS = {0.0: 30, 0.3: 20, 1.0: 5}

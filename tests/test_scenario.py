@@ -6,7 +6,6 @@ import math
 from pathlib import Path
 
 import pytest
-
 from beaconforage import Override, Scenario, ScenarioError, load_scenario
 from conftest import SCENARIOS
 
@@ -479,7 +478,7 @@ def test_a_scenario_too_big_for_the_memory_limit_is_refused_naming_its_keys(
 
 def test_the_memory_limit_is_the_environment_s_when_set(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("BEACONFORAGE_MEMORY_LIMIT", "100K")
-    with pytest.raises(ScenarioError, match="about 540 KB of memory .* more than the limit of 100 KB"):
+    with pytest.raises(ScenarioError, match=r"about 540 KB of memory .* more than the limit of 100 KB"):
         load_scenario(SCENARIOS / "defaults.toml")
     monkeypatch.setenv("BEACONFORAGE_MEMORY_LIMIT", "lots")
     with pytest.raises(ScenarioError) as raised:

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from beaconforage.experiment import load_experiment
 from beaconforage.results import load_results
 from beaconforage.sweep import run_sweep

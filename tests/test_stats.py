@@ -7,10 +7,6 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from scipy import stats as scipy_stats
-from statsmodels.formula.api import ols
-from statsmodels.stats.anova import anova_lm
-
 from beaconforage.stats import (
     HomogeneousGroups,
     analyse,
@@ -21,6 +17,9 @@ from beaconforage.stats import (
     summarize,
     tukey_hsd,
 )
+from scipy import stats as scipy_stats
+from statsmodels.formula.api import ols
+from statsmodels.stats.anova import anova_lm
 
 # McDonald, Handbook of Biological Statistics: anterior adductor muscle scar length /
 # shell length of the mussel Mytilus trossulus at five sites. Published answer:

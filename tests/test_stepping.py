@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import re
 
+import beaconforage as bf
 import numpy as np
 import pytest
-
-import beaconforage as bf
 from conftest import REPO, SCENARIOS
 
 pytestmark = pytest.mark.core

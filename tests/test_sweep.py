@@ -12,10 +12,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from beaconforage.experiment import PAPER_READINGS, load_experiment, load_reading, replicate_seed
-from beaconforage.scenario import ScenarioError
 from beaconforage.results import load_results
+from beaconforage.scenario import ScenarioError
 from beaconforage.sweep import SweepError, run_sweep
 from conftest import SCENARIOS, beaconforage
 
@@ -301,9 +300,11 @@ def test_dask_cluster_gives_exactly_the_table_of_one_local_worker(tmp_path: Path
     distributed = pytest.importorskip("distributed")
     experiment = load_experiment(small_experiment(tmp_path))
     local = run_sweep(experiment, tmp_path / "local", workers=1)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        with distributed.Client(cluster) as client:
-            on_dask = run_sweep(experiment, tmp_path / "dask", client=client)
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        on_dask = run_sweep(experiment, tmp_path / "dask", client=client)
     pd.testing.assert_frame_equal(without_wall_time(on_dask), without_wall_time(local))
     assert len(local) == 2 * 3 * 2
 
@@ -420,10 +421,10 @@ def test_slurm_without_configuration_is_one_clear_error() -> None:
     pytest.importorskip("dask_jobqueue")
     from beaconforage.sweep import slurm_cluster
 
-    with dask.config.set({"jobqueue.slurm.cores": None, "jobqueue.slurm.memory": None,
-                          "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None}}):
-        with pytest.raises(SweepError, match="jobqueue.yaml"):
-            slurm_cluster()
+    settings = {"jobqueue.slurm.cores": None, "jobqueue.slurm.memory": None,
+                "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None}}
+    with dask.config.set(settings), pytest.raises(SweepError, match=r"jobqueue\.yaml"):
+        slurm_cluster()
 
 
 # --- one sweep at a time into a directory (issue 11, D8) ----------------------------------
@@ -435,9 +436,8 @@ def test_a_second_sweep_into_a_directory_in_use_is_refused(tmp_path: Path) -> No
     from beaconforage.sweep import _only_sweep
 
     experiment = load_experiment(small_experiment(tmp_path, runs=1))
-    with _only_sweep(tmp_path / "out"):
-        with pytest.raises(SweepError) as raised:
-            run_sweep(experiment, tmp_path / "out", workers=1)
+    with _only_sweep(tmp_path / "out"), pytest.raises(SweepError) as raised:
+        run_sweep(experiment, tmp_path / "out", workers=1)
     expected = f"{tmp_path / 'out'}: another sweep (process {os.getpid()}) is running into it; wait for it, or use another --out"
     assert str(raised.value) == expected
 

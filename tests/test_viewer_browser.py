@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from beaconforage import load_scenario, run
 from beaconforage.record import Recorder
 from conftest import CHROMIUM, CHROMIUM_ARGS, SCENARIOS, Viewer

@@ -9,7 +9,6 @@ from typing import Any
 
 import pytest
 from aiohttp.test_utils import TestClient, TestServer
-
 from beaconforage import load_scenario
 from beaconforage.record import Recorder, read_recording
 from beaconforage.snapshots import Frame
@@ -244,7 +243,6 @@ def test_a_request_naming_another_host_is_refused() -> None:
 
 def test_a_websocket_from_another_origin_is_refused() -> None:
     import aiohttp
-
     from beaconforage.viewer.server import Guard
 
     async def conversation(client: TestClient) -> None:
@@ -275,7 +273,6 @@ def test_a_viewer_beyond_loopback_wants_its_token() -> None:
 
 def test_pages_past_the_limit_are_turned_away() -> None:
     import aiohttp
-
     from beaconforage.viewer.server import Guard
 
     async def conversation(client: TestClient) -> None:

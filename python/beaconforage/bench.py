@@ -24,7 +24,7 @@ from pathlib import Path
 from beaconforage.run import run
 from beaconforage.scenario import SCENARIOS, load_scenario
 
-__all__ = ["BenchRow", "RUST_SCENARIOS", "WORKLOADS", "run_benchmarks", "rust_scenario", "to_markdown"]
+__all__ = ["RUST_SCENARIOS", "WORKLOADS", "BenchRow", "run_benchmarks", "rust_scenario", "to_markdown"]
 
 REPO = Path(__file__).resolve().parents[2]  # the checkout: benches/ is not in the package
 

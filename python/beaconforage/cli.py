@@ -50,7 +50,7 @@ import typer
 
 from beaconforage.errors import CheckpointError, ResultsError, SweepError
 from beaconforage.run import Network, output_format, run
-from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario, scenario_from
+from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario
 
 if TYPE_CHECKING:
     from beaconforage.checkpoint import Checkpointer

@@ -367,7 +367,7 @@ class Suite:
         self.check(etag == int(state[6]).to_bytes(8, "big"), "the ETag the version as 8 bytes big-endian", f"{etag.hex()} for version {state[6]}")
         self.check(state[1] in (0, 1, 2) and state[2] in (0, 1), "kind 0-2 and status 0-1", (state[1], state[2]))
         self.check(isinstance(state[10], bool) and isinstance(state[12], int) and state[12] > 0, "disused a bool and tick_ms a positive integer", (state[10], state[12]))
-        again, etag_again = self.state()
+        _, etag_again = self.state()
         self.check(etag_again == etag, "the same ETag for a second read with nothing changed", etag_again.hex())
 
     def compare_and_set(self) -> None:

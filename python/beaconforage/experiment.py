@@ -30,10 +30,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from pydantic_core import PydanticCustomError
 
 from beaconforage.scenario import (
+    SCENARIOS,
     Override,
     Scenario,
     ScenarioError,
-    SCENARIOS,
     _format_value,
     _parse_value,
     _resolve_key,
@@ -44,10 +44,10 @@ from beaconforage.scenario import (
 )
 
 __all__ = [
-    "Experiment",
-    "Factor",
     "PAPER_EXPERIMENTS",
     "PAPER_READINGS",
+    "Experiment",
+    "Factor",
     "Reading",
     "Treatment",
     "experiment_path",

@@ -39,8 +39,8 @@ from scipy import stats as _scipy
 from beaconforage.files import write_atomically
 
 __all__ = [
-    "STEPS_PER_HOUR",
     "LINE_STYLES",
+    "STEPS_PER_HOUR",
     "band",
     "figure_bytes",
     "metric_title",

@@ -7,9 +7,8 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from collections.abc import Mapping, Sequence
 from typing import BinaryIO
 
 __all__ = [

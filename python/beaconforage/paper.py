@@ -33,15 +33,15 @@ __all__ = [
     "CALIBRATION_STEPS",
     "EVENT_STEP",
     "PAPER",
+    "TABLE_1",
     "Finding",
     "PaperExperiment",
-    "TABLE_1",
+    "StripRecoveries",
+    "StripRecovery",
     "Verdict",
     "calibration",
     "event_step",
     "first_food",
-    "StripRecoveries",
-    "StripRecovery",
     "strip_recovery",
 ]
 
@@ -217,8 +217,8 @@ def _has(stats: ExperimentStats, *values: float) -> bool:
 
 def _check_more_robots(stats: ExperimentStats) -> Verdict:
     means = [stats.overall.mean(label) for label in _labels(stats, _UP_TO_16)]
-    increasing = all(b > a for a, b in zip(means, means[1:]))
-    ratios = [b / a if a > 0 else math.inf for a, b in zip(means, means[1:])]
+    increasing = all(b > a for a, b in itertools.pairwise(means))
+    ratios = [b / a if a > 0 else math.inf for a, b in itertools.pairwise(means)]
     sublinear = all(ratio < 2 for ratio in ratios)
     shown = ", ".join(f"{n}: {m:.3g}" for n, m in zip(_UP_TO_16, means))
     gains = ", ".join(f"x{r:.2f}" for r in ratios)
@@ -330,7 +330,7 @@ def _check_other_occlusion_differ(stats: ExperimentStats) -> Verdict:
 def _check_occlusion_falls(stats: ExperimentStats) -> Verdict:
     labels = _labels(stats, _OCCLUSION)
     means = stats.overall.means()
-    falling = all(means[b] < means[a] for a, b in zip(labels[2:], labels[3:]))
+    falling = all(means[b] < means[a] for a, b in itertools.pairwise(labels[2:]))
     small_loss = means[labels[2]] / means[labels[0]] if means[labels[0]] > 0 else math.nan
     shown = ", ".join(f"{_pct(v)}: {means[label]:.3g}" for v, label in zip(_OCCLUSION, labels))
     return Verdict(
@@ -604,9 +604,9 @@ def _check_close_to_total(stats: ExperimentStats) -> Verdict:
 
 
 def _check_slower_wider(stats: ExperimentStats) -> Verdict:
-    recoveries, removed = _removed_strips(stats)
+    _, removed = _removed_strips(stats)
     times = [math.inf if s.recovered_at is None else s.recovered_at for s in removed]
-    slower = all(b >= a for a, b in zip(times, times[1:]))
+    slower = all(b >= a for a, b in itertools.pairwise(times))
     shown = ", ".join(
         f"{s.width:g}: " + ("never" if s.recovered_at is None else f"step {s.recovered_at:,}") for s in removed
     )
@@ -614,7 +614,7 @@ def _check_slower_wider(stats: ExperimentStats) -> Verdict:
 
 
 def _check_lower_wider(stats: ExperimentStats) -> Verdict:
-    recoveries, removed = _removed_strips(stats)
+    _, removed = _removed_strips(stats)
     text = "final hour's level by width: " + ", ".join(f"{s.width:g}: {s.after:.3g}" for s in removed)
     swapped = [(narrow, wide) for narrow, wide in itertools.combinations(removed, 2) if wide.after > narrow.after]
     if not swapped:

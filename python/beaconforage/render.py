@@ -17,6 +17,7 @@ Example:
 
 from __future__ import annotations
 
+import collections
 import io
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -311,7 +312,7 @@ class FrameDrawing:
 
 
 def _multiple_of_16(value: float) -> int:
-    return max(16, int(math.ceil(value / 16.0)) * 16)
+    return max(16, math.ceil(value / 16.0) * 16)
 
 
 def render_frames(
@@ -341,12 +342,10 @@ def render_frames(
         raise FileNotFoundError(f"{out}: directory {out.parent} does not exist")
     drawing = FrameDrawing(layout, title, pheromones, width)
     if kind == "png":
-        last = None
-        for last in frames:
-            pass
-        if last is None:
+        last = collections.deque(frames, maxlen=1)  # a recording's frames are read once, in order
+        if not last:
             raise ValueError(f"{out}: no frames to draw")
-        drawing.draw(last)
+        drawing.draw(last[0])
         write_atomically(out, drawing.png())
         return 1
     pictures = _pictures(drawing, frames)

@@ -491,7 +491,7 @@ def _sensitivity(
     described: dict[str, dict[str, Any]] = {}
     verdicts: dict[tuple[str, str], dict[str, paper.Verdict]] = {}  # (experiment, reading) -> claim -> verdict
     runs: dict[str, list[str]] = {}
-    for directory, manifest, frame in readings:
+    for _, manifest, frame in readings:
         reading = manifest["reading"]
         if reading["name"] not in described:
             names.append(reading["name"])

@@ -28,7 +28,7 @@ import os
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal, Self, Union
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
@@ -303,7 +303,7 @@ class StripRemoval(_Table):
 
 
 # One member today; a new event kind is one more class in this union.
-EventSpec = Annotated[Union[StripRemoval], Field(discriminator="kind")]
+EventSpec = Annotated[StripRemoval, Field(discriminator="kind")]
 
 
 _NEST_AT = {"x": 10.0, "y": 10.0}

@@ -36,9 +36,9 @@ from aiohttp import WSMsgType, web
 
 from beaconforage.record import Recording
 from beaconforage.run import PHEROMONES
-from beaconforage.style import STYLE
 from beaconforage.scenario import Override, ProbabilitySpec, Scenario, ScenarioError, named_file, read_toml, scenario_from
 from beaconforage.snapshots import STEPS_PER_HOUR, Frame, layout_message
+from beaconforage.style import STYLE
 
 __all__ = ["SPEEDS", "LiveSource", "ReplaySource", "Source", "make_app", "serve"]
 
