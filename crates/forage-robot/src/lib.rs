@@ -2,7 +2,10 @@
 //! decides and sees, over a motor board that drives two wheels with encoders and reads
 //! five IR distance sensors, two bump switches and a one-beacon gripper.
 //!
-//! So far, the motor board's serial protocol ([`motor_board`], `docs/motor-board.md`):
-//! framed binary with a version, a CRC and sequence numbers, both ends of it.
+//! So far: the motor board's serial protocol ([`motor_board`], `docs/motor-board.md`),
+//! framed binary with a version, a CRC and sequence numbers, both ends of it; and beacons
+//! seen by camera ([`camera`]): AprilTags found by libapriltag, as the controller's
+//! sightings.
 
+pub mod camera;
 pub mod motor_board;
