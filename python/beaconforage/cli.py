@@ -20,6 +20,7 @@
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS]
                            [--readings all|NAME,...] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
+    beaconforage camera calibrate PICTURE... [--board COLUMNSxROWS] [--square SIZE] [--out FILE] [--force]
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
                             [--key-file PATH [--closed-reads]]
                             [--group ADDR:PORT | --no-group] [--state FILE]
@@ -712,6 +713,39 @@ mote_app = typer.Typer(
     help="Virtual beacon motes that speak the beacon protocol (docs/protocol.md) over UDP.",
 )
 app.add_typer(mote_app, name="mote")
+
+
+camera_app = typer.Typer(no_args_is_help=True, help="The robot's camera: calibration (docs/camera.md).")
+app.add_typer(camera_app, name="camera")
+
+
+@camera_app.command("calibrate")
+def camera_calibrate_command(
+    pictures: Annotated[list[Path], typer.Argument(metavar="PICTURE...", help="Pictures of the chessboard (PNG, JPEG, PGM).", show_default=False)],
+    board: Annotated[str, typer.Option("--board", metavar="COLUMNSxROWS", help="Inner corners of the chessboard, e.g. 9x6.")] = "9x6",
+    square: Annotated[float, typer.Option("--square", metavar="SIZE", help="Side of one square (any unit).")] = 25.0,
+    out: Annotated[
+        Path | None, typer.Option("--out", metavar="FILE", help="Also write the [camera] table to FILE.", show_default=False)
+    ] = None,
+    force: ForceOption = False,
+) -> None:
+    """Compute the camera's intrinsics from pictures of a chessboard; print robot.toml's [camera] table."""
+    with _user_errors():
+        columns, _, rows = board.lower().partition("x")
+        if not (columns.isdigit() and rows.isdigit()):
+            raise ValueError(f"--board {board}: inner corners as COLUMNSxROWS, e.g. 9x6")
+        if out is not None:
+            _new_output("--out", out, pictures, force)
+        for picture in pictures:
+            if not picture.is_file():
+                raise ValueError(f"{picture}: no such file")
+        from beaconforage.calibrate import calibrate
+        from beaconforage.files import write_atomically
+
+        calibration = calibrate(pictures, int(columns), int(rows), square)
+        if out is not None:
+            write_atomically(out, calibration.toml().encode())
+    typer.echo(calibration.toml(), nl=False)
 
 
 @mote_app.command("serve")
