@@ -4,7 +4,9 @@
 //! goes and hands them to the body with its state (`Body::report`), so a simulation sums
 //! them into its measurements and a real robot logs them, from the same code.
 
-use crate::controller::Unmet;
+/// The number of the paper's first condition that does not hold, for `can_*` checks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Unmet(pub u8);
 
 /// Declares a struct of `u64` tallies with their names in the same order, so that a name
 /// and its value can never drift apart.

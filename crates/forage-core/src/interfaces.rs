@@ -7,7 +7,7 @@
 #![allow(async_fn_in_trait)] // The controller is polled on one thread: no Send bound wanted.
 
 use crate::beacon::{BeaconId, BeaconKind, BeaconReading, LinkError, Pheromones, Status};
-use crate::controller::RobotState;
+use crate::state::RobotState;
 use crate::geometry::Vec2;
 
 /// One beacon the robot saw while looking around.

@@ -11,13 +11,15 @@ pub mod counters;
 pub mod geometry;
 pub mod interfaces;
 pub mod params;
+pub mod state;
 
 pub use beacon::{
     BeaconConfig, BeaconId, BeaconKind, BeaconMemory, BeaconReading, LinkError, Mode, Pheromones, RobotId,
     Status, Tick,
 };
-pub use counters::Counters;
-pub use controller::{rand_with, rng_stream, Controller, Neighbor, RobotState, Survey, Unmet};
+pub use counters::{Counters, Unmet};
+pub use controller::{rand_with, rng_stream, Controller, Neighbor, Survey};
+pub use state::RobotState;
 pub use geometry::Vec2;
 pub use interfaces::{BeaconLink, Body, Sighting, Travel, Walk};
 pub use params::{AcquireParams, ControllerParams, DeployParams, ExploreParams};

@@ -13,13 +13,16 @@ pub mod grid;
 pub mod measure;
 pub mod motion;
 pub mod port;
+pub mod program;
 pub mod scenario;
 pub mod sensing;
 pub mod simulation;
 pub mod snapshot;
+pub mod time_use;
 pub mod world;
 
-pub use measure::{columns, window_columns, Measurement, TimeUse};
+pub use measure::{columns, window_columns, Measurement};
+pub use time_use::TimeUse;
 pub use scenario::Scenario;
 pub use simulation::Simulation;
 pub use snapshot::{Layout, Snapshot};

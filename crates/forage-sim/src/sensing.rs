@@ -8,7 +8,7 @@
 
 use forage_core::{BeaconId, Sighting, Status, Travel};
 
-use crate::motion::Program;
+use crate::program::Program;
 use crate::port::Reply;
 use crate::world::{Place, World, FOOD, NEST};
 

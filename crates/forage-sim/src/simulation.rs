@@ -13,7 +13,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::events::apply_events;
 use crate::measure::{Measurement, Totals};
-use crate::motion::{advance_programs, is_free, Program};
+use crate::motion::{advance_programs, is_free};
+use crate::program::Program;
 use crate::port::{open, Exchange, Port, Reply, SharedExchange, SimBody, SimLink};
 use crate::scenario::{fork_refusal, Scenario};
 use crate::sensing::check_sight;

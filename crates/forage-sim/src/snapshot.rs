@@ -4,8 +4,9 @@
 
 use forage_core::{BeaconId, BeaconKind, Counters, Mode, Status};
 
-use crate::measure::{TimeUse, Totals};
-use crate::motion::Program;
+use crate::measure::Totals;
+use crate::time_use::TimeUse;
+use crate::program::Program;
 use crate::world::{Place, World, FOOD, NEST};
 
 /// The parts of a run that never change: the stage a view draws on.

@@ -2,7 +2,7 @@
 
 use proptest::prelude::*;
 
-use crate::motion::Program;
+use crate::program::Program;
 use crate::scenario::*;
 use crate::world::{Place, NEST};
 use crate::fixtures::{defaults, validation};
@@ -326,7 +326,8 @@ mod rules {
     use forage_core::{BeaconId, LinkError, Travel, Vec2, Walk};
 
     use super::defaults;
-    use crate::motion::{advance_programs, Program, SpiralState, TravelState};
+    use crate::motion::advance_programs;
+    use crate::program::{Program, SpiralState, TravelState};
     use crate::port::{Reply, Request};
     use crate::scenario::{PlacedBeacon, PlacedStatus, Scenario};
     use crate::sensing::check_sight;

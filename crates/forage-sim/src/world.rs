@@ -9,8 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
 use crate::grid::Grid;
-use crate::measure::TimeUse;
-use crate::motion::{Program, Route, SpiralState, TravelState};
+use crate::time_use::TimeUse;
+use crate::program::{Program, Route, SpiralState, TravelState};
 use crate::port::{Reply, Request, Telemetry};
 use crate::scenario::{PlacedStatus, Release, Scenario};
 
@@ -339,7 +339,7 @@ impl World {
                 if self.arrived_at(robot, beacon, false) {
                     Reply::Travel(Travel::Arrived)
                 } else {
-                    return Answer::Started(Program::Travel(TravelState::new(beacon, &self.constants)));
+                    return Answer::Started(Program::Travel(TravelState::new(beacon, self.constants.sight_check_interval)));
                 }
             }
             Request::WalkTo(offset) => {
