@@ -23,7 +23,7 @@ from beaconforage.experiment import load_experiment
 from beaconforage.results import load_results
 from beaconforage.sweep import run_sweep
 from conftest import REPO
-from test_sweep import small_experiment, without_wall_time
+from test_sweep import assert_resumes_whole, small_experiment, without_wall_time
 
 pytestmark = pytest.mark.core
 
@@ -198,14 +198,4 @@ def test_a_killed_sweep_on_slurm_resumes_to_the_same_table(cluster: Cluster, tmp
         time.sleep(0.02)
     os.killpg(process.pid, signal.SIGKILL)  # the sweep and its scheduler; its jobs live on, orphaned
     process.wait()
-    done_before = sorted(p.name for p in (out / "runs").glob("*.parquet"))
-    assert 3 <= len(done_before) < 24, f"kill came too late to test anything: {len(done_before)} runs done"
-
-    resumed = sweep(cluster, path, "--out", out, "--workers", "2")
-    assert resumed.returncode == 0, resumed.stderr + cluster.logs()
-    files = sorted(p.name for p in (out / "runs").iterdir())
-    assert files == sorted(f"t{t:03d}-r{r:04d}.parquet" for t in range(2) for r in range(12)), "missing or stray files"
-    _, table = load_results(out)
-    assert not table.duplicated(["treatment", "replicate", "step"]).any()
-    uninterrupted = run_sweep(load_experiment(path), tmp_path / "whole", workers=1)
-    pd.testing.assert_frame_equal(without_wall_time(table), without_wall_time(uninterrupted))
+    assert_resumes_whole(path, out, tmp_path, lambda: sweep(cluster, path, "--out", out, "--workers", "2"))

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -239,14 +240,18 @@ def test_killed_sweep_resumes_without_redoing_losing_or_duplicating_runs(tmp_pat
         time.sleep(0.02)
     os.killpg(process.pid, signal.SIGKILL)  # the sweep and its workers, mid-run
     process.wait()
+    assert_resumes_whole(path, out, tmp_path, lambda: beaconforage("sweep", path, "--out", out, "--workers", "2"))
+
+
+def assert_resumes_whole(path: Path, out: Path, tmp_path: Path, resume: Callable[[], subprocess.CompletedProcess[str]]) -> None:
+    """The sweep of `path` killed in `out` with some runs done: `resume` finishes it, and
+    the table is the uninterrupted sweep's, every run once."""
     done_before = sorted(p.name for p in (out / "runs").glob("*.parquet"))
     assert 3 <= len(done_before) < 24, f"kill came too late to test anything: {len(done_before)} runs done"
-
-    resumed = beaconforage("sweep", path, "--out", out, "--workers", "2")
+    resumed = resume()
     assert resumed.returncode == 0, resumed.stderr
     files = sorted(p.name for p in (out / "runs").iterdir())
     assert files == sorted(f"t{t:03d}-r{r:04d}.parquet" for t in range(2) for r in range(12)), "missing or stray files"
-
     _, table = load_results(out)
     assert not table.duplicated(["treatment", "replicate", "step"]).any()
     uninterrupted = run_sweep(load_experiment(path), tmp_path / "whole", workers=1)
