@@ -16,7 +16,8 @@ use forage_core::{BeaconId, BeaconKind, Sighting, Vec2};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-/// A pinhole camera's intrinsics, in pixels (camera frame: x right, y down, z forward).
+/// A camera's intrinsics, in pixels (camera frame: x right, y down, z forward): a pinhole
+/// and its lens distortion, as `beaconforage camera calibrate` measures them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {
     pub width: u32,
@@ -25,6 +26,87 @@ pub struct Intrinsics {
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
+    /// Brown-Conrady distortion as OpenCV writes it: k1, k2, p1, p2, k3 (all 0: none).
+    pub distortion: [f64; 5],
+}
+
+impl Intrinsics {
+    /// Where the lens puts the point of normalized pinhole coordinates (x, y): its
+    /// distorted normalized coordinates.
+    pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let [k1, k2, p1, p2, k3] = self.distortion;
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x), y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+    }
+
+    /// The pinhole coordinates a distorted point came from: `distort` undone by fixed-point
+    /// iteration (as OpenCV's undistortPoints does), exact to far below a pixel for the
+    /// distortion of ordinary lenses.
+    pub fn undistort(&self, xd: f64, yd: f64) -> (f64, f64) {
+        if self.distortion == [0.0; 5] {
+            return (xd, yd);
+        }
+        let (mut x, mut y) = (xd, yd);
+        for _ in 0..20 {
+            let (dx, dy) = self.distort(x, y);
+            (x, y) = (x + xd - dx, y + yd - dy);
+        }
+        (x, y)
+    }
+
+    /// The same camera without its lens distortion: what `Undistorter` makes of its frames.
+    pub fn pinhole(&self) -> Intrinsics {
+        Intrinsics { distortion: [0.0; 5], ..*self }
+    }
+}
+
+/// Takes the lens distortion out of a camera's frames, so that the detector, which assumes
+/// a pinhole, measures bearings right across the picture. The source point of every pixel
+/// is computed once.
+#[derive(Clone, Debug)]
+pub struct Undistorter {
+    width: u32,
+    height: u32,
+    /// For each output pixel, the point of the camera's frame to sample (pixels).
+    sources: Vec<(f32, f32)>,
+}
+
+impl Undistorter {
+    pub fn new(camera: &Intrinsics) -> Undistorter {
+        let (w, h) = (camera.width, camera.height);
+        let sources = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .map(|(u, v)| {
+                let (x, y) = ((f64::from(u) - camera.cx) / camera.fx, (f64::from(v) - camera.cy) / camera.fy);
+                let (xd, yd) = camera.distort(x, y);
+                ((camera.fx * xd + camera.cx) as f32, (camera.fy * yd + camera.cy) as f32)
+            })
+            .collect();
+        Undistorter { width: w, height: h, sources }
+    }
+
+    /// `frame` as the camera's pinhole would have taken it (bilinear; outside the frame, black).
+    pub fn undistort(&self, frame: &GrayImage) -> GrayImage {
+        assert_eq!((frame.width, frame.height), (self.width, self.height), "a frame of this camera");
+        let (w, h) = (self.width as usize, self.height as usize);
+        let at = |x: usize, y: usize| f32::from(frame.pixels[y * w + x]);
+        let pixels = self
+            .sources
+            .iter()
+            .map(|&(sx, sy)| {
+                if !(0.0..(w - 1) as f32).contains(&sx) || !(0.0..(h - 1) as f32).contains(&sy) {
+                    return 0;
+                }
+                let (x, y) = (sx as usize, sy as usize);
+                let (fx, fy) = (sx - x as f32, sy - y as f32);
+                let top = at(x, y) * (1.0 - fx) + at(x + 1, y) * fx;
+                let bottom = at(x, y + 1) * (1.0 - fx) + at(x + 1, y + 1) * fx;
+                (top * (1.0 - fy) + bottom * fy).round() as u8
+            })
+            .collect();
+        GrayImage { width: self.width, height: self.height, pixels }
+    }
 }
 
 /// An 8-bit grey image, row by row.
@@ -126,7 +208,8 @@ impl Detector {
         Detector { handle, tag_size }
     }
 
-    /// The tags in `frame`, seen by a camera of `intrinsics`.
+    /// The tags in `frame`, seen by a pinhole camera of `intrinsics` (take a real lens's
+    /// distortion out first, with `Undistorter`).
     pub fn detect(&mut self, frame: &GrayImage, intrinsics: &Intrinsics) -> Vec<Detection> {
         assert_eq!(frame.pixels.len(), (frame.width * frame.height) as usize, "a frame of width x height pixels");
         let mut raw: Vec<RawTag> = Vec::with_capacity(MAX_TAGS);
@@ -237,8 +320,9 @@ pub fn tag_count() -> u32 {
     unsafe { forage_tags_count() as u32 }
 }
 
-/// The picture a pinhole camera of `intrinsics` takes of `tags` on a grey background, with
-/// `occluders` painted over and spoilt by `spoil`. Each pixel averages 3 x 3 samples.
+/// The picture a camera of `intrinsics` (its lens distortion included) takes of `tags` on a
+/// grey background, with `occluders` painted over and spoilt by `spoil`. Each pixel
+/// averages 3 x 3 samples.
 pub fn render(intrinsics: &Intrinsics, tags: &[TagInView], occluders: &[Occluder], spoil: Spoil) -> GrayImage {
     const BACKGROUND: f64 = 150.0;
     // SAFETY: no arguments.
@@ -252,7 +336,8 @@ pub fn render(intrinsics: &Intrinsics, tags: &[TagInView], occluders: &[Occluder
         for sy in 0..3 {
             for sx in 0..3 {
                 let (u, v) = (px + (sx as f64 + 0.5) / 3.0, py + (sy as f64 + 0.5) / 3.0);
-                let ray = [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, 1.0];
+                let (x, y) = intrinsics.undistort((u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy);
+                let ray = [x, y, 1.0];
                 let mut nearest = (f64::INFINITY, BACKGROUND);
                 for (tag, (cells, side)) in tags.iter().zip(&patterns) {
                     let (sin, cos) = (libm::sin(tag.yaw), libm::cos(tag.yaw));

@@ -4,10 +4,14 @@
 use std::collections::HashMap;
 
 use forage_core::{BeaconId, BeaconKind};
-use forage_robot::camera::{render, tag_count, Detector, DirectoryFrames, GrayImage, Intrinsics, Occluder, Spoil, TagInView, TagTable};
+use forage_robot::camera::{
+    render, tag_count, Detector, DirectoryFrames, GrayImage, Intrinsics, Occluder, Spoil, TagInView, TagTable, Undistorter,
+};
 use rand::{Rng, SeedableRng};
 
-const CAMERA: Intrinsics = Intrinsics { width: 640, height: 480, fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0 };
+const CAMERA: Intrinsics = Intrinsics { width: 640, height: 480, fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, distortion: [0.0; 5] };
+/// A wide lens with strong barrel distortion, as a cheap webcam's.
+const BARREL: Intrinsics = Intrinsics { distortion: [-0.3, 0.1, 0.001, -0.001, 0.0], ..CAMERA };
 const TAG: f64 = 0.1;
 
 /// A tag `distance` metres away at `bearing` (radians, left positive), turned by `yaw`,
@@ -121,4 +125,35 @@ fn frames_come_from_a_directory_in_name_order() {
     assert_eq!((read_back.width, read_back.height), (640, 480));
     std::fs::remove_dir_all(&directory).unwrap();
     assert!(DirectoryFrames::open(&directory).is_err(), "a missing directory is an error");
+}
+
+#[test]
+fn undistortion_puts_a_wide_lens_right() {
+    let mut detector = Detector::new(TAG, 2);
+    let undistorter = Undistorter::new(&BARREL);
+    let (mut worst_raw, mut worst_undistorted) = (0f64, 0f64);
+    for (case, bearing) in [-22.0f64, -15.0, 15.0, 22.0].into_iter().enumerate() {
+        let tag = placed(case as u32 + 10, 0.9, bearing.to_radians(), 0.0, 0.08);
+        let frame = render(&BARREL, &[tag], &[], Spoil { blur: 1, noise: 4.0, seed: case as u64 });
+        let error = |found: &[forage_robot::camera::Detection]| {
+            assert_eq!(found.len(), 1, "{bearing} degrees: {found:?}");
+            let (got, distance) = found[0].bearing_and_distance();
+            ((got.to_degrees() - bearing).abs(), (distance / 0.9 - 1.0).abs())
+        };
+        let (raw, _) = error(&detector.detect(&frame, &BARREL.pinhole()));
+        let (undistorted, distance) = error(&detector.detect(&undistorter.undistort(&frame), &BARREL.pinhole()));
+        assert!(undistorted <= 2.0 && distance <= 0.05, "{bearing} degrees: {undistorted:.2} degrees, distance {:.1}% off", 100.0 * distance);
+        (worst_raw, worst_undistorted) = (worst_raw.max(raw), worst_undistorted.max(undistorted));
+    }
+    assert!(worst_raw > 0.5 && worst_undistorted * 4.0 < worst_raw, "undistortion matters: {worst_raw:.2} degrees as taken, {worst_undistorted:.2} undistorted");
+    eprintln!("barrel lens: worst bearing error {worst_raw:.2} degrees as taken, {worst_undistorted:.2} undistorted");
+}
+
+#[test]
+fn distortion_and_its_inverse_agree() {
+    for &(x, y) in &[(0.0, 0.0), (0.3, -0.2), (-0.5, 0.35), (0.1, 0.4)] {
+        let (xd, yd) = BARREL.distort(x, y);
+        let (ux, uy) = BARREL.undistort(xd, yd);
+        assert!((ux - x).abs() < 1e-9 && (uy - y).abs() < 1e-9, "({x}, {y}) came back as ({ux}, {uy})");
+    }
 }
