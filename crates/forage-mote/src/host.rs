@@ -10,22 +10,17 @@
 //! With a [`HostConfig::group`] the host also joins a multicast group (docs/protocol.md
 //! section 4) with one socket and one more thread: every datagram to the group goes to
 //! every mote's [`Mote::handle_multicast`], and each answer leaves from that mote's own
-//! socket after its own random delay. [`next_epoch`] keeps the fencing tokens of successive
-//! runs apart (section 3.7).
-//!
-//! [`UdpWire`] is the robots' side: a socket per robot, one datagram to a mote and its
-//! reply, as the [`Wire`] under a [`crate::radio::Radio`].
+//! socket after its own random delay. [`crate::epoch::next_epoch`] keeps the fencing tokens
+//! of successive runs apart (section 3.7); [`crate::wire::UdpWire`] is the robots' side.
 //!
 //! Not here: the IPv6 group `ff02::fd`.
 
 use std::cmp::Reverse;
 use std::collections::binary_heap::{BinaryHeap, PeekMut};
 use std::collections::hash_map::RandomState;
-use std::fs::{self, File};
 use std::hash::BuildHasher;
-use std::io::{self, Write};
+use std::io;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
@@ -37,7 +32,6 @@ use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Pher
 use socket2::{Domain, Protocol, Socket, Type};
 
 use crate::codec::{Auth, MAX_DATAGRAM};
-use crate::radio::Wire;
 use crate::timing::{leisure_delay_ms, DEFAULT_LEISURE_MS, DEFAULT_TICK_MS};
 use crate::{Mote, MoteConfig};
 
@@ -64,7 +58,7 @@ pub struct HostConfig {
     /// picks); None: unicast only. IPv4, so `base` must be IPv4 too.
     pub group: Option<SocketAddrV4>,
     /// The fencing tokens of [`Host::spawn`]'s motes are `epoch << 32 | counter`, above
-    /// every token of a run with a smaller epoch (see [`next_epoch`]).
+    /// every token of a run with a smaller epoch (see [`crate::epoch::next_epoch`]).
     pub epoch: u32,
     /// How long one receive waits before the loop looks at the stop flag and deadline.
     pub poll: Duration,
@@ -253,36 +247,6 @@ pub fn serve(config: HostConfig, stop: Arc<AtomicBool>, deadline: Option<Instant
     Host::bind(config)?.spawn(stop, deadline)?.join()
 }
 
-/// The epoch of a new run whose fencing state is kept in the file at `path`: one more than
-/// the file holds (a missing file holds 0), written back before it is returned, atomically
-/// (a temporary file, synced, renamed over it), so a crash leaves the old epoch or the new
-/// one and a restart never reuses one. One host per file: two at once may get one epoch.
-pub fn next_epoch(path: &Path) -> io::Result<u32> {
-    let named = |error: io::Error| io::Error::new(error.kind(), format!("state file {}: {error}", path.display()));
-    let invalid = |what: String| named(io::Error::new(io::ErrorKind::InvalidData, what));
-    let last = match fs::read_to_string(path) {
-        Ok(text) => text.trim().parse::<u32>().map_err(|_| {
-            invalid(format!("holds {:?}, not an epoch (a whole number from 0 to {})", text.trim(), u32::MAX))
-        })?,
-        Err(error) if error.kind() == io::ErrorKind::NotFound => 0,
-        Err(error) => return Err(named(error)),
-    };
-    let epoch = last.checked_add(1).ok_or_else(|| invalid(format!("epoch {last} is the last there is")))?;
-    let mut temporary = path.as_os_str().to_owned();
-    temporary.push(".tmp");
-    let write = || -> io::Result<()> {
-        let mut file = File::create(&temporary)?;
-        writeln!(file, "{epoch}")?;
-        file.sync_all()?;
-        fs::rename(&temporary, path)?;
-        // The rename itself is on disk once the directory is synced.
-        let directory = path.parent().filter(|parent| !parent.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        File::open(directory)?.sync_all()
-    };
-    write().map_err(named)?;
-    Ok(epoch)
-}
-
 /// The beacon tick `elapsed` after the host started.
 pub fn tick_at(elapsed: Duration, tick_ms: u32) -> Tick {
     (elapsed.as_millis() / u128::from(tick_ms.max(1))) as Tick
@@ -389,65 +353,6 @@ fn serve_group(
     }
 }
 
-/// The robots' side of motes on UDP: robot `i` sends from its own socket (the motes tell
-/// robots apart by address, RFC 7252 section 4.5) and waits for the one reply.
-#[derive(Debug)]
-pub struct UdpWire {
-    sockets: Vec<UdpSocket>,
-    motes: Vec<SocketAddr>,
-    silenced: Vec<bool>,
-}
-
-impl UdpWire {
-    /// Sockets for `robots` robots on `ip`, to the motes at `motes` (in beacon id order).
-    /// A reply that takes longer than `patience` is taken as lost (a dead mote; on loopback
-    /// a live one answers in microseconds).
-    pub fn bind(ip: IpAddr, robots: u32, motes: Vec<SocketAddr>, patience: Duration) -> io::Result<UdpWire> {
-        let sockets = (0..robots)
-            .map(|_| {
-                let socket = UdpSocket::bind(SocketAddr::new(ip, 0))?;
-                socket.set_read_timeout(Some(patience.max(Duration::from_millis(1))))?;
-                Ok(socket)
-            })
-            .collect::<io::Result<Vec<_>>>()?;
-        let silenced = vec![false; motes.len()];
-        Ok(UdpWire { sockets, motes, silenced })
-    }
-
-    /// Beacon `beacon` is out of every robot's reach from now on.
-    pub fn silence(&mut self, beacon: BeaconId) {
-        if let Some(silenced) = self.silenced.get_mut(beacon.0 as usize) {
-            *silenced = true;
-        }
-    }
-}
-
-impl Wire for UdpWire {
-    fn deliver(&mut self, _now: Tick, robot: u32, beacon: BeaconId, datagram: &[u8]) -> Option<Vec<u8>> {
-        // The motes read their own clock; `now` is the radio's reading of the same one.
-        let index = beacon.0 as usize;
-        let (&mote, socket) = (self.motes.get(index)?, self.sockets.get(robot as usize)?);
-        if self.silenced[index] || socket.send_to(datagram, mote).is_err() {
-            return None;
-        }
-        let sent = exchange_of(datagram);
-        let mut buffer = [0u8; MAX_DATAGRAM];
-        loop {
-            match socket.recv_from(&mut buffer) {
-                Ok((len, from)) if from == mote && exchange_of(&buffer[..len]) == sent => return Some(buffer[..len].to_vec()),
-                Ok(_) => continue, // a late reply to a datagram given up on
-                Err(_) => return None,
-            }
-        }
-    }
-}
-
-/// The message id and token of a CoAP message: what pairs a reply with its request.
-fn exchange_of(bytes: &[u8]) -> Option<(u16, Vec<u8>)> {
-    let packet = coap_lite::Packet::from_bytes(bytes).ok()?;
-    Some((packet.header.message_id, packet.get_token().to_vec()))
-}
-
 fn random_u16(seeds: &RandomState, id: u32) -> u16 {
     seeds.hash_one(id) as u16
 }
@@ -455,6 +360,9 @@ fn random_u16(seeds: &RandomState, id: u32) -> u16 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::epoch::next_epoch;
+    use std::fs;
+    use std::path::Path;
     use crate::codec::{decode_response, encode_request, Kind, Request, RequestMessage, Response, ResponseMessage};
     use forage_core::beacon::RobotId;
 
@@ -663,22 +571,6 @@ mod tests {
         temporary.push(".tmp");
         assert!(!Path::new(&temporary).exists(), "the temporary file was renamed");
         fs::remove_file(&state).unwrap();
-    }
-
-    #[test]
-    fn a_state_file_without_an_epoch_is_an_error_naming_it_and_stays_as_it_was() {
-        let state = scratch("bad-epoch");
-        for text in ["three\n", "", "-1", &u32::MAX.to_string()] {
-            fs::write(&state, text).unwrap();
-            let error = next_epoch(&state).unwrap_err();
-            assert_eq!(error.kind(), io::ErrorKind::InvalidData, "{text:?}");
-            assert!(error.to_string().starts_with(&format!("state file {}: ", state.display())), "{error}");
-            assert_eq!(fs::read_to_string(&state).unwrap(), text);
-        }
-        fs::remove_file(&state).unwrap();
-        let directory = std::env::temp_dir();
-        let error = next_epoch(&directory).unwrap_err();
-        assert!(error.to_string().starts_with(&format!("state file {}: ", directory.display())), "{error}");
     }
 
     #[test]

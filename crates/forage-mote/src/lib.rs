@@ -15,15 +15,19 @@
 //! - [`dedup`]: RFC 7252 section 4.5 duplicate detection, with cached responses.
 //! - [`service`]: [`Mote`], which ties them together.
 //!
-//! With the cargo feature `host` (std):
-//! - `client`: the robot side, `MoteLink`, the controller's beacon link over CoAP.
+//! With the cargo feature `client` (std), the robots' side:
+//! - `client`: `MoteLink`, the controller's beacon link over CoAP.
+//! - `wire`: its UDP wire, a socket per robot.
 //! - `radio`: a simulated radio with seeded loss, duplication, delay and reordering.
 //! - `campaign`: many robots contending for a few beacons over that radio, with checks.
-//! - `host`: N motes on UDP sockets of a PC, one thread each, and the UDP wire to them.
+//!
+//! With the cargo feature `host` (std; it brings `client` too), the motes' side on a PC:
+//! - `host`: N motes on UDP sockets, one thread each, and the multicast group.
+//! - `epoch`: the state file that keeps their fencing tokens apart across restarts.
 // The crate's own code needs no OS: only `core` and `alloc` (tests use std for proptest;
-// the `host` feature's UDP host uses std). Not yet usable on a no_std target, because
+// the `client` and `host` features use std). Not yet usable on a no_std target, because
 // forage-core links std.
-#![cfg_attr(not(any(test, feature = "host")), no_std)]
+#![cfg_attr(not(any(test, feature = "client")), no_std)]
 #![warn(missing_docs)]
 
 extern crate alloc;
@@ -34,13 +38,17 @@ pub mod service;
 pub mod state;
 pub mod timing;
 
-#[cfg(feature = "host")]
+#[cfg(feature = "client")]
 pub mod campaign;
-#[cfg(feature = "host")]
+#[cfg(feature = "client")]
 pub mod client;
 #[cfg(feature = "host")]
-pub mod host;
+pub mod epoch;
 #[cfg(feature = "host")]
+pub mod host;
+#[cfg(feature = "client")]
 pub mod radio;
+#[cfg(feature = "client")]
+pub mod wire;
 
 pub use service::{Mote, MoteConfig};

@@ -9,7 +9,8 @@ use std::time::{Duration, Instant};
 
 use forage_hil::{BeaconsOnNetwork, NetworkOptions};
 use forage_mote::codec::{Auth, KEY_LEN};
-use forage_mote::host::{next_epoch, Host, HostConfig, ALL_COAP_NODES, COAP_PORT};
+use forage_mote::epoch::next_epoch;
+use forage_mote::host::{Host, HostConfig, ALL_COAP_NODES, COAP_PORT};
 use forage_mote::campaign::{self, CampaignConfig};
 use forage_mote::radio::Faults;
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
