@@ -51,38 +51,17 @@ impl Default for NetworkOptions {
 }
 
 /// Why a run with beacons on the network could not start.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum NetworkError {
     /// The scenario cannot be set up (as for an in-process run).
-    Setup(SetupError),
+    #[error("{0}")]
+    Setup(#[from] SetupError),
     /// The scenario asks for something the network replaces.
+    #[error("{0}")]
     Scenario(String),
     /// A socket or thread could not be had.
-    Io(io::Error),
-}
-
-impl fmt::Display for NetworkError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            NetworkError::Setup(error) => write!(f, "{error}"),
-            NetworkError::Scenario(message) => write!(f, "{message}"),
-            NetworkError::Io(error) => write!(f, "{error}"),
-        }
-    }
-}
-
-impl std::error::Error for NetworkError {}
-
-impl From<SetupError> for NetworkError {
-    fn from(error: SetupError) -> Self {
-        NetworkError::Setup(error)
-    }
-}
-
-impl From<io::Error> for NetworkError {
-    fn from(error: io::Error) -> Self {
-        NetworkError::Io(error)
-    }
+    #[error("{0}")]
+    Io(#[from] io::Error),
 }
 
 /// What went over the network in a run.

@@ -8,30 +8,21 @@ use std::time::{Duration, Instant};
 use crate::motor_board::{decode_reply, encode_command, Command, Deframer, Refusal, Reply, Sensors};
 
 /// A motor-board command that did not get its answer.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum BoardError {
     /// No reply after every try.
+    #[error("the motor board did not answer {command:?} ({tries} tries)")]
     NoReply { command: Command, tries: usize },
     /// The board refused the command (reply `error`).
+    #[error("the motor board refused {command:?}: {refusal:?}")]
     Refused { command: Command, refusal: Refusal },
     /// A reply of another kind than the command's.
+    #[error("the motor board answered {command:?} with {reply:?}")]
     Unexpected { command: Command, reply: Reply },
     /// The line itself failed.
+    #[error("the motor board's serial line: {0}")]
     Line(io::Error),
 }
-
-impl std::fmt::Display for BoardError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            BoardError::NoReply { command, tries } => write!(f, "the motor board did not answer {command:?} ({tries} tries)"),
-            BoardError::Refused { command, refusal } => write!(f, "the motor board refused {command:?}: {refusal:?}"),
-            BoardError::Unexpected { command, reply } => write!(f, "the motor board answered {command:?} with {reply:?}"),
-            BoardError::Line(error) => write!(f, "the motor board's serial line: {error}"),
-        }
-    }
-}
-
-impl std::error::Error for BoardError {}
 
 /// The robot's geometry, as `configure` gives it to the board.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
