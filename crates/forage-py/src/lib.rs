@@ -17,7 +17,6 @@ use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use forage_sim::snapshot::{PLACES, PROGRAMS};
 use forage_sim::{columns, window_columns, Scenario};
 
 /// How long a call into the simulation runs before it looks for a signal (Ctrl-C, SIGTERM).
@@ -130,20 +129,8 @@ impl Simulation {
     }
 
     /// The stage a view draws on: field size, robot radius, beacon range, the landmarks.
-    fn layout<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let l = self.inner.world().layout();
-        let layout = PyDict::new(py);
-        layout.set_item("width", l.width)?;
-        layout.set_item("height", l.height)?;
-        layout.set_item("robot_radius", l.robot_radius)?;
-        layout.set_item("beacon_range", l.beacon_range)?;
-        layout.set_item("interaction_distance", l.interaction_distance)?;
-        layout.set_item("nest", l.nest)?;
-        layout.set_item("food", l.food)?;
-        layout.set_item("programs", PROGRAMS.to_vec())?;
-        layout.set_item("places", PLACES.to_vec())?;
-        layout.set_item("activity", l.activity)?;
-        Ok(layout)
+    fn layout<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        pythonize::pythonize(py, &self.inner.world().layout()).map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
 
     /// The world now, column by column: `robots` and `beacons` map a field to a list.

@@ -9,8 +9,9 @@ use crate::time_use::TimeUse;
 use crate::program::Program;
 use crate::world::{Place, World, FOOD, NEST};
 
-/// The parts of a run that never change: the stage a view draws on.
-#[derive(Clone, Debug, PartialEq)]
+/// The parts of a run that never change: the stage a view draws on, and the names of the
+/// codes a snapshot uses. Serialized as it is for views (the Python binding's `layout`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Layout {
     pub width: f64,
     pub height: f64,
@@ -22,6 +23,10 @@ pub struct Layout {
     pub food: (f64, f64, f64),
     /// Names of [`Snapshot::activity`]'s values, in order.
     pub activity: Vec<&'static str>,
+    /// Names of [`RobotView::program`]'s codes ([`PROGRAMS`]).
+    pub programs: &'static [&'static str],
+    /// Names of [`BeaconView::place`]'s codes ([`PLACES`]).
+    pub places: &'static [&'static str],
 }
 
 /// A robot as a view sees it.
@@ -101,6 +106,8 @@ impl World {
             nest: disk(NEST),
             food: disk(FOOD),
             activity: [&TimeUse::NAMES[..], &Counters::NAMES[..]].concat(),
+            programs: &PROGRAMS,
+            places: &PLACES,
         }
     }
 
