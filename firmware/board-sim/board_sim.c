@@ -15,7 +15,7 @@
  *     direction pin says; single-channel encoders, `--ticks-per-m` edges per metre;
  *   - a wall across the field `--wall` mm ahead of the start (none without it): the body,
  *     a disk of radius 80 mm, stops at it and both bump switches close while it touches;
- *   - five IR sensors at -60, -30, 0, 30 and 60 degrees from the heading, reading the
+ *   - five IR sensors at 60, 30, 0, -30 and -60 degrees from the heading (left to right), reading the
  *     distance to the wall along their ray (40960 / mm, as the firmware expects);
  *   - a gripper that shuts 150 ms after its pin goes high and opens 150 ms after it goes
  *     low; with `--beacon` a beacon lies between its jaws.
@@ -79,7 +79,7 @@ static bool touching(void) {
 
 /* The distance from sensor i to the wall along its ray, mm, or infinity. */
 static double ray(int i) {
-    double angle = body.heading + (i - 2) * M_PI / 6;
+    double angle = body.heading + (2 - i) * M_PI / 6; /* sensor 0 the leftmost, at +60 degrees */
     double dx = cos(angle);
     if (dx <= 1e-9 || !isfinite(wall)) return INFINITY;
     return (wall - (body.x + RADIUS_MM * dx)) / dx;

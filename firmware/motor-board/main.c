@@ -52,6 +52,8 @@ typedef struct {
 } wheel_t;
 
 static wheel_t left, right;
+/* Which way each wheel is driven, one byte each so the encoder interrupt reads it whole. */
+static volatile uint8_t left_backwards, right_backwards;
 static uint8_t motion = IDLE;
 static volatile uint16_t quiet_ms; /* since the last valid frame */
 static volatile bool tick_due;
@@ -95,8 +97,8 @@ ISR(PCINT2_vect) {
     static uint8_t previous;
     uint8_t now = PIND, changed = now ^ previous;
     previous = now;
-    if (changed & _BV(PD2)) left.ticks += left.pwm < 0 ? -1 : 1;
-    if (changed & _BV(PD3)) right.ticks += right.pwm < 0 ? -1 : 1;
+    if (changed & _BV(PD2)) left.ticks += left_backwards ? -1 : 1;
+    if (changed & _BV(PD3)) right.ticks += right_backwards ? -1 : 1;
 }
 
 ISR(TIMER1_COMPA_vect) {
@@ -131,11 +133,18 @@ static uint8_t gripper_state(void) {
 
 /* --- the motors ------------------------------------------------------------------------ */
 
+/* Fast PWM gives a one-clock pulse even at OCR0x = 0, so a stopped motor's pin is taken
+ * off the timer and held low. */
 static void apply_pwm(void) {
     OCR0A = (uint8_t)abs(left.pwm);
     OCR0B = (uint8_t)abs(right.pwm);
-    if (left.pwm < 0) PORTD |= _BV(PD4); else PORTD &= ~_BV(PD4);
-    if (right.pwm < 0) PORTD |= _BV(PD7); else PORTD &= ~_BV(PD7);
+    if (left.pwm != 0) TCCR0A |= _BV(COM0A1); else TCCR0A &= ~_BV(COM0A1);
+    if (right.pwm != 0) TCCR0A |= _BV(COM0B1); else TCCR0A &= ~_BV(COM0B1);
+    PORTD &= ~(_BV(PD5) | _BV(PD6));
+    left_backwards = left.pwm < 0;
+    right_backwards = right.pwm < 0;
+    if (left_backwards) PORTD |= _BV(PD4); else PORTD &= ~_BV(PD4);
+    if (right_backwards) PORTD |= _BV(PD7); else PORTD &= ~_BV(PD7);
 }
 
 static void halt(uint8_t why) {
@@ -145,6 +154,8 @@ static void halt(uint8_t why) {
     apply_pwm();
     motion = why;
 }
+
+static uint8_t every; /* milliseconds into the current 10 ms control period */
 
 static void start(int16_t left_mm_s, int16_t right_mm_s, int32_t left_ticks, int32_t right_ticks, uint8_t kind) {
     left.speed_mm_s = left_mm_s;
@@ -156,6 +167,7 @@ static void start(int16_t left_mm_s, int16_t right_mm_s, int32_t left_ticks, int
         right.counted = right.ticks;
     }
     left.correction = right.correction = 0;
+    every = 0;
     motion = kind;
 }
 
@@ -176,15 +188,18 @@ static void control_wheel(wheel_t *wheel) {
         wheel->pwm = 0;
         return;
     }
-    int32_t wanted = (int32_t)wheel->speed_mm_s * (int32_t)config.ticks_per_m / 100000L; /* ticks per 10 ms */
-    int32_t error = wanted - moved;
-    wheel->correction = (int16_t)(wheel->correction + error * 2);
+    /* Ticks per 10 ms wanted, in thousandths, so that slow wheels and coarse encoders are
+     * not rounded to a standstill; 64-bit, as speed x ticks_per_m can pass 2^31. */
+    int64_t wanted = (int64_t)wheel->speed_mm_s * (int64_t)config.ticks_per_m / 100;
+    int64_t error = wanted - (int64_t)moved * 1000;
+    int32_t correction = wheel->correction + (int32_t)(error / 500);
+    /* Bounded, so that a stalled wheel does not wind the correction up past full power. */
+    wheel->correction = (int16_t)(correction > 2040 ? 2040 : correction < -2040 ? -2040 : correction);
     int32_t pwm = (int32_t)wheel->speed_mm_s * 255 / (int32_t)config.max_speed_mm_s + wheel->correction / 8;
     wheel->pwm = (int16_t)(pwm > 255 ? 255 : pwm < -255 ? -255 : pwm);
 }
 
 static void control(void) {
-    static uint8_t every;
     if (motion == WHEELS || motion == DRIVING || motion == TURNING) {
         uint32_t quiet;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quiet = quiet_ms; }
@@ -192,8 +207,9 @@ static void control(void) {
             halt(WATCHDOG);
             return;
         }
-        /* A front switch pressed while the robot drives forward into it. */
-        bool forward = left.speed_mm_s > 0 && right.speed_mm_s > 0;
+        /* A front switch pressed while the robot moves forward into it, arcs included;
+         * backing off and turning on the spot are allowed. */
+        bool forward = (int32_t)left.speed_mm_s + right.speed_mm_s > 0;
         if (bumps() && forward) {
             halt(BUMPED);
             return;
@@ -215,7 +231,10 @@ static void control(void) {
 
 static uint8_t reply[MAX_FRAME];
 static uint8_t reply_length;
-static uint8_t last_sequence; /* 0: none yet */
+/* The last command carried out, by its sequence number and CRC (0: none yet): the same
+ * packet again is a retransmission; another command that reuses the number is not. */
+static uint8_t last_sequence;
+static uint16_t last_crc;
 
 static uint16_t u16_at(const uint8_t *p) { return (uint16_t)(p[0] | (uint16_t)p[1] << 8); }
 static uint32_t u32_at(const uint8_t *p) { return (uint32_t)u16_at(p) | (uint32_t)u16_at(p + 2) << 16; }
@@ -264,7 +283,7 @@ static uint8_t carry_out(uint8_t kind, const uint8_t *payload, uint8_t *type, ui
         }
         if (kind == CMD_WHEELS) {
             int16_t l = (int16_t)u16_at(payload), r = (int16_t)u16_at(payload + 2);
-            if (abs(l) > (int16_t)config.max_speed_mm_s || abs(r) > (int16_t)config.max_speed_mm_s) {
+            if (labs((int32_t)l) > (int32_t)config.max_speed_mm_s || labs((int32_t)r) > (int32_t)config.max_speed_mm_s) {
                 *error = BAD_VALUE;
                 break;
             }
@@ -341,13 +360,19 @@ static void handle(const uint8_t *frame, uint8_t length) {
     }
     uint8_t body[MAX_PACKET] = {PROTOCOL_VERSION, REPLY_ERROR, sequence};
     uint8_t n = 3;
+    uint16_t crc = error == 0 ? u16_at(packet + size - 2) : 0;
+    if (error == 0 && sequence != 0 && sequence == last_sequence && crc == last_crc) {
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quiet_ms = 0; }
+        uart_write(reply, reply_length); /* a retransmission: the same answer, not done again */
+        return;
+    }
     if (error == 0) {
-        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quiet_ms = 0; } /* only a valid frame feeds the watchdog */
-        if (sequence != 0 && sequence == last_sequence) {
-            uart_write(reply, reply_length); /* a retransmission: the same answer, not done again */
-            return;
-        }
         n += carry_out(kind, packet + 3, &body[1], body + 3, &error);
+    }
+    if (error == 0) {
+        /* Only a command carried out feeds the watchdog: a host that sends nothing but
+         * refused frames is stopped like a silent one. */
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quiet_ms = 0; }
     }
     if (error != 0) {
         refused++;
@@ -355,14 +380,15 @@ static void handle(const uint8_t *frame, uint8_t length) {
         body[3] = error;
         n = 4;
     }
-    uint16_t crc = crc16(body, n);
-    body[n++] = (uint8_t)crc;
-    body[n++] = (uint8_t)(crc >> 8);
+    uint16_t reply_crc = crc16(body, n);
+    body[n++] = (uint8_t)reply_crc;
+    body[n++] = (uint8_t)(reply_crc >> 8);
     uint8_t encoded[MAX_FRAME];
     uint8_t frame_length = cobs_encode(body, n, encoded);
     uart_write(encoded, frame_length);
     if (error == 0 && sequence != 0) {
         last_sequence = sequence;
+        last_crc = crc;
         memcpy(reply, encoded, frame_length);
         reply_length = frame_length;
     }
@@ -401,7 +427,8 @@ int main(void) {
         int16_t byte;
         while ((byte = uart_read()) >= 0) {
             if (byte == 0) {
-                if (!overlong) handle(frame, length);
+                /* An empty frame (a delimiter sent ahead of a frame) is not one. */
+                if (!overlong && length > 0) handle(frame, length);
                 length = 0;
                 overlong = false;
             } else if (length < MAX_FRAME) {

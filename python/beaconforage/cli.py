@@ -725,11 +725,11 @@ def camera_calibrate_command(
     board: Annotated[str, typer.Option("--board", metavar="COLUMNSxROWS", help="Inner corners of the chessboard, e.g. 9x6.")] = "9x6",
     square: Annotated[float, typer.Option("--square", metavar="SIZE", help="Side of one square (any unit).")] = 25.0,
     out: Annotated[
-        Path | None, typer.Option("--out", metavar="FILE", help="Also write the [camera] table to FILE.", show_default=False)
+        Path | None, typer.Option("--out", metavar="FILE", help="Also write the \\[camera] table to FILE.", show_default=False)
     ] = None,
     force: ForceOption = False,
 ) -> None:
-    """Compute the camera's intrinsics from pictures of a chessboard; print robot.toml's [camera] table."""
+    """Compute the camera's intrinsics from pictures of a chessboard; print them as a \[camera] table."""
     with _user_errors():
         columns, _, rows = board.lower().partition("x")
         if not (columns.isdigit() and rows.isdigit()):

@@ -13,6 +13,7 @@ found: run it on a mote set aside for testing, not on one in a swarm at work.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import hmac
@@ -207,11 +208,18 @@ class Suite:
         from aiocoap import Message
 
         out = source or self.socket
+        out.setblocking(False)  # late answers to earlier requests are not this one's
+        with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+            while out.recv(2048):
+                pass
         if source is None:
             out.send(datagram)
         else:
             assert self.group is not None
             out.sendto(datagram, self.group)
+        # A datagram that parses as a request is answered by its message id or its token;
+        # one that does not (garbage) by anything.
+        sent = Message.decode(datagram) if len(datagram) >= 4 and datagram[0] >> 6 == 1 else None
         deadline = time.monotonic() + (self.timeout / 4 if wait is None else wait)
         while (left := deadline - time.monotonic()) > 0:
             out.settimeout(left)
@@ -219,7 +227,9 @@ class Suite:
                 raw = out.recv(2048)
             except (TimeoutError, ConnectionRefusedError):
                 continue
-            return Reply(raw, Message.decode(raw))
+            reply = Reply(raw, Message.decode(raw))
+            if sent is None or reply.message.mid == sent.mid or reply.message.token == sent.token:
+                return reply
         return None
 
     @staticmethod

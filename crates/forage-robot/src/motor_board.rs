@@ -370,8 +370,9 @@ pub fn decode_reply(frame: &[u8]) -> Result<(u8, Reply), FrameError> {
     Ok((sequence, Reply::parse(kind, sequence, &payload)?))
 }
 
-/// Cuts a byte stream into frames at the zero delimiters (section 2): bytes received
-/// before the first delimiter, or past `MAX_FRAME`, are dropped with their frame.
+/// Cuts a byte stream into frames at the zero delimiters (section 2): a frame longer than
+/// `MAX_FRAME` is dropped whole, and an empty one (a delimiter sent ahead of a frame) is
+/// none.
 #[derive(Debug, Default)]
 pub struct Deframer {
     buffer: Vec<u8>,
@@ -379,14 +380,15 @@ pub struct Deframer {
 }
 
 impl Deframer {
-    /// Feed `bytes`; every complete frame in them, without its delimiter (an overlong one
-    /// as an empty frame, which decodes as `Unreadable`).
+    /// Feed `bytes`; every complete frame in them, without its delimiter.
     pub fn push(&mut self, bytes: &[u8]) -> Vec<Vec<u8>> {
         let mut frames = Vec::new();
         for &byte in bytes {
             if byte == 0 {
                 let frame = std::mem::take(&mut self.buffer);
-                frames.push(if std::mem::take(&mut self.overflowed) { Vec::new() } else { frame });
+                if !std::mem::take(&mut self.overflowed) && !frame.is_empty() {
+                    frames.push(frame);
+                }
             } else if self.buffer.len() < MAX_FRAME {
                 self.buffer.push(byte);
             } else {
@@ -453,15 +455,12 @@ mod tests {
         let stop = encode_command(3, &Command::Stop);
         let mut line = vec![0x13, 0x37, 0x00]; // the tail of a frame begun before we listened
         line.extend(&stop);
-        line.extend(vec![0x55; MAX_FRAME + 10]); // an overlong frame
-        line.push(0);
+        line.extend(vec![0x55; MAX_FRAME + 10]); // an overlong frame: dropped
+        line.extend([0, 0]); // and an empty one: none
         line.extend(&stop);
         let frames: Vec<_> = line.chunks(5).flat_map(|chunk| deframer.push(chunk)).collect();
         let decoded: Vec<_> = frames.iter().map(|f| decode_command(f)).collect();
-        assert_eq!(
-            decoded,
-            vec![Err(FrameError::Unreadable), Ok((3, Command::Stop)), Err(FrameError::Unreadable), Ok((3, Command::Stop))]
-        );
+        assert_eq!(decoded, vec![Err(FrameError::Unreadable), Ok((3, Command::Stop)), Ok((3, Command::Stop))]);
     }
 
     fn command() -> impl Strategy<Value = Command> {

@@ -59,24 +59,27 @@ fn bearing_within_2_degrees_and_distance_within_5_percent() {
 }
 
 #[test]
-fn a_tag_up_to_half_hidden_is_not_seen_or_seen_as_itself() {
+fn a_tag_a_fifth_to_half_hidden_is_not_seen_or_seen_as_itself() {
     let mut detector = Detector::new(TAG, 2);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let (mut hidden, mut still_seen) = (0, 0);
     for case in 0..120 {
         let id = rng.random_range(0..tag_count());
         let tag = placed(id, rng.random_range(0.5..1.5), rng.random_range(-15f64..15.0).to_radians(), rng.random_range(-30f64..30.0).to_radians(), 0.0);
-        // The tag's extent in the picture (white border included, with room for its yaw),
-        // then from a tenth up to half of it covered, from a side chosen in turn.
-        let side = TAG * 10.0 / 8.0 * CAMERA.fx / tag.center[2];
+        // The tag's width in the picture, white border included (`width` across, about its
+        // centre; a turned tag is narrower, so the cover is at least what is said), then a
+        // fifth up to half of it covered, from a side chosen in turn, the rest of the
+        // picture around it left clear.
+        let width = TAG * 10.0 / 8.0 * CAMERA.fx / tag.center[2];
         let (u, v) = (CAMERA.cx + CAMERA.fx * tag.center[0] / tag.center[2], CAMERA.cy + CAMERA.fy * tag.center[1] / tag.center[2]);
-        let (x0, y0, x1, y1) = (u - side, v - side, u + side, v + side);
-        let cover = side * rng.random_range(0.2..1.0); // of the extent's half-width `side`: up to half the tag
+        let half = width / 2.0;
+        let (x0, y0, x1, y1) = (u - 2.0 * half, v - 2.0 * half, u + 2.0 * half, v + 2.0 * half);
+        let cover = width * rng.random_range(0.2..0.5);
         let occluder = match case % 4 {
-            0 => Occluder { x0, y0, x1: u - side + cover, y1, shade: 40 },
-            1 => Occluder { x0: u + side - cover, y0, x1, y1, shade: 220 },
-            2 => Occluder { x0, y0, x1, y1: v - side + cover, shade: 90 },
-            _ => Occluder { x0, y0: v + side - cover, x1, y1, shade: 0 },
+            0 => Occluder { x0, y0, x1: u - half + cover, y1, shade: 40 },
+            1 => Occluder { x0: u + half - cover, y0, x1, y1, shade: 220 },
+            2 => Occluder { x0, y0, x1, y1: v - half + cover, shade: 90 },
+            _ => Occluder { x0, y0: v + half - cover, x1, y1, shade: 0 },
         };
         let frame = render(&CAMERA, &[tag], &[occluder], Spoil { blur: 1, noise: 6.0, seed: case });
         let found = detector.detect(&frame, &CAMERA);
@@ -84,7 +87,7 @@ fn a_tag_up_to_half_hidden_is_not_seen_or_seen_as_itself() {
         if found.is_empty() { hidden += 1 } else { still_seen += 1 }
     }
     assert!(hidden > 0 && still_seen > 0, "both outcomes happen: {hidden} hidden, {still_seen} seen");
-    eprintln!("120 tags up to half hidden: {hidden} not seen, {still_seen} seen as themselves, none as another");
+    eprintln!("120 tags a fifth to half hidden: {hidden} not seen, {still_seen} seen as themselves, none as another");
 }
 
 #[test]

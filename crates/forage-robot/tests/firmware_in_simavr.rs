@@ -231,3 +231,58 @@ fn the_gripper_closes_on_a_beacon_and_opens() {
     assert_eq!(empty.ask(&Command::Gripper { close: true }).unwrap(), Reply::Done);
     assert_eq!(empty.poll_until(2.0, |s| s.gripper != Gripper::Moving && s.gripper != Gripper::Open).gripper, Gripper::ClosedEmpty);
 }
+
+#[test]
+fn speeds_past_the_maximum_are_refused_to_the_last_value() {
+    let mut rig = Rig::configured(&[]);
+    for (left, right) in [(i16::MIN, 0), (0, i16::MIN), (401, 0), (i16::MAX, 0)] {
+        assert_eq!(refused(rig.ask(&Command::Wheels { left_mm_s: left, right_mm_s: right })), Refusal::BadValue, "{left}, {right}");
+    }
+    assert!(rig.truth().iter().all(|t| (t.left_pwm, t.right_pwm) == (0, 0)), "a refused speed moved a wheel");
+}
+
+#[test]
+fn refused_frames_do_not_feed_the_watchdog() {
+    let mut rig = Rig::configured(&[]);
+    assert_eq!(rig.ask(&Command::Wheels { left_mm_s: 150, right_mm_s: 150 }).unwrap(), Reply::Done);
+    let last_carried_out = rig.truth().last().map_or(0, |t| t.t_ms);
+    let until = Instant::now() + Duration::from_millis(1200);
+    while Instant::now() < until {
+        assert_eq!(refused(rig.ask(&Command::Wheels { left_mm_s: 999, right_mm_s: 0 })), Refusal::BadValue);
+        thread::sleep(Duration::from_millis(100));
+    }
+    let stopped = rig.truth().into_iter().find(|t| t.t_ms > last_carried_out + 50 && t.left_pwm == 0).expect("the motors stop");
+    let after = stopped.t_ms - last_carried_out;
+    assert!(after <= u64::from(GEOMETRY.watchdog_ms) + 40, "stopped {after} ms after the last command carried out");
+}
+
+#[test]
+fn a_new_command_with_the_last_sequence_number_is_carried_out() {
+    let mut rig = Rig::configured(&[]);
+    let sequence = rig.board.next_sequence();
+    assert_eq!(rig.board.send_frame(&encode_command(sequence, &Command::Stop), sequence).unwrap(), Some(Reply::Done));
+    let sense = rig.board.send_frame(&encode_command(sequence, &Command::Sense), sequence).unwrap();
+    assert!(matches!(sense, Some(Reply::Sensors(_))), "answered from the last command's reply: {sense:?}");
+}
+
+#[test]
+fn a_bump_stops_an_arc_too_and_the_side_sensors_see_the_wall() {
+    let mut rig = Rig::configured(&["--wall", "300"]);
+    assert_eq!(rig.ask(&Command::Turn { angle_mrad: 1000, speed_mm_s: 80 }).unwrap(), Reply::Done); // 57 degrees left
+    let sensors = rig.poll_until(5.0, finished);
+    assert!(sensors.ir_mm[4] < sensors.ir_mm[2] && sensors.ir_mm[0] == u16::MAX, "the wall is to the right now: {:?}", sensors.ir_mm);
+    assert_eq!(rig.ask(&Command::Wheels { left_mm_s: 200, right_mm_s: 150 }).unwrap(), Reply::Done); // an arc to the right, of 420 mm radius
+    assert_eq!(rig.poll_until(10.0, finished).motion, Motion::Bumped);
+}
+
+#[test]
+fn a_coarse_encoder_still_drives_at_its_speed() {
+    let mut rig = Rig::start(&["--ticks-per-m", "400"]); // a 20-slot wheel: a tick every 2.5 mm
+    rig.board.configure(Geometry { ticks_per_m: 400, ..GEOMETRY }).unwrap();
+    let started = Instant::now();
+    assert_eq!(rig.ask(&Command::Drive { distance_mm: 300, speed_mm_s: 100 }).unwrap(), Reply::Done);
+    assert_eq!(rig.poll_until(6.0, finished).motion, Motion::Done);
+    let (x, took) = (rig.now().x, started.elapsed().as_secs_f64());
+    assert!((x - 300.0).abs() <= 8.0, "drove {x:.1} mm of 300");
+    assert!(took < 4.5, "300 mm at 100 mm/s took {took:.1} s: the wheels slowed down");
+}
