@@ -729,7 +729,7 @@ def camera_calibrate_command(
     ] = None,
     force: ForceOption = False,
 ) -> None:
-    """Compute the camera's intrinsics from pictures of a chessboard; print them as a \[camera] table."""
+    r"""Compute the camera's intrinsics from pictures of a chessboard; print them as a \[camera] table."""
     with _user_errors():
         columns, _, rows = board.lower().partition("x")
         if not (columns.isdigit() and rows.isdigit()):
