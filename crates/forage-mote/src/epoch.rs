@@ -38,11 +38,12 @@ pub fn next_epoch(path: &Path) -> io::Result<u32> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn scratch(name: &str) -> std::path::PathBuf {
-        let path = std::env::temp_dir().join(format!("forage-mote-epoch-{}-{name}", std::process::id()));
+    /// A path in the system's temporary directory that no other test uses; gone before.
+    pub(crate) fn scratch(name: &str) -> std::path::PathBuf {
+        let path = std::env::temp_dir().join(format!("forage-mote-{}-{name}", std::process::id()));
         let _ = fs::remove_file(&path);
         path
     }

@@ -361,6 +361,7 @@ fn random_u16(seeds: &RandomState, id: u32) -> u16 {
 mod tests {
     use super::*;
     use crate::epoch::next_epoch;
+    use crate::epoch::tests::scratch;
     use std::fs;
     use std::path::Path;
     use crate::codec::{decode_response, encode_request, Kind, Request, RequestMessage, Response, ResponseMessage};
@@ -534,13 +535,6 @@ mod tests {
             assert_eq!(error.kind(), io::ErrorKind::InvalidInput);
             assert!(error.to_string().contains(what), "{error}");
         }
-    }
-
-    /// A path in the system's temporary directory that no other test uses; gone before.
-    fn scratch(name: &str) -> std::path::PathBuf {
-        let path = std::env::temp_dir().join(format!("forage-mote-{}-{name}", std::process::id()));
-        let _ = fs::remove_file(&path);
-        path
     }
 
     #[test]
