@@ -28,8 +28,10 @@ SIMAVR_HEADER := /usr/include/simavr/sim_avr.h
 # The robot's camera finds the beacons' AprilTags with Debian's libapriltag
 # (crates/forage-robot/src/camera.rs, through the shim in crates/forage-robot/native).
 APRILTAG_HEADER := /usr/include/apriltag/apriltag.h
+# Its V4L2 capture (the v4l crate) has bindings that bindgen generates, with libclang.
+LIBCLANG_DEV := /usr/share/doc/libclang-dev/copyright
 
-.PHONY: .venv build demo test clean chromium coap-client slurm firmware apriltag lock
+.PHONY: .venv build demo test clean chromium coap-client slurm firmware apriltag robot lock
 
 .venv: $(VENV)/.installed
 
@@ -84,15 +86,23 @@ $(AVR_GCC) $(SIMAVR_HEADER):
 	apt-get update -q
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc-avr avr-libc binutils-avr simavr libsimavr-dev
 
-apriltag: $(APRILTAG_HEADER)
+apriltag: $(APRILTAG_HEADER) $(LIBCLANG_DEV)
 
 $(APRILTAG_HEADER):
 	apt-get update -q
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libapriltag-dev
 
+$(LIBCLANG_DEV):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libclang-dev
+
+# The robot runtime, `forage-robot`, that `beaconforage robot` runs (docs/robot.md).
+robot: apriltag
+	cargo build --release -p forage-robot --bin forage-robot
+
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
 # instead of skipping.
-test: build chromium coap-client slurm firmware apriltag
+test: build chromium coap-client slurm firmware robot
 	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
 	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil -p forage-robot --features forage-mote/host
 	$(VENV)/bin/ruff check python tests

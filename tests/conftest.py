@@ -189,22 +189,24 @@ def group_port(base: int, count: int = MOTE_COUNT) -> int:
 
 
 @contextmanager
-def serving(count: int, *options: str | Path, tokens: str = TOKENS_WITHOUT_STATE, guard: str = "") -> Iterator[int]:
-    """`beaconforage mote serve` with `options`: `count` motes on a free port range for 20 s,
+def serving(
+    count: int, *options: str | Path, tokens: str = TOKENS_WITHOUT_STATE, guard: str = "", seconds: int = 20
+) -> Iterator[int]:
+    """`beaconforage mote serve` with `options`: `count` motes on a free port range for `seconds`,
     their multicast group on loopback at `group_port`; yields mote 0's port. It must say
     `tokens` of the fencing tokens, and its "serving" line end in `guard`. Stopping the motes with SIGINT (Ctrl-C) must end the
     command cleanly."""
     base = _free_udp_ports(count + 1)
     group = f"{ALL_COAP_NODES}:{group_port(base, count)}"
-    serve = [*command(), "mote", "serve", "--count", str(count), "--bind", f"127.0.0.1:{base}", "--group", group, "--seconds", "20"]
+    serve = [*command(), "mote", "serve", "--count", str(count), "--bind", f"127.0.0.1:{base}", "--group", group, "--seconds", str(seconds)]
     process = subprocess.Popen([*serve, *map(str, options)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
     try:
         lines = _read_lines(process, count + 3, timeout=30)
         expected = [f"beacon {i} at coap://127.0.0.1:{base + i}/b" for i in range(count)]
-        expected += [f"multicast group {group} joined on 127.0.0.1", tokens, f"serving {count} mote{'' if count == 1 else 's'} for 20 s{guard}"]
+        expected += [f"multicast group {group} joined on 127.0.0.1", tokens, f"serving {count} mote{'' if count == 1 else 's'} for {seconds} s{guard}"]
         assert lines == expected, (lines, process.poll())
         yield base
-        assert process.poll() is None, "the motes stopped before their 20 s"
+        assert process.poll() is None, f"the motes stopped before their {seconds} s"
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=10)
         assert process.returncode == 0, stderr

@@ -34,6 +34,12 @@ docs/results-format.md describes every one.
 EXCHANGE_LIFETIME_MS: Final[int]
 """RFC 7252's EXCHANGE_LIFETIME in milliseconds: the longest a datagram may be delayed."""
 
+PROGRAMS: Final[list[str]]
+"""What a robot's body is doing, by snapshot code (`layout()["programs"]`)."""
+
+PLACES: Final[list[str]]
+"""Where a beacon is, by snapshot code (`layout()["places"]`)."""
+
 MEASUREMENT_WINDOW_COLUMNS: Final[list[str]]
 """The measurement columns that count the row's window (since the row before):
 `pellets_window`, the time use and the counters. The others hold the state at the row's

@@ -20,6 +20,7 @@
     beaconforage reproduce [--runs N] [--workers N] [--scheduler ADDRESS]
                            [--readings all|NAME,...] [--out DIR]
     beaconforage bench [--repeat N] [--quick]
+    beaconforage robot --config ROBOT.toml [--seconds S] [--iterations N] [--record FILE.bfrec] [--check] [--force]
     beaconforage camera calibrate PICTURE... [--board COLUMNSxROWS] [--square SIZE] [--out FILE] [--force]
     beaconforage mote serve --count N [--bind ADDR] [--seconds S] [--tick-ms MS]
                             [--key-file PATH [--closed-reads]]
@@ -39,7 +40,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import signal
-import string
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Annotated, NoReturn
 import typer
 
 from beaconforage.errors import CheckpointError, ResultsError, SweepError
+from beaconforage.files import read_key_file
 from beaconforage.run import Network, output_format, run
 from beaconforage.scenario import Override, Scenario, ScenarioError, load_scenario
 
@@ -203,7 +204,7 @@ def run_command(
         outputs = {option: path for option, path in (("--out", out), ("--record", record), ("--checkpoint", plan.path)) if path is not None}
         if len({path.resolve() for path in outputs.values()}) < len(outputs):
             raise ValueError(f"{' and '.join(f'{o} {p}' for o, p in outputs.items())}: two of them are the same file")
-        key = _read_key_file(key_file) if key_file is not None else None
+        key = read_key_file(key_file, "--key-file") if key_file is not None else None
         network = Network(loss, duplication, delay, double_send, key)
         if not beacons_on_network and network != Network():
             raise ValueError("--loss, --duplication, --delay, --double-send and --key-file need --beacons-on-network")
@@ -748,6 +749,41 @@ def camera_calibrate_command(
     typer.echo(calibration.toml(), nl=False)
 
 
+@app.command("robot")
+def robot_command(
+    config: Annotated[Path, typer.Option("--config", metavar="ROBOT.toml", help="The robot's configuration (docs/robot.md).")],
+    seconds: Annotated[
+        float | None, typer.Option("--seconds", min=0, help="Stop after this long (default: until Ctrl-C).", show_default=False)
+    ] = None,
+    iterations: Annotated[
+        int | None,
+        typer.Option("--iterations", min=1, help="Stop after this many iterations of the controller's loop.", show_default=False),
+    ] = None,
+    record: Annotated[
+        Path | None,
+        typer.Option("--record", metavar="FILE.bfrec", help="Also turn the telemetry into a recording for view --replay.", show_default=False),
+    ] = None,
+    check: Annotated[bool, typer.Option("--check", help="Validate ROBOT.toml and stop.")] = False,
+    force: ForceOption = False,
+) -> None:
+    """Run the paper's controller on a robot (or a bench rig) as ROBOT.toml describes it."""
+    with _user_errors():
+        from beaconforage.robot import load_robot, robot_program, run_robot, telemetry_recording
+
+        robot = load_robot(config)
+        if record is not None:
+            _new_output("--record", record, [config], force)
+        board = robot.board.port or f"board-sim {robot.board.simulator.firmware if robot.board.simulator else ''}"
+        camera = robot.camera.device or robot.camera.directory or "rendered"
+        typer.echo(f"{robot.name}: board {board}, camera {camera}, {len(robot.beacons)} beacons; telemetry to {robot.telemetry.log}")
+        if check:
+            return
+        typer.echo(run_robot(robot, seconds, iterations, robot_program()))
+        if record is not None:
+            frames = telemetry_recording(robot, record)
+            typer.echo(f"{frames} frames recorded in {record}")
+
+
 @mote_app.command("serve")
 def mote_serve_command(
     count: Annotated[int, typer.Option("--count", min=1, max=65536, help="Number of motes (beacon ids 0..N-1).")] = 1,
@@ -818,7 +854,7 @@ def mote_serve_command(
     with _user_errors():
         if closed_reads and key_file is None:
             raise ValueError("--closed-reads needs --key-file: without a key every request is served")
-        key = _read_key_file(key_file) if key_file is not None else None
+        key = read_key_file(key_file, "--key-file") if key_file is not None else None
         try:
             serve_motes(count, bind, ready, seconds, tick_ms, key, not closed_reads, group=group, join_group=not no_group, state=state)
         except KeyboardInterrupt:
@@ -853,7 +889,7 @@ def mote_conform_command(
         group_address = _group_address(group) if group is not None else None
         if closed_reads and key_file is None:
             raise ValueError("--closed-reads needs --key-file")
-        key = _read_key_file(key_file) if key_file is not None else None
+        key = read_key_file(key_file, "--key-file") if key_file is not None else None
         from beaconforage.conform import conform
 
         results = conform(host, port, key, not closed_reads, group_address, timeout)
@@ -896,23 +932,6 @@ def _group_address(text: str) -> tuple[str, int]:
     except ValueError:
         raise ValueError(f"--group {text}: a multicast ADDR:PORT, e.g. 224.0.1.187:5683") from None
     return address.strip("[]"), int(port)
-
-
-def _read_key_file(path: Path) -> bytes:
-    """The swarm key in `path`: 64 hex digits (32 bytes), whitespace around them allowed,
-    as `openssl rand -hex 32` or `python3 -c 'import secrets; print(secrets.token_hex(32))'`
-    write it."""
-    try:
-        text = path.read_bytes().decode("ascii", errors="replace").strip()
-    except FileNotFoundError:
-        raise ValueError(f"--key-file {path}: no such file") from None
-    except OSError as error:
-        raise ValueError(f"--key-file {path}: {error.strerror or error}") from None
-    if len(text) != 64 or any(digit not in string.hexdigits for digit in text):
-        raise ValueError(f"--key-file {path}: must hold a swarm key as 64 hex digits (32 bytes), nothing else")
-    if path.stat().st_mode & 0o077:
-        typer.echo(f"warning: --key-file {path}: other users can read the swarm key (chmod 600 {path})", err=True)
-    return bytes.fromhex(text)
 
 
 _CAMPAIGN_CHECKS = {

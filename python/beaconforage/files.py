@@ -7,6 +7,8 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import string
+import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import BinaryIO
@@ -18,6 +20,7 @@ __all__ = [
     "format_by_extension",
     "looks_like_recording",
     "parquet_bytes",
+    "read_key_file",
     "write_atomically",
 ]
 
@@ -126,3 +129,25 @@ def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
         failure = OSError(f"{path}: cannot write: {error.strerror or error}")
         failure.errno = error.errno
         raise failure from None
+
+
+def read_key_file(path: Path, label: str) -> bytes:
+    """The swarm key in `path`: 64 hex digits (32 bytes), whitespace around them allowed,
+    as `openssl rand -hex 32` or `python3 -c 'import secrets; print(secrets.token_hex(32))'`
+    write it. `label` names where the path was given (`--key-file`, `robot.toml:
+    motes.key_file`) in messages.
+
+    Raises:
+        ValueError: If the file cannot be read or holds anything but a key.
+    """
+    try:
+        text = path.read_bytes().decode("ascii", errors="replace").strip()
+    except FileNotFoundError:
+        raise ValueError(f"{label} {path}: no such file") from None
+    except OSError as error:
+        raise ValueError(f"{label} {path}: {error.strerror or error}") from None
+    if len(text) != 64 or any(digit not in string.hexdigits for digit in text):
+        raise ValueError(f"{label} {path}: must hold a swarm key as 64 hex digits (32 bytes), nothing else")
+    if path.stat().st_mode & 0o077:
+        print(f"warning: {label} {path}: other users can read the swarm key (chmod 600 {path})", file=sys.stderr)
+    return bytes.fromhex(text)

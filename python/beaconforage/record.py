@@ -75,12 +75,13 @@ class Recorder:
     costs one frame of memory; `save` streams them into the recording.
 
     Args:
-        scenario: The scenario being run, stored in the header.
+        scenario: The scenario being run, stored in the header (a plain dict for runs
+            that are no scenario's, such as a real robot's, `beaconforage.robot`).
         seed: Its seed, likewise.
         every: Steps between frames (at least 1).
     """
 
-    def __init__(self, scenario: Scenario, seed: int, every: int) -> None:
+    def __init__(self, scenario: Scenario | dict[str, Any], seed: int, every: int) -> None:
         if every < 1:
             raise ValueError(f"--record-every {every}: must be at least 1")
         self.scenario = scenario
@@ -139,7 +140,7 @@ class Recorder:
             "seed": self.seed,
             "every": self.every,
             "frames": self.frames,
-            "scenario": self.scenario.to_core(),
+            "scenario": self.scenario if isinstance(self.scenario, dict) else self.scenario.to_core(),
             "layout": self.layout,
         }
         with atomic_file(path) as handle, zipfile.ZipFile(handle, "w") as archive:

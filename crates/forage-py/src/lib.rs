@@ -369,5 +369,7 @@ fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add("MEASUREMENT_COLUMNS", columns())?;
     module.add("MEASUREMENT_WINDOW_COLUMNS", window_columns())?;
     module.add("EXCHANGE_LIFETIME_MS", forage_mote::timing::EXCHANGE_LIFETIME_MS)?;
+    module.add("PROGRAMS", forage_sim::snapshot::PROGRAMS.to_vec())?;
+    module.add("PLACES", forage_sim::snapshot::PLACES.to_vec())?;
     Ok(())
 }
