@@ -107,16 +107,36 @@ class _Table(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
+Point = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class WallSpec(_Table):
+    """A wall inside the field: a polyline through `points`, which robots collide with
+    (D53). Closed, it is a solid polygon.
+
+    Attributes:
+        points: Its corners in order, each `[x, y]`: two for a straight wall.
+        closed: The last corner joins the first: a polygon whose inside is solid.
+    """
+
+    points: list[Point] = Field(min_length=2)
+    closed: bool = False
+
+
 class FieldSpec(_Table):
-    """The rectangular field; walls run along its border.
+    """The rectangular field; walls run along its border, and any in `walls` inside it.
 
     Attributes:
         width: Extent along x.
         height: Extent along y.
+        walls: Walls inside the field (none in the paper's).
+        walls_block_sight: The walls hide the beacons behind them (D53).
     """
 
     width: float = Field(100.0, gt=0)
     height: float = Field(100.0, gt=0)
+    walls: list[WallSpec] = Field(default_factory=list)
+    walls_block_sight: bool = True
 
 
 class LandmarkSpec(_Table):
@@ -416,6 +436,7 @@ class Scenario(_Table):
                 f"disk overlaps the nest's (centres {distance:g} apart, radii "
                 f"{food.radius:g} + {nest.radius:g})",
             )
+        _check_walls(self)
         placed = self.beacons.placed
         if len(placed) > self.beacons.total:
             raise _constraint(
@@ -579,6 +600,57 @@ def _bytes(count: float) -> str:
         if count >= 2**power:
             return f"{count / 2**power:.3g} {unit}"
     return f"{count:.0f} bytes"
+
+
+def _check_walls(scenario: Scenario) -> None:
+    """The walls lie in the field, each piece of some length, and leave the landmarks
+    and the placed beacons where robots can reach them."""
+    field = scenario.field
+    for index, wall in enumerate(field.walls):
+        where = f"field.walls[{index}]"
+        if wall.closed and len(wall.points) < 3:
+            raise _constraint(f"{where}.closed", "true", "a closed wall needs at least 3 points")
+        for j, (x, y) in enumerate(wall.points):
+            _check_inside(f"{where}.points[{j}][0]", x, field.width, "field.width")
+            _check_inside(f"{where}.points[{j}][1]", y, field.height, "field.height")
+        for j, (a, b) in enumerate(_wall_pieces(wall)):
+            if a == b:
+                raise _constraint(f"{where}.points[{j}]", _format_value(a), "the same point as the next: a wall of no length")
+    radius = scenario.robots.radius
+    spots = [(name, getattr(scenario, name), getattr(scenario, name).radius) for name in ("nest", "food")]
+    spots += [(f"beacons.placed[{i}]", beacon, radius) for i, beacon in enumerate(scenario.beacons.placed)]
+    for key, spot, clearance in spots:
+        assert clearance is not None  # resolved before the check
+        for index, wall in enumerate(field.walls):
+            near = min(_distance_to_piece((spot.x, spot.y), a, b) for a, b in _wall_pieces(wall))
+            solid = wall.closed and _inside_polygon((spot.x, spot.y), wall.points)
+            if near < clearance or solid:
+                what = "inside" if solid else f"closer than {clearance:g} to"
+                raise _constraint(key, f"({spot.x:g}, {spot.y:g})", f"{what} field.walls[{index}]: no robot can reach it")
+
+
+def _wall_pieces(wall: WallSpec) -> list[tuple[list[float], list[float]]]:
+    """The straight pieces of a wall, the closing one included."""
+    points = wall.points
+    pieces = list(zip(points, points[1:], strict=False))
+    return [*pieces, (points[-1], points[0])] if wall.closed else pieces
+
+
+def _distance_to_piece(point: tuple[float, float], a: list[float], b: list[float]) -> float:
+    (px, py), (ax, ay), (bx, by) = point, a, b
+    dx, dy = bx - ax, by - ay
+    t = max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)))
+    return math.hypot(px - ax - t * dx, py - ay - t * dy)
+
+
+def _inside_polygon(point: tuple[float, float], polygon: list[list[float]]) -> bool:
+    """Even-odd rule, as the simulator's `walls::inside`."""
+    x, y = point
+    inside = False
+    for (ax, ay), (bx, by) in zip(polygon, polygon[1:] + polygon[:1], strict=True):
+        if (ay > y) != (by > y) and x < ax + (y - ay) / (by - ay) * (bx - ax):
+            inside = not inside
+    return inside
 
 
 def _check_inside(key: str, value: float, limit: float, limit_key: str) -> None:

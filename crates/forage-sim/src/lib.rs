@@ -19,6 +19,7 @@ pub mod sensing;
 pub mod simulation;
 pub mod snapshot;
 pub mod time_use;
+pub mod walls;
 pub mod world;
 
 pub use measure::{columns, window_columns, Measurement};

@@ -22,6 +22,8 @@ pub struct Contact {
     pub normal: Vec2,
     /// The robot run into (a bump), or `None` for a wall or landmark.
     pub robot: Option<usize>,
+    /// A wall inside the field (`field.walls`), not the border or a landmark.
+    pub wall: bool,
 }
 
 /// Stage: every released robot's motor program advances one step, and the step is
@@ -129,12 +131,13 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
     Some(contact)
 }
 
-/// After a move towards the goal that ran into a robot (a bump): give up with
-/// P_give_up (true) where `may_give_up`, or sidestep to the left for one detour distance,
-/// then head for the goal again (D25). Pressing on into a robot that does not move is a
-/// bump each time.
-fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>, may_give_up: bool) -> bool {
-    if contact.is_none_or(|c| c.robot.is_none()) {
+/// After a move towards the goal that ran into a robot (a bump), or that a wall inside
+/// the field held back to less than half a step (D53): give up with P_give_up (true)
+/// where `may_give_up`, or sidestep to the left for one detour distance, then head for the
+/// goal again (D25). Pressing on into a robot that does not move is a bump each time.
+fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>, moved: f64, may_give_up: bool) -> bool {
+    let held_by_wall = |c: Contact| c.wall && moved < 0.5 * world.constants.forward_speed;
+    if contact.is_none_or(|c| c.robot.is_none() && !held_by_wall(c)) {
         return false;
     }
     if may_give_up && world.rand(world.constants.p_give_up) {
@@ -149,12 +152,13 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
     if travel.waiting.is_some() {
         return None; // standing still, looking for the target (sensing stage)
     }
-    let goal = world.beacons.get(travel.target).position;
+    let (goal, from) = (world.beacons.get(travel.target).position, world.robots[i].position);
     let contact = drive(world, i, &mut travel.route, goal)?;
     if world.arrived_at(i, travel.target, contact.is_some()) {
         return Some(Travel::Arrived);
     }
-    if gives_up_after_bump(world, i, &mut travel.route, contact, true) {
+    let moved = world.robots[i].position.distance(from);
+    if gives_up_after_bump(world, i, &mut travel.route, contact, moved, true) {
         return Some(Travel::GaveUp);
     }
     None
@@ -181,7 +185,10 @@ fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route, st
         {
             return Some(Walk::RobotOnSpot);
         }
-        _ if gives_up_after_bump(world, i, route, contact, world.constants.walk_gives_up) => return Some(Walk::GaveUp),
+        // Walls and landmarks ended the walk above: only robots are left to go around.
+        _ if gives_up_after_bump(world, i, route, contact, f64::INFINITY, world.constants.walk_gives_up) => {
+            return Some(Walk::GaveUp);
+        }
         _ => {}
     }
     if world.robots[i].position.distance(target) <= SKIN {
@@ -235,9 +242,9 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     let constants = &world.constants;
     let r = constants.robot_radius;
     let mut best = (1.0, None);
-    let mut consider = |t: f64, normal: Vec2, robot: Option<usize>| {
+    let mut consider = |t: f64, normal: Vec2, robot: Option<usize>, wall: bool| {
         if t < best.0 {
-            best = (t, Some(Contact { normal, robot }));
+            best = (t, Some(Contact { normal, robot, wall }));
         }
     };
     // Walls: the robot's centre stays within [r, size - r] on both axes. A wall more than
@@ -250,19 +257,22 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     ];
     for (moving_towards, room, speed, normal) in walls {
         if moving_towards && room <= 2.0 * (length + SKIN) {
-            consider((room / speed - SKIN / length).max(0.0), normal, None);
+            consider((room / speed - SKIN / length).max(0.0), normal, None, false);
         }
     }
     for landmark in [NEST, FOOD] {
         let b = world.beacons.get(landmark);
         if let Some((t, normal)) = circle_contact(from, displacement, length, b.position, b.radius + r) {
-            consider(t, normal, None);
+            consider(t, normal, None, false);
         }
+    }
+    if let Some((t, normal)) = world.walls.contact(from, displacement, length, r) {
+        consider(t, normal, None, true);
     }
     world.robot_grid.for_each_near(from, 2.0 * r + length, |j, other| {
         if j as usize != i {
             if let Some((t, normal)) = circle_contact(from, displacement, length, other, 2.0 * r) {
-                consider(t, normal, Some(j as usize));
+                consider(t, normal, Some(j as usize), false);
             }
         }
     });
@@ -272,7 +282,7 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
 /// First contact of a disk centre moving from `from` by `d` (of length `length`) with the
 /// circle (`center`, `reach`): the fraction of `d` and the contact normal. Moving away
 /// never touches.
-fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
+pub(crate) fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
     let m = from - center;
     let b = m.dot(d);
     // Cheap rejects first, each one a case the exact test below also rejects: a move
@@ -308,8 +318,8 @@ fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) ->
     (t <= 1.0).then(|| (t.max(0.0), normal_at(from + d * t)))
 }
 
-/// Is `point` a free place for a robot: inside the field, clear of the landmarks and of
-/// every robot in the field but `except`?
+/// Is `point` a free place for a robot: inside the field, clear of the landmarks, the walls
+/// and every robot in the field but `except`?
 pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
     let constants = &world.constants;
     let r = constants.robot_radius;
@@ -321,7 +331,7 @@ pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
         let b = world.beacons.get(landmark);
         point.distance(b.position) >= b.radius + r + SKIN
     });
-    let mut clear = clear_of_landmarks;
+    let mut clear = clear_of_landmarks && world.walls.clear(point, r);
     world.robot_grid.for_each_near(point, 2.0 * r, |j, other| {
         if Some(j as usize) != except && other.distance(point) < 2.0 * r + SKIN {
             clear = false;

@@ -29,12 +29,24 @@ pub struct Scenario {
     pub events: Vec<EventSpec>,
 }
 
-/// The rectangular field; walls run along its border.
+/// The rectangular field; walls run along its border, and any others inside it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FieldSpec {
     pub width: f64,
     pub height: f64,
+    /// Walls inside the field (none in the paper's).
+    pub walls: Vec<WallSpec>,
+    /// The walls inside the field hide what lies behind them (D53).
+    pub walls_block_sight: bool,
+}
+
+/// A wall: a polyline through `points`; `closed`, a solid polygon.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallSpec {
+    pub points: Vec<(f64, f64)>,
+    pub closed: bool,
 }
 
 /// The nest or the food source: an immobile disk that is also a beacon (D20).

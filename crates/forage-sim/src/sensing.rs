@@ -66,9 +66,13 @@ impl World {
         found
     }
 
-    /// Is the beacon lying in the field within range of the robot (from its edge)?
+    /// Is the beacon lying in the field within range of the robot (from its edge), and
+    /// not behind a wall that blocks sight (D53)?
     fn in_range(&self, robot: usize, beacon: BeaconId) -> bool {
-        self.beacons.get(beacon).place == Place::Field && self.gap_to(robot, beacon) <= self.constants.beacon_range
+        let b = self.beacons.get(beacon);
+        b.place == Place::Field
+            && self.gap_to(robot, beacon) <= self.constants.beacon_range
+            && self.walls.sight(self.robots[robot].position, b.position)
     }
 
     /// In sight as a look sees it: in range, not occluded, and answering.
@@ -96,10 +100,10 @@ impl World {
         found.clear();
         found.extend([NEST, FOOD].into_iter().filter(|&l| self.in_range(robot, l)));
         let (position, range) = (self.robots[robot].position, self.constants.beacon_range);
-        let beacons = &self.beacons;
+        let (beacons, walls) = (&self.beacons, &self.walls);
         beacons.grid.for_each_near(position, range, |id, at| {
             let wanted = !deployed_only || beacons.status(BeaconId(id)) == Status::Deployed;
-            if wanted && at.distance(position) <= range {
+            if wanted && at.distance(position) <= range && walls.sight(position, at) {
                 found.push(BeaconId(id));
             }
         });

@@ -247,7 +247,7 @@ fn small_world() -> impl Strategy<Value = (Scenario, u64)> {
         .prop_map(|((width, height), count, radius, (p_occlude, p_give_up, p_deploy), seed)| {
             let mut s = defaults();
             s.steps = 400;
-            s.field = FieldSpec { width, height };
+            s.field = FieldSpec { width, height, ..s.field.clone() };
             s.nest = LandmarkSpec { x: width * 0.2, y: height * 0.2, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 };
             s.food = LandmarkSpec { x: width * 0.8, y: height * 0.8, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 };
             s.robots.count = count;

@@ -13,6 +13,7 @@ use crate::time_use::TimeUse;
 use crate::program::{Program, Route, SpiralState, TravelState};
 use crate::port::{Reply, Request, Telemetry};
 use crate::scenario::{PlacedStatus, Release, Scenario};
+use crate::walls::Walls;
 
 /// The nest's beacon id; the food's is [`FOOD`]; regular beacons follow.
 pub const NEST: BeaconId = BeaconId(0);
@@ -178,6 +179,8 @@ pub struct World {
     /// Steps done so far; also every beacon's clock.
     pub step: Tick,
     pub constants: Constants,
+    /// Walls inside the field (none in the paper's).
+    pub walls: Walls,
     pub robots: Vec<Robot>,
     pub beacons: Beacons,
     /// Robots in the field, by position.
@@ -245,7 +248,8 @@ impl World {
         // Dispense in id order: the lowest id comes off the top first.
         beacons.dispenser.reverse();
 
-        let start_places = start_places(scenario, &constants);
+        let walls = Walls::of(&scenario.field);
+        let start_places = start_places(scenario, &constants, &walls);
         let count = scenario.robots.count as usize;
         let room = start_places.len();
         if room == 0 || (scenario.robots.release == Release::Together && room < count) {
@@ -282,6 +286,7 @@ impl World {
             step: 0,
             robot_grid: Grid::new(width, height, reach),
             constants,
+            walls,
             robots,
             beacons,
             start_places,
@@ -503,8 +508,9 @@ pub(crate) fn constants_of(scenario: &Scenario) -> Constants {
 
 /// D29: robots enter the field around the nest on a hexagonal lattice, `start_spacing`
 /// diameters apart (2 by default: room to turn and pass), at the nearest free place, inside
-/// the field and clear of both landmarks. Enough places for four swarms are kept.
-fn start_places(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
+/// the field and clear of both landmarks and the walls. Enough places for four swarms are
+/// kept.
+fn start_places(scenario: &Scenario, constants: &Constants, walls: &Walls) -> Vec<Vec2> {
     let wanted = 4 * (scenario.robots.count as usize).max(16);
     let spacing = 2.0 * constants.robot_radius * scenario.robots.start_spacing;
     let reach = libm::hypot(constants.width, constants.height);
@@ -512,10 +518,10 @@ fn start_places(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
     // start from the radius of a disk of them and double it until it does (or covers the
     // field), rather than lay the lattice over the whole field.
     let mut radius = (wanted as f64 * spacing * spacing * 3f64.sqrt() / 2.0 / core::f64::consts::PI).sqrt().min(reach);
-    let mut places = lattice_places(scenario, constants, radius);
+    let mut places = lattice_places(scenario, constants, walls, radius);
     while places.len() < wanted && radius < reach {
         radius = (2.0 * radius).min(reach);
-        places = lattice_places(scenario, constants, radius);
+        places = lattice_places(scenario, constants, walls, radius);
     }
     places.into_iter().take(wanted).collect()
 }
@@ -523,7 +529,7 @@ fn start_places(scenario: &Scenario, constants: &Constants) -> Vec<Vec2> {
 /// The places of D29's lattice within `radius` of the nest (all of them from the field's
 /// diagonal on), nearest first: by distance, then lattice row and column, which count from
 /// the nest and so do not depend on the radius.
-fn lattice_places(scenario: &Scenario, constants: &Constants, radius: f64) -> Vec<Vec2> {
+fn lattice_places(scenario: &Scenario, constants: &Constants, walls: &Walls, radius: f64) -> Vec<Vec2> {
     let r = constants.robot_radius;
     let spacing = 2.0 * r * scenario.robots.start_spacing;
     let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
@@ -540,7 +546,7 @@ fn lattice_places(scenario: &Scenario, constants: &Constants, radius: f64) -> Ve
             let inside = at.x >= r && at.x <= constants.width - r && at.y >= r && at.y <= constants.height - r;
             let clear = landmarks.iter().all(|&(center, radius)| at.distance(center) >= radius + r * 1.05);
             let distance = at.distance(nest);
-            if inside && clear && (everywhere || distance <= radius) {
+            if inside && clear && (everywhere || distance <= radius) && walls.clear(at, r * 1.05) {
                 candidates.push((distance, row, column, at));
             }
         }
@@ -568,9 +574,10 @@ mod tests {
         for scenario in [defaults(), middle, crowded, tall] {
             let constants = constants_of(&scenario);
             // D29 as first written: the lattice over the whole field, sorted.
-            let mut everywhere = lattice_places(&scenario, &constants, f64::INFINITY);
+            let walls = Walls::of(&scenario.field);
+            let mut everywhere = lattice_places(&scenario, &constants, &walls, f64::INFINITY);
             everywhere.truncate(4 * (scenario.robots.count as usize).max(16));
-            assert_eq!(start_places(&scenario, &constants), everywhere);
+            assert_eq!(start_places(&scenario, &constants, &walls), everywhere);
         }
     }
 }
