@@ -22,6 +22,7 @@ import copy
 import dataclasses
 import difflib
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -632,7 +633,7 @@ def _check_walls(scenario: Scenario) -> None:
 def _wall_pieces(wall: WallSpec) -> list[tuple[list[float], list[float]]]:
     """The straight pieces of a wall, the closing one included."""
     points = wall.points
-    pieces = list(zip(points, points[1:], strict=False))
+    pieces = list(itertools.pairwise(points))
     return [*pieces, (points[-1], points[0])] if wall.closed else pieces
 
 
