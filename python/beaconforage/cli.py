@@ -771,8 +771,10 @@ def robot_command(
         from beaconforage.robot import load_robot, robot_program, run_robot, telemetry_recording
 
         robot = load_robot(config)
+        # The runtime writes the log anew: an earlier robot's goes only with --force.
+        _check_output("telemetry.log", robot.telemetry.log, [config], force)
         if record is not None:
-            _new_output("--record", record, [config], force)
+            _new_output("--record", record, [config, robot.telemetry.log], force)
         board = robot.board.port or f"board-sim {robot.board.simulator.firmware if robot.board.simulator else ''}"
         camera = robot.camera.device or robot.camera.directory or "rendered"
         typer.echo(f"{robot.name}: board {board}, camera {camera}, {len(robot.beacons)} beacons; telemetry to {robot.telemetry.log}")

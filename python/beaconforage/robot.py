@@ -62,20 +62,22 @@ class _Table(BaseModel):
 class BodySpec(_Table):
     """The robot's body and how its motor programs run (docs/robot.md section 3)."""
 
-    wheel_base: Metres = 0.12
+    # The bounds are what a board of docs/motor-board.md can be: its speeds are mm/s in an
+    # i16 and its watchdog a u16 of milliseconds, and below a mm/s a motor never turns.
+    wheel_base: float = Field(0.12, gt=0, le=2.0)
     radius: Metres = 0.08
-    ticks_per_m: int = Field(5000, ge=1, le=_U32)
-    max_speed: Metres = 0.4
-    drive_speed: Metres = 0.2
-    turn_speed: Metres = 0.1
-    watchdog_ms: int = Field(500, ge=1, le=_U16)
-    control_hz: float = Field(20.0, gt=0, le=1000)
+    ticks_per_m: int = Field(5000, ge=1, le=1_000_000)
+    max_speed: float = Field(0.4, ge=0.001, le=5.0)
+    drive_speed: float = Field(0.2, ge=0.001, le=5.0)
+    turn_speed: float = Field(0.1, ge=0.001, le=5.0)
+    watchdog_ms: int = Field(500, ge=50, le=10_000)
+    control_hz: float = Field(20.0, ge=1, le=1000)
     interaction_distance: Metres = 0.32
     grip_distance: Metres = 0.12
     travel_leg: Metres = 0.6
     bump_back_off: Metres = 0.15
-    lost_sight_s: float = Field(10.0, gt=0)
-    motion_timeout_s: float = Field(60.0, gt=0)
+    lost_sight_s: float = Field(10.0, gt=0, le=3600)
+    motion_timeout_s: float = Field(60.0, gt=0, le=3600)
     spiral_spacing: Metres = 0.3
     spiral_legs: int = Field(12, ge=1, le=_U32)
 
@@ -84,8 +86,12 @@ class BodySpec(_Table):
         for key in ("drive_speed", "turn_speed"):
             if getattr(self, key) > self.max_speed:
                 raise _constraint(f"body.{key}", getattr(self, key), f"must be at most body.max_speed ({self.max_speed:g})")
-        if round(self.max_speed * 1000) > _U16 or round(self.wheel_base * 1000) > _U16:
-            raise _constraint("body.max_speed", self.max_speed, "the board takes speeds and wheel bases below 65.5 (m, m/s)")
+        # The board stops the motors when no command came for watchdog_ms: the loop must
+        # send one at least twice in that time.
+        if 1 / self.control_hz >= self.watchdog_ms / 2000:
+            raise _constraint(
+                "body.control_hz", self.control_hz, f"must exceed 2000 / body.watchdog_ms ({2000 / self.watchdog_ms:g}): the board's watchdog would stop the motors"
+            )
         return self
 
 
@@ -95,6 +101,7 @@ class SimulatorSpec(_Table):
     board_sim: FilePath = _REPOSITORY / "firmware" / "build" / "board-sim"
     firmware: FilePath = _REPOSITORY / "firmware" / "build" / "motor-board.elf"
     start: Pose = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    beacon_in_jaws: bool = False
 
 
 class BoardSpec(_Table):
@@ -102,7 +109,7 @@ class BoardSpec(_Table):
 
     port: str | None = None
     simulator: SimulatorSpec | None = None
-    boot_s: float = Field(3.0, gt=0)
+    boot_s: float = Field(3.0, gt=0, le=600)
 
     @model_validator(mode="after")
     def _one(self) -> BoardSpec:
@@ -219,6 +226,12 @@ class RobotConfig(_Table):
                     raise _constraint(f"beacons[{i}].tags", entry.tags, f"tag {tag} is worn by another beacon too")
             if self.camera.rendered and entry.at is None:
                 raise _constraint(f"beacons[{i}].at", None, "a rendered camera needs every beacon's place (at = [x, y])")
+        motes = [entry.mote for entry in self.beacons]
+        for i, entry in enumerate(self.beacons):
+            if motes.index(entry.mote) != i:
+                raise _constraint(f"beacons[{i}].mote", entry.mote, f"beacons[{motes.index(entry.mote)}] has this mote's address too")
+            if _address_family(entry.mote) != _address_family(self.motes.bind):
+                raise _constraint(f"beacons[{i}].mote", entry.mote, f"motes.bind ({self.motes.bind}) is of the other IP version")
         for kind in ("nest", "food"):
             if sum(entry.kind == kind for entry in self.beacons) > 1:
                 raise _constraint("beacons", kind, f"at most one {kind} beacon")
@@ -251,15 +264,29 @@ class RobotConfig(_Table):
 
 
 def _socket_address(text: str, what: str) -> str:
-    host, _, port = text.rpartition(":")
-    host = host.removeprefix("[").removesuffix("]")
-    try:
-        ipaddress.ip_address(host)
-        if not 0 <= int(port) <= _U16:
-            raise ValueError
-    except ValueError:
-        raise PydanticCustomError("address", f"not an IP:PORT {what} address (like 192.168.1.20:5683)") from None
+    """`text` if it is `a.b.c.d:port` or `[v6]:port`, as Rust's SocketAddr reads them."""
+    if _address_family(text) is None:
+        raise PydanticCustomError("address", f"not an IP:PORT {what} address (like 192.168.1.20:5683 or [fd00::20]:5683)")
     return text
+
+
+def _address_family(text: str) -> int | None:
+    """4 or 6 for a socket address of that IP version, None for anything else (a scope id,
+    a host name, a port that is not a number of 0-65535 in digits)."""
+    host, colon, port = text.rpartition(":")
+    if not colon or not port.isascii() or not port.isdigit() or int(port) > _U16:
+        return None
+    bracketed = host.startswith("[") and host.endswith("]")
+    host = host[1:-1] if bracketed else host
+    try:
+        address = ipaddress.ip_address(host)
+    except ValueError:
+        return None
+    if address.version == 6 and (not bracketed or "%" in host):
+        return None
+    if address.version == 4 and bracketed:
+        return None
+    return address.version
 
 
 def load_robot(path: str | Path) -> RobotConfig:
@@ -295,6 +322,18 @@ def load_robot(path: str | Path) -> RobotConfig:
             raise ScenarioError(source, f"no such {'device' if key == 'device' else 'folder'}", f"camera.{key}", _path(value))
     if config.board.port is not None and not Path(config.board.port).exists():
         raise ScenarioError(source, "no such serial port (is the board plugged in?)", "board.port", _path(config.board.port))
+    if config.motes.key_file is not None:
+        try:
+            read_key_file(config.motes.key_file, "the swarm key")
+        except ValueError as error:
+            raise ScenarioError(source, str(error).removeprefix(f"the swarm key {config.motes.key_file}: "), "motes.key_file", _path(config.motes.key_file)) from None
+    log = config.telemetry.log
+    if not log.parent.is_dir():
+        raise ScenarioError(source, f"directory {log.parent} does not exist", "telemetry.log", _path(log))
+    inputs = [Path(path), config.motes.key_file, *(getattr(config.board.simulator, key) for key in ("board_sim", "firmware") if config.board.simulator)]
+    for given in inputs:
+        if given is not None and log.exists() and given.exists() and log.samefile(given):
+            raise ScenarioError(source, f"that is {given}, an input of the robot; it is never overwritten", "telemetry.log", _path(log))
     return config
 
 
@@ -329,25 +368,40 @@ def run_robot(
             message is the runtime's, naming the part that failed).
     """
     program = program or robot_program()
+    resolved = config.resolved(seconds, iterations)
     with tempfile.NamedTemporaryFile("w", suffix=".json", prefix="robot-", delete=False) as handle:
-        json.dump(config.resolved(seconds, iterations), handle)
+        json.dump(resolved, handle)
     try:
         with subprocess.Popen([program, handle.name], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as child:
             # SIGTERM is passed on, so that the runtime stops the motors; Ctrl-C reaches it
-            # with this process's group.
+            # with this process's group, and again here in case it was sent to this process alone.
             previous = signal.signal(signal.SIGTERM, lambda *_: child.send_signal(signal.SIGTERM))
             try:
                 out, err = child.communicate()
             except KeyboardInterrupt:
+                child.send_signal(signal.SIGINT)
                 out, err = child.communicate()
             finally:
                 signal.signal(signal.SIGTERM, previous)
     finally:
         os.unlink(handle.name)
     if child.returncode != 0:
-        lines = err.strip().splitlines()
-        raise ValueError(lines[-1].removeprefix("forage-robot: ") if lines else f"{program} exited with {child.returncode}")
+        raise ValueError(_failure(err) or f"{program} exited with {child.returncode}")
     return out.strip()
+
+
+def _failure(stderr: str) -> str | None:
+    """The runtime's own last word on why it stopped (a `forage-robot: ` line), else the
+    last line of what it wrote (a Rust panic's message comes before its note on backtraces)."""
+    lines = [line for line in stderr.strip().splitlines() if line.strip()]
+    own = [line for line in lines if line.startswith(f"{ROBOT_PROGRAM}: ")]
+    if own:
+        return own[-1].removeprefix(f"{ROBOT_PROGRAM}: ")
+    panics = [line for line in lines if "panicked at" in line]
+    if panics:
+        at = lines.index(panics[-1])
+        return " ".join(lines[at : at + 2])
+    return lines[-1] if lines else None
 
 
 def telemetry_recording(config: RobotConfig, out: str | Path) -> int:

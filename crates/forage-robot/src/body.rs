@@ -77,8 +77,9 @@ impl Activity {
     }
 }
 
-/// The robot's hardware and what the control loop and the body share of it. Borrowed only
-/// between two awaits, never across one.
+/// The robot's hardware (board, camera, detector) and what the control loop and the body
+/// share besides: the pose, the controller's last report, the beacons seen, the food.
+/// Borrowed only between two awaits, never across one.
 pub struct Hardware {
     board: Board,
     camera: Box<dyn Camera>,
@@ -258,10 +259,19 @@ impl RobotBody {
         self.hardware().activity = activity;
     }
 
+    /// Once the hardware has failed, wait for good: the control loop stops at its next
+    /// check, rather than the controller going round without ever yielding to it.
+    async fn halt_if_failed(&self) {
+        if self.failed() {
+            std::future::pending::<()>().await;
+        }
+    }
+
     /// Give `command` and wait until the board reports its motion over.
     async fn perform(&mut self, command: Command) -> Outcome {
+        self.halt_if_failed().await;
         if !self.hardware().command(command) {
-            return Outcome::Failed;
+            self.halt_if_failed().await;
         }
         let deadline = Instant::now() + Duration::from_secs_f64(self.config.motion_timeout_s);
         loop {
@@ -271,8 +281,13 @@ impl RobotBody {
                 return Outcome::Failed;
             }
             if !hardware.moving() {
-                let motion = hardware.sensors.map(|s| s.motion);
-                return if motion == Some(Motion::Bumped) { Outcome::Bumped } else { Outcome::Done };
+                // Stopped by the watchdog (the loop stalled), or idle (the board was reset):
+                // the motion was not carried out.
+                return match hardware.sensors.map(|s| s.motion) {
+                    Some(Motion::Done) => Outcome::Done,
+                    Some(Motion::Bumped) => Outcome::Bumped,
+                    _ => Outcome::Failed,
+                };
             }
             drop(hardware);
             if Instant::now() > deadline {
@@ -300,8 +315,9 @@ impl RobotBody {
 
     /// Work the gripper and wait until it is still; where it ended.
     async fn grip(&mut self, close: bool) -> Option<Gripper> {
+        self.halt_if_failed().await;
         if !self.hardware().command(Command::Gripper { close }) {
-            return None;
+            self.halt_if_failed().await;
         }
         let deadline = Instant::now() + Duration::from_secs(3);
         loop {
@@ -326,6 +342,13 @@ impl RobotBody {
         self.drive(self.config.bump_back_off).await;
         self.turn(-side).await;
         false
+    }
+
+    /// The gripper took `taken` or let `let_go` go.
+    fn carry(&mut self, taken: Option<BeaconId>, let_go: Option<BeaconId>) {
+        self.carrying.extend(taken);
+        self.carrying.retain(|&b| Some(b) != let_go);
+        self.hardware().beacons_carried = self.carrying.len() as u32;
     }
 
     /// Where `beacon` is: in the camera's view now, or where odometry says it was last
@@ -357,6 +380,7 @@ impl Body for RobotBody {
     /// each; a beacon seen in several keeps the sighting nearest the picture's middle.
     async fn look(&mut self, seen: &mut Vec<Sighting>) {
         seen.clear();
+        self.halt_if_failed().await;
         self.busy(Activity::Surveying);
         let stops = (TAU / (0.8 * self.field_of_view)).ceil().max(1.0) as usize;
         let step = TAU / stops as f64;
@@ -367,7 +391,8 @@ impl Body for RobotBody {
                 break;
             }
             let turned = wrap_angle(self.read().pose.heading - start);
-            for sighting in self.hardware().sightings() {
+            let sightings = self.hardware().sightings();
+            for sighting in sightings {
                 let off_centre = sighting.offset.angle().abs();
                 let offset = sighting.offset.turned(Vec2::from_angle(turned));
                 let better = best.get(&sighting.beacon).is_none_or(|&(_, kept)| off_centre < kept);
@@ -376,7 +401,7 @@ impl Body for RobotBody {
                 }
             }
         }
-        self.turn(step).await; // round to where the look began
+        self.turn(step).await; // the last stop's turn: round to where the look began
         let residual = wrap_angle(self.read().pose.heading - start);
         let back = Vec2::from_angle(-residual);
         seen.extend(best.into_values().map(|(s, _)| Sighting { offset: s.offset.turned(back), ..s }));
@@ -457,8 +482,7 @@ impl Body for RobotBody {
         self.turn(offset.angle()).await;
         self.drive(offset.length() - self.config.grip_distance).await;
         if self.grip(true).await == Some(Gripper::Holding) {
-            self.carrying.push(beacon);
-            self.hardware().beacons_carried = self.carrying.len() as u32;
+            self.carry(Some(beacon), None);
             return true;
         }
         self.grip(false).await;
@@ -468,8 +492,7 @@ impl Body for RobotBody {
     /// Open the jaws and back away from the beacon.
     async fn put_down(&mut self, beacon: BeaconId) {
         self.grip(false).await;
-        self.carrying.retain(|&b| b != beacon);
-        self.hardware().beacons_carried = self.carrying.len() as u32;
+        self.carry(None, Some(beacon));
         self.drive(-self.config.grip_distance).await;
     }
 
@@ -478,8 +501,7 @@ impl Body for RobotBody {
     async fn take_from_dispenser(&mut self) -> Option<BeaconId> {
         let beacon = self.dispenser.pop()?;
         if self.grip(true).await == Some(Gripper::Holding) {
-            self.carrying.push(beacon);
-            self.hardware().beacons_carried = self.carrying.len() as u32;
+            self.carry(Some(beacon), None);
             return Some(beacon);
         }
         self.grip(false).await;
@@ -493,8 +515,7 @@ impl Body for RobotBody {
 
     async fn return_to_dispenser(&mut self, beacon: BeaconId) {
         self.grip(false).await;
-        self.carrying.retain(|&b| b != beacon);
-        self.hardware().beacons_carried = self.carrying.len() as u32;
+        self.carry(None, Some(beacon));
         self.dispenser.push(beacon);
     }
 

@@ -101,6 +101,8 @@ pub struct SimulatorConfig {
     pub firmware: PathBuf,
     /// Where the robot starts in the rendered world: x, y (m) and heading (rad).
     pub start: [f64; 3],
+    /// A beacon lies between the jaws, so that the gripper closes on one (board-sim --beacon).
+    pub beacon_in_jaws: bool,
 }
 
 /// The camera: where frames come from, its intrinsics and the tags it looks for.

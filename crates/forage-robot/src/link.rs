@@ -12,7 +12,9 @@ use std::pin::Pin;
 use std::rc::Rc;
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::task::{Context, Poll};
-use std::thread::{self, JoinHandle};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread;
 use std::time::{Duration, Instant};
 
 use forage_core::{BeaconId, BeaconLink, BeaconReading, LinkError, Pheromones, RobotId, Status, Tick};
@@ -77,7 +79,10 @@ type Job = Box<dyn FnOnce(&mut MoteLink<UdpTransport>) + Send>;
 /// and its future is ready when the exchange is over, so the control loop never waits.
 pub struct RadioLink {
     jobs: Option<Sender<Job>>,
-    thread: Option<JoinHandle<LinkStats>>,
+    /// Set when the robot stops: calls still queued are dropped, not made.
+    stopping: Arc<AtomicBool>,
+    /// The radio thread's last word: what the link did.
+    done: Receiver<LinkStats>,
     readings: Readings,
 }
 
@@ -91,17 +96,27 @@ impl RadioLink {
     /// The link of robot `robot` over `transport`, on a thread of its own.
     pub fn spawn(robot: RobotId, transport: UdpTransport, config: ClientConfig, seed: u64) -> io::Result<RadioLink> {
         let (jobs, inbox) = mpsc::channel::<Job>();
-        let thread = thread::Builder::new().name("radio".into()).spawn(move || {
+        let (report, done) = mpsc::channel();
+        let stopping = Arc::new(AtomicBool::new(false));
+        let stop = Arc::clone(&stopping);
+        thread::Builder::new().name("radio".into()).spawn(move || {
             let mut link = MoteLink::new(robot, transport, config, seed);
             loop {
                 match inbox.recv_timeout(MAINTAIN_EVERY) {
-                    Ok(job) => job(&mut link),
+                    Ok(job) if !stop.load(Ordering::SeqCst) => job(&mut link),
+                    Ok(_) => {}
                     Err(mpsc::RecvTimeoutError::Timeout) => link.maintain(),
-                    Err(mpsc::RecvTimeoutError::Disconnected) => return link.stats(),
+                    Err(mpsc::RecvTimeoutError::Disconnected) => break,
                 }
             }
+            // The robot stops: it lets go of what it held rather than have the beacons
+            // wait out the leases.
+            for held in link.held() {
+                let _ = complete(link.unlock(held.beacon));
+            }
+            let _ = report.send(link.stats());
         })?;
-        Ok(RadioLink { jobs: Some(jobs), thread: Some(thread), readings: Readings::default() })
+        Ok(RadioLink { jobs: Some(jobs), stopping, done, readings: Readings::default() })
     }
 
     /// The last reading of each beacon read so far.
@@ -109,10 +124,13 @@ impl RadioLink {
         Rc::clone(&self.readings)
     }
 
-    /// Stop the radio thread once its last call is done; what the link did.
-    pub fn finish(mut self) -> LinkStats {
+    /// Stop the radio: calls still queued are dropped, the exchange under way ends, the
+    /// locks held are released; what the link did, if that was over within `patience`
+    /// (else the radio thread is left to finish on its own).
+    pub fn finish(mut self, patience: Duration) -> Option<LinkStats> {
+        self.stopping.store(true, Ordering::SeqCst);
         self.jobs = None;
-        self.thread.take().and_then(|thread| thread.join().ok()).unwrap_or_default()
+        self.done.recv_timeout(patience).ok()
     }
 
     /// Run `call` on the radio thread; its answer, when it comes.
@@ -132,10 +150,7 @@ impl RadioLink {
 
 impl Drop for RadioLink {
     fn drop(&mut self) {
-        self.jobs = None;
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+        self.stopping.store(true, Ordering::SeqCst); // the thread releases and ends alone
     }
 }
 

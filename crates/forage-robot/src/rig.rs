@@ -11,6 +11,7 @@ use std::os::fd::OwnedFd;
 use std::process::{Child, Command as Process, Stdio};
 use std::sync::{Arc, Mutex};
 use std::thread;
+use std::time::{Duration, Instant};
 
 use forage_core::geometry::wrap_angle;
 use forage_core::Vec2;
@@ -42,6 +43,7 @@ impl BenchRig {
             .args(["--max-speed", &format!("{}", body.max_speed * 1000.0)])
             .args(["--ticks-per-m", &body.ticks_per_m.to_string()])
             .args(["--wheel-base", &format!("{}", body.wheel_base * 1000.0)])
+            .args(simulator.beacon_in_jaws.then_some("--beacon"))
             .stdin(Stdio::from(master))
             .stdout(Stdio::from(pty.master))
             .stderr(Stdio::piped())
@@ -56,9 +58,9 @@ impl BenchRig {
             // t_ms x_mm y_mm heading_deg ... (firmware/board-sim/board_sim.c); other lines
             // are board-sim's messages, passed on.
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                let fields: Vec<f64> = line.split_whitespace().filter_map(|f| f.parse().ok()).collect();
-                match fields[..] {
-                    [_, x, y, heading, _, _, _, _] => {
+                let fields: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse).collect();
+                match fields.as_deref() {
+                    Ok(&[_, x, y, heading, _, _, _, _]) => {
                         let moved = Pose { x: x / 1000.0, y: y / 1000.0, heading: heading.to_radians() };
                         *report.lock().expect("truth") = Some(moved);
                     }
@@ -66,14 +68,21 @@ impl BenchRig {
                 }
             }
         });
-        Ok(BenchRig { child, port: port.to_string_lossy().into_owned(), truth, start, _terminal: pty.slave })
+        let rig = BenchRig { child, port: port.to_string_lossy().into_owned(), truth, start, _terminal: pty.slave };
+        // The camera draws from the pose: wait for board-sim's first report of it.
+        let deadline = Instant::now() + Duration::from_secs_f64(config.board.boot_s);
+        while rig.pose().is_none() {
+            if Instant::now() > deadline {
+                return Err(format!("{}: no pose reported within board.boot_s", simulator.board_sim.display()));
+            }
+            thread::sleep(Duration::from_millis(5));
+        }
+        Ok(rig)
     }
 
     /// Where the body truly is, in the world of `robot.toml`'s `at`.
     pub fn pose(&self) -> Option<Pose> {
-        let moved = (*self.truth.lock().expect("truth"))?;
-        let place = self.start.place(Vec2::new(moved.x, moved.y));
-        Some(Pose { x: place.x, y: place.y, heading: wrap_angle(self.start.heading + moved.heading) })
+        true_pose(&self.truth, self.start)
     }
 
     /// A camera that draws the beacons of `config` from the true pose.
@@ -117,12 +126,18 @@ pub struct RenderedCamera {
     frames: u64,
 }
 
+/// The body's true pose in the world: board-sim's report, from the start pose.
+fn true_pose(truth: &Mutex<Option<Pose>>, start: Pose) -> Option<Pose> {
+    let moved = (*truth.lock().expect("truth"))?;
+    let place = start.place(Vec2::new(moved.x, moved.y));
+    Some(Pose { x: place.x, y: place.y, heading: wrap_angle(start.heading + moved.heading) })
+}
+
 impl Camera for RenderedCamera {
     fn frame(&mut self) -> Result<GrayImage, String> {
-        let moved = (*self.truth.lock().expect("truth")).ok_or("board-sim has not reported the body's pose yet")?;
-        let place = self.start.place(Vec2::new(moved.x, moved.y));
-        let heading = self.start.heading + moved.heading;
-        let eye = place + Vec2::from_angle(heading) * self.forward;
+        let pose = true_pose(&self.truth, self.start).ok_or("board-sim has not reported the body's pose")?;
+        let heading = pose.heading;
+        let eye = Vec2::new(pose.x, pose.y) + Vec2::from_angle(heading) * self.forward;
         let in_view: Vec<TagInView> = self
             .tags
             .iter()

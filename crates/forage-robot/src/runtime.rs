@@ -37,8 +37,12 @@ pub struct Summary {
     pub overruns: u64,
     pub loop_iterations: u64,
     pub pellets_delivered: u64,
-    pub link: LinkStats,
+    /// What the beacon link did; None if the radio was still busy when the robot stopped.
+    pub link: Option<LinkStats>,
 }
+
+/// How long a stopping robot gives its radio to release the locks it holds.
+const RADIO_PATIENCE: Duration = Duration::from_secs(3);
 
 /// Run the robot of `config` until `stop` is set, its `seconds` are over or its
 /// `iterations` done.
@@ -103,7 +107,9 @@ pub fn run(config: &RobotConfig, stop: &AtomicBool) -> Result<Summary, String> {
                 break Err(failure);
             }
             let truth = rig.as_ref().and_then(BenchRig::pose);
-            telemetry.observe(started.elapsed(), &hardware.borrow(), &readings.borrow(), truth, false)?;
+            if let Err(failure) = telemetry.observe(started.elapsed(), &hardware.borrow(), &readings.borrow(), truth, false) {
+                break Err(failure);
+            }
             summary.periods += 1;
             due += period;
             let now = Instant::now();
@@ -117,14 +123,14 @@ pub fn run(config: &RobotConfig, stop: &AtomicBool) -> Result<Summary, String> {
     };
     let _ = hardware.borrow_mut().command(Command::Stop);
     let truth = rig.as_ref().and_then(BenchRig::pose);
-    telemetry.observe(started.elapsed(), &hardware.borrow(), &readings.borrow(), truth, true)?;
+    let closed = telemetry.observe(started.elapsed(), &hardware.borrow(), &readings.borrow(), truth, true);
     let hardware = hardware.borrow();
     summary.seconds = started.elapsed().as_secs_f64();
     summary.loop_iterations = controller.state.loop_iterations;
     summary.pellets_delivered = hardware.pellets_delivered;
     let Controller { link, .. } = controller;
-    summary.link = link.finish();
-    outcome.map(|()| summary)
+    summary.link = link.finish(RADIO_PATIENCE);
+    outcome.and(closed).map(|()| summary)
 }
 
 /// A recorded camera: the directory's frames in order, and an error once they run out.
@@ -194,7 +200,7 @@ impl Telemetry {
     }
 
     /// Log a frame if the beacons' clock has ticked since the last one, or the run is
-    /// `closing` (its last frame, which replaces one of the same step).
+    /// `closing` (its last frame, counted as the next tick if one was logged this tick).
     fn observe(
         &mut self,
         elapsed: Duration,

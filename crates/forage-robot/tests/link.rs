@@ -79,12 +79,12 @@ fn a_call_to_a_silent_mote_stays_pending_through_its_retransmissions_and_never_s
     // 60 + 120 + 240 ms at least (RFC 7252's doubling), while every poll came back at once.
     assert!(took >= Duration::from_millis(420), "given up after {took:?}");
     assert!(longest_poll < Duration::from_millis(20), "a poll took {longest_poll:?}");
-    let stats = link.finish();
+    let stats = link.finish(Duration::from_secs(1)).expect("the radio was idle");
     assert_eq!((stats.exchanges, stats.datagrams, stats.no_replies), (1, 3, 1));
 }
 
 #[test]
-fn against_a_mote_the_link_reads_writes_and_locks_and_renews_the_lease_while_idle() {
+fn against_a_mote_the_link_reads_writes_and_locks_renews_the_lease_while_idle_and_lets_go_at_the_end() {
     let stop = Arc::new(AtomicBool::new(false));
     let (address, mote) = serve_mote(Arc::clone(&stop));
     let config = ClientConfig { ack_timeout_ms: 200, lease: 25, ..ClientConfig::default() };
@@ -102,8 +102,9 @@ fn against_a_mote_the_link_reads_writes_and_locks_and_renews_the_lease_while_idl
     let after = after.unwrap();
     assert_eq!((after.pheromones, after.lock), (written, Some(RobotId(7))));
     assert_eq!(mote.lock().unwrap().state().memory().lock_holder(), Some(RobotId(7)));
-    assert_eq!(poll_until_ready(link.unlock(BeaconId(0))).0, Ok(()));
-    let stats = link.finish();
+    // Stopping, the robot releases the lock it holds rather than have the beacon wait.
+    let stats = link.finish(Duration::from_secs(2)).expect("the radio was idle");
+    assert_eq!(mote.lock().unwrap().state().memory().lock_holder(), None);
     assert!(stats.renewals >= 2, "{stats:?}");
     assert_eq!((stats.no_replies, stats.leases_lost), (0, 0), "{stats:?}");
     stop.store(true, Ordering::SeqCst);

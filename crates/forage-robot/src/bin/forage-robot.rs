@@ -31,16 +31,18 @@ fn main() -> ExitCode {
     }
     match forage_robot::runtime::run(&config, &stop) {
         Ok(summary) => {
+            let radio = match summary.link {
+                Some(link) => format!("{} exchanges with motes ({} unanswered)", link.exchanges, link.no_replies),
+                None => "the radio was still busy when the robot stopped".to_string(),
+            };
             println!(
-                "{}: {:.1} s, {} control periods ({} late), {} loop iterations, {} pellets delivered, {} exchanges with motes ({} unanswered)",
+                "{}: {:.1} s, {} control periods ({} more than a period late), {} loop iterations, {} pellets delivered, {radio}",
                 config.name,
                 summary.seconds,
                 summary.periods,
                 summary.overruns,
                 summary.loop_iterations,
                 summary.pellets_delivered,
-                summary.link.exchanges,
-                summary.link.no_replies
             );
             ExitCode::SUCCESS
         }
