@@ -95,6 +95,18 @@ def write_results(
     return directory
 
 
+def strip_window(values: dict[str, float], replicate: int, step: int) -> int:
+    """A strip removal at step 12,800 from 30 pellets a window: down to 5 for longer the wider
+    the strip, then back to 30, 29, 28, 27 for widths 0, 20, 40, 60 (+-1 by replicate)."""
+    width = values["strip_width"]
+    if step <= 12800:
+        return 30 + replicate - 1
+    dip_until = 12800 + 800 * (1 + int(width) // 20)  # wider strips stay down longer
+    if step <= dip_until:
+        return 5
+    return {0.0: 30, 20.0: 29, 40.0: 28, 60.0: 27}[width] + replicate - 1
+
+
 def _write_run(
     directory: Path,
     name: str,

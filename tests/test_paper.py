@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from beaconforage.paper import PAPER, calibration, event_step, strip_recovery
+from beaconforage.paper import PAPER
 from beaconforage.results import load_results
 from beaconforage.stats import analyse
-from synthetic_results import write_results
+from synthetic_results import strip_window, write_results
 
 
 def stats_of(directory: Path):
@@ -23,14 +23,6 @@ def test_every_experiment_of_the_paper_has_findings():
     expected = ["validation", "occlusion", "removal", "reliability", "strip-removal"]
     assert list(PAPER) == expected
     assert all(entry.findings and entry.words for entry in PAPER.values())
-
-
-def test_calibration_is_twelve_steps_times_robots_per_loop_iteration(tmp_path: Path):
-    # The synthetic runs do 12 loop iterations per 800 steps and robot.
-    directory = write_results(tmp_path / "v", "validation", [("robots", "robots", [1, 8])],
-                              lambda values, replicate, step: 1, metric="pellets_delivered")
-    result = calibration(stats_of(directory))
-    assert result == {"robots=1": 800.0, "robots=8": 800.0}
 
 
 def validation_window(values, replicate, step):
@@ -98,35 +90,8 @@ def test_table_1_ordering_with_tied_means_says_they_tie(tmp_path: Path):
     assert verdict.ours.endswith("; equal means (50% and 25%) cannot be ordered"), verdict.ours
 
 
-@pytest.mark.parametrize(
-    ("manifest", "expected"),
-    [
-        ({"event_step": 6400}, (6400, "experiment.json event_step")),
-        ({"treatments": [{"scenario": {"events": [{"kind": "strip_removal", "step": 9600, "width": 20.0}]}}]},
-         (9600, "the treatments' scenarios in experiment.json")),
-        ({"description": "at step 12,000 a strip is removed"}, (12000, "the experiment's description")),
-        ({}, (12800, "D19 (not in experiment.json)")),
-    ],
-)
-def test_event_step_comes_from_the_results_if_they_have_it(manifest, expected):
-    assert event_step(manifest) == expected
-
-
-def strip_window(values, replicate, step):
-    width = values["strip_width"]
-    if step <= 12800:
-        return 30 + replicate - 1
-    dip_until = 12800 + 800 * (1 + int(width) // 20)  # wider strips stay down longer
-    if step <= dip_until:
-        return 5
-    return {0.0: 30, 20.0: 29, 40.0: 28, 60.0: 27}[width] + replicate - 1
-
-
 def test_strip_removal_checks_on_a_recovery_like_the_paper(tmp_path: Path):
     widths = [0.0, 20.0, 40.0, 60.0]
     directory = write_results(tmp_path / "s", "strip-removal", [("strip_width", "strip width", widths)],
                               strip_window, steps=38400, extra={"event_step": 12800})
-    recoveries = strip_recovery(stats_of(directory))
-    assert (recoveries.step, recoveries.baseline) == (12800, 30.0)
-    assert [s.recovered_at for s in recoveries.removed()] == [15200, 16000, 16800]
     assert verdicts("strip-removal", directory) == [True, True, True]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import html
 import re
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
@@ -132,6 +133,45 @@ def test_removal_report_has_table_1_with_overbars(removal_dir: Path):
     assert page.count('<tr class="bar">') == 1 and bar in page, "one overbar: 0% and 25% at 90% occlusion"
 
 
+def test_overlapping_groups_get_their_overbars_on_two_lines(tmp_path: Path):
+    # At 90% occlusion means 10, 12, 14 with sd 1 in 3 runs: neighbours alike, the ends apart.
+    means = {0.0: {0.0: 10, 0.25: 20, 0.5: 30}, 0.9: {0.0: 10, 0.25: 12, 0.5: 14}}
+    factors = [("p_occlude", "P_occlude", [0.0, 0.9]), ("p_remove_optimize", "P_remove=P_optimize", [0.0, 0.25, 0.5])]
+    directory = write_results(tmp_path / "removal", "removal", factors,
+                              lambda v, r, s: means[v["p_occlude"]][v["p_remove_optimize"]] + r - 1)
+    out = build_report(directory)
+    text = (out / "report.md").read_text(encoding="utf-8")
+    assert "| 90% | 0% (10) a | 25% (12) ab | 50% (14) b |" in text
+    page = (out / "report.html").read_text(encoding="utf-8")
+    bars = re.findall(r'<tr class="bar">.*</tr>', page)
+    expected = [
+        '<tr class="bar"><td colspan="1"></td><td class="on" colspan="2"></td><td colspan="2"></td></tr>',
+        '<tr class="bar"><td colspan="2"></td><td class="on" colspan="2"></td><td colspan="1"></td></tr>',
+    ]
+    assert bars == expected, "0% with 25%, then 25% with 50%, above the 90% row"
+
+
+def test_report_html_is_report_md_converted(occlusion_dir: Path):
+    out = build_report(occlusion_dir)
+    text = (out / "report.md").read_text(encoding="utf-8")
+    page = (out / "report.html").read_text(encoding="utf-8")
+    headings = [(len(marks), title) for marks, title in re.findall(r"^(#+) (.*)$", text, re.MULTILINE)]
+    html_headings = [(int(level), html.unescape(title)) for level, title in re.findall(r"<h(\d)>(.*?)</h\1>", page)]
+    assert html_headings == headings
+    assert page.count("<table>") == text.count("\n| --- |")
+    assert "One-way ANOVA of <code>pellets_window</code>" in page and "p &lt; 0.001" in page
+
+
+def test_every_p_value_is_written_one_way(occlusion_dir: Path, removal_dir: Path, tmp_path: Path):
+    text = (build_report([occlusion_dir, removal_dir], tmp_path / "all") / "report.md").read_text(encoding="utf-8")
+    written = re.findall(r"\bp(?:_adj)? ([=<] [0-9.e+-]+)", text)
+    odd = [p for p in written if not re.fullmatch(r"= [01]\.\d{3}|< 0\.001|< 0\.05", p)]
+    assert len(written) > 10 and not odd, f"p-values written another way: {odd}"
+    tukey = _table_after(text, "#### Every pair (Tukey HSD)")
+    cells = [row.split(" | ")[3] for row in tukey[2:]]
+    assert cells and all(re.fullmatch(r"[01]\.\d{3}|< 0\.001", cell) for cell in cells), cells
+
+
 def test_combined_report_has_one_section_per_experiment(occlusion_dir: Path, removal_dir: Path, tmp_path: Path):
     out = build_report([occlusion_dir, removal_dir], tmp_path / "all")
     text = (out / "report.md").read_text(encoding="utf-8")
@@ -153,7 +193,7 @@ def test_figure_5_layout_leaves_out_an_occlusion_level_and_styles_by_removal(rem
 def test_time_ticks_label_hours_for_twelve_hours():
     positions, labels = time_ticks(38400)
     assert positions == [0, 6400, 12800, 19200, 25600, 32000, 38400]
-    assert labels[2] == "12800\n(4 hours)"
+    assert labels[2] == "12,800\n(4 hours)"
 
 
 # --- what the robots did, and the readings ----------------------------------------------
@@ -190,9 +230,9 @@ def test_report_shows_what_the_robots_did_per_treatment(counted_occlusion_dir: P
     # Four windows per run: 40 tries, 8 placed, 12 failing the spot check, 20 at walls.
     assert deploys[2].startswith("| P_occlude=0 | 40 | 8 | 12 | 20 | 0 | 0 | 0 |"), deploys[2]
     moves = _table_after(text, "#### CanMoveBeacon and MoveBeacon")
-    assert moves[2].startswith("| P_occlude=0 | 16 | 25.0% | 0.0% | 75.0% |"), moves[2]
+    assert moves[2].startswith("| P_occlude=0 | 16 | 25% | 0% | 75% |"), moves[2]
     time = _table_after(text, "#### Where the robots' time went")
-    shares = "| P_occlude=0.3 | 25.0% | 75.0% | 0.0% | 0.0% | 0.0% | 0.0% | 10.0% |"
+    shares = "| P_occlude=0.3 | 25% | 75% | 0% | 0% | 0% | 0% | 10% |"
     assert time[3].startswith(shares), time[3]
     assert time[3].endswith("| 4 | 600 | 0 |"), "4 pellets picked up, 600 steps each; deliveries took no steps"
     means = pd.read_csv(out / "occlusion-activity.csv", index_col="label")

@@ -3,23 +3,30 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from beaconforage.results import load_results
 from beaconforage.stats import (
     HomogeneousGroups,
     analyse,
+    calibration,
     compare,
+    event_step,
+    first_food,
     homogeneous_groups,
     one_way_anova,
     samples_at,
+    strip_recovery,
     summarize,
     tukey_hsd,
 )
 from scipy import stats as scipy_stats
 from statsmodels.formula.api import ols
 from statsmodels.stats.anova import anova_lm
+from synthetic_results import strip_window, write_results
 
 # McDonald, Handbook of Biological Statistics: anterior adductor muscle scar length /
 # shell length of the mussel Mytilus trossulus at five sites. Published answer:
@@ -195,3 +202,54 @@ def test_analyse_compares_within_each_level_of_the_first_of_two_factors():
     assert result.within[0.0].tukey.differ("o=0, r=0", "o=0, r=0.5"), "means 1 and 6, sd 1"
     assert not result.within[0.5].tukey.differ("o=0.5, r=0", "o=0.5, r=0.5"), "the same values"
     assert result.label_of(0.5, 0.0) == "o=0.5, r=0"
+
+
+# Beside the tests: calibration, first food, recovery from a strip removal.
+
+
+def test_calibration_is_twelve_steps_times_robots_per_loop_iteration(tmp_path: Path):
+    # The synthetic runs do 12 loop iterations per 800 steps and robot.
+    directory = write_results(tmp_path / "v", "validation", [("robots", "robots", [1, 8])],
+                              lambda values, replicate, step: 1, metric="pellets_delivered")
+    result = calibration(analyse(*load_results(directory)))
+    assert result == {"robots=1": 800.0, "robots=8": 800.0}
+
+
+def test_first_food_counts_a_run_that_never_delivers_as_one_measurement_after_the_last(tmp_path: Path):
+    # robots=1: replicates 0 and 1 deliver from step 1600, replicate 2 never (step 3200 + 800).
+    directory = write_results(tmp_path / "v", "validation", [("robots", "robots", [1, 8])],
+                              lambda values, replicate, step: int(step >= 1600 and (values["robots"] > 1 or replicate < 2)),
+                              metric="pellets_delivered")
+    result = first_food(analyse(*load_results(directory)))
+    assert result == {"robots=1": (1600 + 1600 + 4000) / 3, "robots=8": 1600.0}
+
+
+@pytest.mark.parametrize(
+    ("manifest", "expected"),
+    [
+        ({"event_step": 6400}, (6400, "experiment.json event_step")),
+        ({"treatments": [{"scenario": {"events": [{"kind": "strip_removal", "step": 9600, "width": 20.0}]}}]},
+         (9600, "the treatments' scenarios in experiment.json")),
+        ({"description": "at step 12,000 a strip is removed"}, (12000, "the experiment's description")),
+        ({}, (12800, "D19 (not in experiment.json)")),
+    ],
+)
+def test_event_step_comes_from_the_results_if_they_have_it(manifest, expected):
+    assert event_step(manifest) == expected
+
+
+def test_strip_recovery_finds_the_level_before_and_the_time_back_at_90_percent(tmp_path: Path):
+    widths = [0.0, 20.0, 40.0, 60.0]
+    directory = write_results(tmp_path / "s", "strip-removal", [("strip_width", "strip width", widths)],
+                              strip_window, steps=38400, extra={"event_step": 12800})
+    recoveries = strip_recovery(analyse(*load_results(directory)))
+    assert (recoveries.step, recoveries.baseline) == (12800, 30.0)
+    assert [s.recovered_at for s in recoveries.removed()] == [15200, 16000, 16800]
+    assert [s.after for s in recoveries.removed()] == [29.0, 28.0, 27.0]
+
+
+def test_strip_recovery_needs_measurements_after_the_removal(tmp_path: Path):
+    directory = write_results(tmp_path / "s", "strip-removal", [("strip_width", "strip width", [0.0, 20.0])],
+                              strip_window, steps=12800, extra={"event_step": 12800})
+    with pytest.raises(ValueError, match="no measurements on both sides of the removal at step 12,800"):
+        strip_recovery(analyse(*load_results(directory)))

@@ -21,6 +21,8 @@ from typing import Any
 
 import pandas as pd
 
+from beaconforage.text import number, share
+
 __all__ = [
     "ACTIVITY_TABLES",
     "STATE_COLUMNS",
@@ -122,19 +124,6 @@ class ActivityTable:
         return rows
 
 
-def _count(value: float) -> str:
-    """A mean count: `1,234`, `56.7`, `0.25`, `-` when undefined."""
-    if math.isnan(value):
-        return "-"
-    if abs(value) >= 100:
-        return f"{value:,.0f}"
-    return f"{value:.3g}"
-
-
-def _share(value: float) -> str:
-    return "-" if math.isnan(value) else f"{value:.1%}"
-
-
 def _mean(column: str) -> Callable[[pd.DataFrame], float]:
     return lambda runs: float(runs[column].mean())
 
@@ -152,16 +141,16 @@ def _pooled(numerator: str | Sequence[str], denominator: str | Sequence[str]) ->
 
 
 def _counts(pairs: Sequence[tuple[str, str]]) -> tuple[Column, ...]:
-    return tuple(Column(header, _mean(column), _count) for header, column in pairs)
+    return tuple(Column(header, _mean(column), number) for header, column in pairs)
 
 
 def _condition_columns(check: str) -> tuple[Column, ...]:
     names = [f"{check}_ok", *(f"{check}_unmet_{k}" for k in range(6))]
     shares = tuple(
-        Column(header, _pooled(name, names), _share)
+        Column(header, _pooled(name, names), share)
         for header, name in zip(["held", "(0) landmark", "(1)", "(2)", "(3)", "(4)", "(5)"], names)
     )
-    return (Column("checks", lambda runs: float(runs[names].to_numpy().sum(axis=1).mean()), _count), *shares)
+    return (Column("checks", lambda runs: float(runs[names].to_numpy().sum(axis=1).mean()), number), *shares)
 
 
 ACTIVITY_TABLES: tuple[ActivityTable, ...] = (
@@ -222,7 +211,7 @@ ACTIVITY_TABLES: tuple[ActivityTable, ...] = (
                 "failed",
                 _pooled(["goto_lost_sight", "goto_gave_up", "goto_target_gone"],
                         ["goto_arrived", "goto_lost_sight", "goto_gave_up", "goto_target_gone"]),
-                _share,
+                share,
             ),
             *_counts([("panics found the network", "panics_found_network"), ("panics gave up", "panics_gave_up")]),
         ),
@@ -236,19 +225,19 @@ ACTIVITY_TABLES: tuple[ActivityTable, ...] = (
         "up a pellet, and from there to delivering it.",
         (
             *(
-                Column(header, _pooled(name, list(_TIME)), _share)
+                Column(header, _pooled(name, list(_TIME)), share)
                 for header, name in zip(
                     ["surveying", "travelling", "waiting for sight", "walking", "spiralling", "in nest"],
                     ["time_surveying", "time_travelling", "time_waiting_for_sight", "time_walking",
                      "time_spiralling", "time_in_nest"],
                 )
             ),
-            Column("bumping", _pooled("time_bumping", list(_TIME)), _share),
-            Column("at nest", _pooled("time_at_nest", list(_TIME)), _share),
-            Column("at food", _pooled("time_at_food", list(_TIME)), _share),
-            Column("pellets picked up", _mean("pellets_picked_up"), _count),
-            Column("steps to food", _pooled("trip_steps_to_food", "pellets_picked_up"), _count),
-            Column("steps to nest", _pooled("trip_steps_to_nest", "pellets_window"), _count),
+            Column("bumping", _pooled("time_bumping", list(_TIME)), share),
+            Column("at nest", _pooled("time_at_nest", list(_TIME)), share),
+            Column("at food", _pooled("time_at_food", list(_TIME)), share),
+            Column("pellets picked up", _mean("pellets_picked_up"), number),
+            Column("steps to food", _pooled("trip_steps_to_food", "pellets_picked_up"), number),
+            Column("steps to nest", _pooled("trip_steps_to_nest", "pellets_window"), number),
         ),
         (*_TIME, "time_bumping", "trip_steps_to_food"),
     ),

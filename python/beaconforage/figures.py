@@ -37,6 +37,7 @@ from matplotlib.lines import Line2D
 from scipy import stats as _scipy
 
 from beaconforage.files import write_atomically
+from beaconforage.text import setting
 
 __all__ = [
     "LINE_STYLES",
@@ -97,7 +98,7 @@ def time_ticks(last_step: int, steps_per_hour: int = STEPS_PER_HOUR) -> tuple[li
 
     Example:
         >>> time_ticks(3200)
-        ([0, 800, 1600, 2400, 3200], ['0', '800\\n(15 min)', '1600\\n(30 min)', '2400\\n(45 min)', '3200\\n(60 min)'])
+        ([0, 800, 1600, 2400, 3200], ['0', '800\\n(15 min)', '1,600\\n(30 min)', '2,400\\n(45 min)', '3,200\\n(60 min)'])
     """
     quarter = steps_per_hour // 4
     if last_step <= 2 * steps_per_hour:
@@ -109,10 +110,10 @@ def time_ticks(last_step: int, steps_per_hour: int = STEPS_PER_HOUR) -> tuple[li
     labels = ["0"]
     for step in positions[1:]:
         if interval < steps_per_hour:
-            labels.append(f"{step}\n({step * 60 // steps_per_hour} min)")
+            labels.append(f"{step:,}\n({step * 60 // steps_per_hour} min)")
         else:
             hours_done = step // steps_per_hour
-            labels.append(f"{step}\n({hours_done} hour{'s' if hours_done != 1 else ''})")
+            labels.append(f"{step:,}\n({hours_done} hour{'s' if hours_done != 1 else ''})")
     return positions, labels
 
 
@@ -122,7 +123,7 @@ def metric_title(metric: str, measure_every: int, steps_per_hour: int = STEPS_PE
         return "Food pellets gathered so far"
     if metric == "pellets_window":
         minutes = measure_every * 60 / steps_per_hour
-        span = f"{minutes:g} minutes" if minutes == int(minutes) else f"{measure_every} steps"
+        span = f"{setting(minutes)} minutes" if minutes == int(minutes) else f"{measure_every} steps"
         return f"Food pellets gathered in the past {span}"
     return metric.replace("_", " ")
 
@@ -226,12 +227,12 @@ def _factor_legends(
     levels = {name: [float(v) for v in factor[name]["values"]] for name in (colour_factor, style_factor)}
     present = {name: {_index(levels[name], t["values"][name]) for t in shown} for name in (colour_factor, style_factor)}
     colours = [
-        Line2D([], [], color=palette[i], linewidth=1.4, label=f"{levels[colour_factor][i]:g}")
+        Line2D([], [], color=palette[i], linewidth=1.4, label=setting(levels[colour_factor][i]))
         for i in sorted(present[colour_factor])
     ]
     styles = [
         Line2D([], [], color="0.2", linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=1.4,
-               label=f"{levels[style_factor][i]:g}")
+               label=setting(levels[style_factor][i]))
         for i in sorted(present[style_factor])
     ]
     first = axes.legend(handles=colours, title=title[colour_factor], fontsize=7, title_fontsize=7, frameon=False,

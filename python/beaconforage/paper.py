@@ -19,44 +19,41 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import re
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
-import pandas as pd
 from scipy import stats as _scipy
 
-from beaconforage.stats import Comparison, ExperimentStats, compare
+from beaconforage.stats import (
+    RECOVERED_SHARE,
+    Comparison,
+    ExperimentStats,
+    StripRecoveries,
+    StripRecovery,
+    calibration,
+    compare,
+    first_food,
+    strip_recovery,
+)
+from beaconforage.text import number, p_value, setting, share
 
 __all__ = [
     "CALIBRATION_STEPS",
-    "EVENT_STEP",
     "PAPER",
     "TABLE_1",
     "Finding",
     "PaperExperiment",
-    "StripRecoveries",
-    "StripRecovery",
     "Verdict",
-    "calibration",
-    "event_step",
-    "first_food",
-    "strip_recovery",
 ]
 
 CALIBRATION_STEPS = 800
 """The paper's steps for twelve loop iterations in the validation field (section 5.1)."""
 
-EVENT_STEP = 12_800
-"""D19: the strip removal happens at hour 4, step 12,800, unless the results say otherwise."""
-
 _CALIBRATION_TOLERANCE = 0.2  # "approximately 800": within 20%
 _PARALYZED = 0.1  # "paralyzed": under 10% of the best swarm's food
 _CLOSE_TO_TOTAL = 0.8  # recovery "close to total": back to 80% of the pre-removal level
-_RECOVERED = 0.9  # a strip has "recovered" once its mean is back at 90% of that level
 _LINEAR_R2 = 0.9  # "almost perfectly linearly": R^2 of a straight line at least 0.9
-_FINAL_HOUR_WINDOWS = 4  # the last hour, four 15-minute windows
 _FINAL_TUKEY = "Tukey HSD on the runs' final-hour means"
 
 
@@ -90,7 +87,7 @@ class Finding:
         """`check(stats)`, undecided instead of failing when a treatment is missing."""
         try:
             return self.check(stats)
-        except (KeyError, ValueError) as error:  # _Undecidable, or a treatment missing
+        except (KeyError, ValueError) as error:  # _Undecidable, too little data for stats, a treatment missing
             reason = error.args[0] if error.args else error
             return Verdict(None, f"cannot decide: {reason}")
 
@@ -127,19 +124,9 @@ class _Undecidable(ValueError):
 # --- helpers -------------------------------------------------------------------------
 
 
-def _p(p: float) -> str:
-    """`= 0.032`, `< 0.001`, `undefined`."""
-    if math.isnan(p):
-        return "undefined"
-    return "< 0.001" if p < 0.001 else f"= {p:.2g}"
-
-
 def _pct(value: float) -> str:
-    return f"{value * 100:g}%"
-
-
-def _mean_text(comparison: Comparison, label: str) -> str:
-    return f"{comparison.mean(label):.3g}"
+    """A probability setting: `25%`."""
+    return setting(value, percent=True)
 
 
 def _labels(stats: ExperimentStats, values: Sequence[float]) -> list[str]:
@@ -150,34 +137,14 @@ def _labels(stats: ExperimentStats, values: Sequence[float]) -> list[str]:
 def _pair_text(comparison: Comparison, first: str, second: str) -> str:
     test = comparison.tukey.test(first, second)
     mark = "significant" if test.significant else "not significant"
-    return f"{first} vs {second}: p_adj {_p(test.p_adjusted)}, {mark}"
+    return f"{first} vs {second}: {p_value(test.p_adjusted, 'p_adj')}, {mark}"
 
 
 def _order_text(order: Sequence[str], means: Mapping[str, float], name: Callable[[str], str]) -> str:
-    return " < ".join(f"{name(label)} ({means[label]:.3g})" for label in order)
+    return " < ".join(f"{name(label)} ({number(means[label])})" for label in order)
 
 
 # --- calibration ---------------------------------------------------------------------
-
-
-def calibration(stats: ExperimentStats) -> dict[str, float]:
-    """Steps per twelve loop iterations, per treatment, at the last measurement.
-
-    Per run 12 * step * robots_released / loop_iterations (the loop iterations a robot
-    does in the field, on average; robots released late count as in the field from step
-    0, so this overstates the steps for large staggered swarms), then the mean over runs.
-    Runs with no loop iteration are left out.
-
-    Raises:
-        KeyError: If the results lack `robots_released` or `loop_iterations`.
-    """
-    for column in ("robots_released", "loop_iterations"):
-        if column not in stats.frame.columns:
-            raise KeyError(f"the results have no column {column!r}")
-    rows = stats.frame[(stats.frame["step"] == stats.step) & (stats.frame["loop_iterations"] > 0)]
-    per_run = 12.0 * rows["step"] * rows["robots_released"] / rows["loop_iterations"]
-    means = per_run.groupby(rows["label"], sort=False).mean()
-    return {label: float(means[label]) for label in stats.levels if label in means.index}
 
 
 def _check_calibration(stats: ExperimentStats) -> Verdict:
@@ -189,7 +156,7 @@ def _check_calibration(stats: ExperimentStats) -> Verdict:
         raise _Undecidable("no swarm of 1 to 8 robots (the physical robots' sizes) in the results")
     low, high = CALIBRATION_STEPS * (1 - _CALIBRATION_TOLERANCE), CALIBRATION_STEPS * (1 + _CALIBRATION_TOLERANCE)
     inside = all(low <= value <= high for value in small.values())
-    shown = ", ".join(f"{label}: {value:.0f}" for label, value in values.items())
+    shown = ", ".join(f"{label}: {number(value)}" for label, value in values.items())
     return Verdict(inside, f"steps per twelve loop iterations: {shown}")
 
 
@@ -220,8 +187,8 @@ def _check_more_robots(stats: ExperimentStats) -> Verdict:
     increasing = all(b > a for a, b in itertools.pairwise(means))
     ratios = [b / a if a > 0 else math.inf for a, b in itertools.pairwise(means)]
     sublinear = all(ratio < 2 for ratio in ratios)
-    shown = ", ".join(f"{n}: {m:.3g}" for n, m in zip(_UP_TO_16, means))
-    gains = ", ".join(f"x{r:.2f}" for r in ratios)
+    shown = ", ".join(f"{n}: {number(m)}" for n, m in zip(_UP_TO_16, means))
+    gains = ", ".join(f"x{number(r)}" for r in ratios)
     return Verdict(
         increasing and sublinear,
         f"means {shown}; {'rising' if increasing else 'not rising'} at every doubling; "
@@ -235,7 +202,7 @@ def _check_32_fewer(stats: ExperimentStats) -> Verdict:
     fewer = comparison.mean(thirty_two) < comparison.mean(sixteen)
     return Verdict(
         fewer,
-        f"32 robots {_mean_text(comparison, thirty_two)} vs 16 robots {_mean_text(comparison, sixteen)} "
+        f"32 robots {number(comparison.mean(thirty_two))} vs 16 robots {number(comparison.mean(sixteen))} "
         f"({_pair_text(comparison, sixteen, thirty_two)})",
     )
 
@@ -247,7 +214,7 @@ def _check_64_fewer(stats: ExperimentStats) -> Verdict:
     fewer = comparison.mean(sixty_four) < comparison.mean(thirty_two)
     return Verdict(
         fewer and test.significant,
-        f"64 robots {_mean_text(comparison, sixty_four)} vs 32 robots {_mean_text(comparison, thirty_two)} "
+        f"64 robots {number(comparison.mean(sixty_four))} vs 32 robots {number(comparison.mean(thirty_two))} "
         f"({_pair_text(comparison, thirty_two, sixty_four)})",
     )
 
@@ -258,7 +225,7 @@ def _check_all_differ(stats: ExperimentStats) -> Verdict:
     sizes = ", ".join(comparison.labels)
     if not alike:
         return Verdict(True, f"all {len(comparison.tukey.tests)} pairs of {sizes} differ significantly")
-    shown = "; ".join(f"{t.first} vs {t.second} (p_adj {_p(t.p_adjusted)})" for t in alike)
+    shown = "; ".join(f"{t.first} vs {t.second} ({p_value(t.p_adjusted, 'p_adj')})" for t in alike)
     return Verdict(False, f"{len(alike)} of {len(comparison.tukey.tests)} pairs do not differ significantly: {shown}")
 
 
@@ -270,21 +237,8 @@ def _check_paralyzed(stats: ExperimentStats) -> Verdict:
     best = max(means.values())
     if best <= 0:
         raise _Undecidable("no swarm size delivered any food")
-    text = f"128 robots {food:.3g} pellets, {food / best:.0%} of the best swarm's {best:.3g}"
+    text = f"128 robots {number(food)} pellets, {share(food / best)} of the best swarm's {number(best)}"
     return Verdict(food <= _PARALYZED * best, text)
-
-
-def first_food(stats: ExperimentStats) -> dict[str, float]:
-    """Per treatment, the mean over runs of the first measurement time with food
-    delivered; a run that never delivers counts as one measurement after the last."""
-    frame = stats.frame
-    fed = frame[frame["pellets_delivered"] > 0].groupby(["label", "replicate"])["step"].min()
-    runs = frame[["label", "replicate"]].drop_duplicates()
-    every = int(stats.manifest.get("measure_every") or 800)
-    never = stats.steps()[-1] + every
-    firsts = [fed.get((row.label, row.replicate), never) for row in runs.itertuples()]
-    means = pd.Series(firsts, index=runs["label"].to_numpy(), dtype=float).groupby(level=0, sort=False).mean()
-    return {label: float(means[label]) for label in stats.levels if label in means.index}
 
 
 def _check_slow_start(stats: ExperimentStats) -> Verdict:
@@ -292,7 +246,7 @@ def _check_slow_start(stats: ExperimentStats) -> Verdict:
     labels = _labels(stats, (16, 32, 64))
     times = [firsts[label] for label in labels]
     slower = times[0] < times[1] < times[2]
-    shown = ", ".join(f"{n} robots step {t:,.0f}" for n, t in zip((16, 32, 64), times))
+    shown = ", ".join(f"{n} robots step {number(t)}" for n, t in zip((16, 32, 64), times))
     return Verdict(slower, f"mean first measurement with food delivered: {shown}")
 
 
@@ -332,10 +286,10 @@ def _check_occlusion_falls(stats: ExperimentStats) -> Verdict:
     means = stats.overall.means()
     falling = all(means[b] < means[a] for a, b in itertools.pairwise(labels[2:]))
     small_loss = means[labels[2]] / means[labels[0]] if means[labels[0]] > 0 else math.nan
-    shown = ", ".join(f"{_pct(v)}: {means[label]:.3g}" for v, label in zip(_OCCLUSION, labels))
+    shown = ", ".join(f"{_pct(v)}: {number(means[label])}" for v, label in zip(_OCCLUSION, labels))
     return Verdict(
         falling,
-        f"means {shown}; 30% keeps {small_loss:.0%} of 0%; "
+        f"means {shown}; 30% keeps {share(small_loss)} of 0%; "
         f"{'falling' if falling else 'not falling'} at every step from 30% on",
     )
 
@@ -413,8 +367,8 @@ def _check_removal_helps_without_occlusion(stats: ExperimentStats) -> Verdict:
     for name, x in (("25%", quarter), ("50%", half)):
         test = comparison.tukey.test(base, x)
         parts.append(
-            f"{name} {comparison.mean(x):.3g} vs 0% {comparison.mean(base):.3g} "
-            f"(p_adj {_p(test.p_adjusted)}, {'significant' if test.significant else 'not significant'})"
+            f"{name} {number(comparison.mean(x))} vs 0% {number(comparison.mean(base))} "
+            f"({p_value(test.p_adjusted, 'p_adj')}, {'significant' if test.significant else 'not significant'})"
         )
     return Verdict(better, "; ".join(parts))
 
@@ -429,8 +383,8 @@ def _check_removal_helps_when_occluded(stats: ExperimentStats) -> Verdict:
         test = comparison.tukey.test(labels[0], labels[2])
         agree = agree and rising and test.significant
         parts.append(
-            f"{_pct(occlusion)} occlusion: means {', '.join(f'{m:.3g}' for m in means)} for removal 0, 25, 50% "
-            f"({'rising' if rising else 'not rising'}), 0% vs 50% p_adj {_p(test.p_adjusted)} "
+            f"{_pct(occlusion)} occlusion: means {', '.join(number(m) for m in means)} for removal 0, 25, 50% "
+            f"({'rising' if rising else 'not rising'}), 0% vs 50% {p_value(test.p_adjusted, 'p_adj')} "
             f"({'significant' if test.significant else 'not significant'})"
         )
     return Verdict(agree, "; ".join(parts))
@@ -467,115 +421,12 @@ def _check_linear(stats: ExperimentStats) -> Verdict:
     agrees = bool(fit.slope > 0 and fit.rvalue**2 >= _LINEAR_R2)
     return Verdict(
         agrees,
-        f"treatment means on reliability: slope {fit.slope / 100:.3g} pellets per percentage point, "
-        f"R^2 = {fit.rvalue**2:.3f}; over single runs R^2 = {run_fit.rvalue**2:.3f}",
+        f"treatment means on reliability: slope {number(fit.slope / 100)} pellets per percentage point, "
+        f"R^2 = {number(fit.rvalue**2)}; over single runs R^2 = {number(run_fit.rvalue**2)}",
     )
 
 
 # --- strip removal -------------------------------------------------------------------
-
-
-def event_step(manifest: Mapping[str, Any]) -> tuple[int, str]:
-    """The strip-removal step and where it came from.
-
-    Looked for, in order: a top-level `event_step` in experiment.json; the first
-    `strip_removal` event of a treatment's resolved `scenario` (if the manifest carries
-    it); the description's "step 12,800"; else D19's 12,800.
-    """
-    if "event_step" in manifest:
-        return int(manifest["event_step"]), "experiment.json event_step"
-    for treatment in manifest.get("treatments", []):
-        for event in (treatment.get("scenario") or {}).get("events", []):
-            if event.get("kind") == "strip_removal" and "step" in event:
-                return int(event["step"]), "the treatments' scenarios in experiment.json"
-    match = re.search(r"\bstep\s+(\d[\d,_]*)", str(manifest.get("description", "")))
-    if match:
-        return int(re.sub(r"[,_]", "", match.group(1))), "the experiment's description"
-    return EVENT_STEP, "D19 (not in experiment.json)"
-
-
-@dataclasses.dataclass(frozen=True)
-class StripRecovery:
-    """How one strip width recovered.
-
-    Attributes:
-        label: The treatment.
-        width: The strip's width.
-        before_own: This treatment's mean metric in the window just before the removal.
-        after: Mean over runs of each run's mean over the final hour's windows.
-        lowest: Lowest treatment mean after the removal.
-        recovered_at: First measurement after the removal with the treatment mean back
-            at 90% of the baseline; None if never.
-        final_runs: Each run's mean over the final hour's windows (for Tukey's test).
-    """
-
-    label: str
-    width: float
-    before_own: float
-    after: float
-    lowest: float
-    recovered_at: int | None
-    final_runs: np.ndarray = dataclasses.field(repr=False, compare=False)
-
-
-@dataclasses.dataclass(frozen=True)
-class StripRecoveries:
-    """The strip-removal experiment's recovery figures.
-
-    Attributes:
-        step: The removal step.
-        source: Where `step` came from (`event_step`).
-        before_step: The measurement just before (or at) the removal.
-        baseline: The mean metric over every run of every width at `before_step`:
-            until the removal all treatments run the same scenario, so their pooled
-            mean is the best estimate of the level the removal interrupts.
-        final_steps: The final hour's measurement times.
-        strips: One per width, in treatment order.
-    """
-
-    step: int
-    source: str
-    before_step: int
-    baseline: float
-    final_steps: tuple[int, ...]
-    strips: tuple[StripRecovery, ...]
-
-    def ratio(self, strip: StripRecovery) -> float:
-        """The final hour's level as a share of the baseline."""
-        return strip.after / self.baseline if self.baseline > 0 else math.nan
-
-    def removed(self) -> list[StripRecovery]:
-        """The widths above 0, narrowest first."""
-        return sorted((s for s in self.strips if s.width > 0), key=lambda s: s.width)
-
-
-def strip_recovery(stats: ExperimentStats) -> StripRecoveries:
-    """Level before the removal, final-hour level, dip and time back at 90%, per width.
-
-    Raises:
-        ValueError: If there are no measurements on both sides of the removal.
-    """
-    step, source = event_step(stats.manifest)
-    steps = stats.steps()
-    before_steps = [s for s in steps if s <= step]
-    after_steps = [s for s in steps if s > step]
-    if not before_steps or not after_steps:
-        raise _Undecidable(f"no measurements on both sides of the removal at step {step:,} ({source})")
-    before_step = before_steps[-1]
-    final = tuple(after_steps[-_FINAL_HOUR_WINDOWS:])
-    frame = stats.frame
-    metric = stats.metric
-    baseline = float(frame.loc[frame["step"] == before_step, metric].mean())
-    means = frame.groupby(["label", "step"])[metric].mean()
-    per_run_final = frame[frame["step"].isin(final)].groupby(["label", "replicate"])[metric].mean()
-    strips = []
-    for label, (width,) in stats.levels.items():
-        series = [float(means[(label, s)]) for s in after_steps]
-        runs = per_run_final.loc[label].to_numpy(dtype=float)
-        back = next((s for s, m in zip(after_steps, series) if m >= _RECOVERED * baseline), None)
-        before_own = float(means[(label, before_step)])
-        strips.append(StripRecovery(label, width, before_own, float(runs.mean()), min(series), back, runs))
-    return StripRecoveries(step, source, before_step, baseline, final, tuple(strips))
 
 
 def _removed_strips(stats: ExperimentStats) -> tuple[StripRecoveries, list[StripRecovery]]:
@@ -593,12 +444,12 @@ def _check_close_to_total(stats: ExperimentStats) -> Verdict:
     close = all(recoveries.ratio(s) >= _CLOSE_TO_TOTAL for s in removed)
     text = (
         f"final hour as a share of the level before the removal at step {recoveries.step:,} "
-        f"({recoveries.baseline:.3g}, all widths pooled; step from {recoveries.source}), by width: "
-        + ", ".join(f"{s.width:g}: {recoveries.ratio(s):.0%}" for s in removed)
+        f"({number(recoveries.baseline)}, all widths pooled; step from {recoveries.source}), by width: "
+        + ", ".join(f"{setting(s.width)}: {share(recoveries.ratio(s))}" for s in removed)
     )
     control = next((s for s in recoveries.strips if s.width == 0), None)
     if control is not None and control.after > 0:
-        shares = ", ".join(f"{s.width:g}: {s.after / control.after:.0%}" for s in removed)
+        shares = ", ".join(f"{setting(s.width)}: {share(s.after / control.after)}" for s in removed)
         text += f"; as a share of the control's final hour: {shares}"
     return Verdict(close, text)
 
@@ -608,20 +459,20 @@ def _check_slower_wider(stats: ExperimentStats) -> Verdict:
     times = [math.inf if s.recovered_at is None else s.recovered_at for s in removed]
     slower = all(b >= a for a, b in itertools.pairwise(times))
     shown = ", ".join(
-        f"{s.width:g}: " + ("never" if s.recovered_at is None else f"step {s.recovered_at:,}") for s in removed
+        f"{setting(s.width)}: " + ("never" if s.recovered_at is None else f"step {s.recovered_at:,}") for s in removed
     )
-    return Verdict(slower, f"mean back at 90% of the level before the removal, by width: {shown}")
+    return Verdict(slower, f"mean back at {_pct(RECOVERED_SHARE)} of the level before the removal, by width: {shown}")
 
 
 def _check_lower_wider(stats: ExperimentStats) -> Verdict:
     _, removed = _removed_strips(stats)
-    text = "final hour's level by width: " + ", ".join(f"{s.width:g}: {s.after:.3g}" for s in removed)
+    text = "final hour's level by width: " + ", ".join(f"{setting(s.width)}: {number(s.after)}" for s in removed)
     swapped = [(narrow, wide) for narrow, wide in itertools.combinations(removed, 2) if wide.after > narrow.after]
     if not swapped:
         return Verdict(True, f"{text}; never higher for a wider strip")
     tukey = compare({s.label: s.final_runs for s in removed}, stats.alpha).tukey
     significant = [(a, b) for a, b in swapped if tukey.differ(a.label, b.label)]
-    shown = ", ".join(f"{b.width:g} above {a.width:g}" for a, b in (significant or swapped))
+    shown = ", ".join(f"{setting(b.width)} above {setting(a.width)}" for a, b in (significant or swapped))
     if significant:
         return Verdict(False, f"{text}; a wider strip significantly higher: {shown} ({_FINAL_TUKEY})")
     return Verdict(None, f"{text}; higher for a wider strip ({shown}) but not significantly ({_FINAL_TUKEY})")
@@ -670,13 +521,13 @@ PAPER: dict[str, PaperExperiment] = {
             ),
             Finding(
                 "With 128 robots the swarm is paralyzed.",
-                f"mean(128) at most {_PARALYZED:.0%} of the best swarm size's mean",
+                f"mean(128) at most {_pct(_PARALYZED)} of the best swarm size's mean",
                 _check_paralyzed,
             ),
             Finding(
                 "Twelve loop iterations take about 800 steps (15 minutes of robot time).",
                 "12 x step x robots_released / loop_iterations at 60 min, mean over runs, within "
-                f"{_CALIBRATION_TOLERANCE:.0%} of 800 for 1 to 8 robots (the paper names no swarm size)",
+                f"{_pct(_CALIBRATION_TOLERANCE)} of 800 for 1 to 8 robots (the paper names no swarm size)",
                 _check_calibration,
             ),
         ),
@@ -794,13 +645,13 @@ PAPER: dict[str, PaperExperiment] = {
         findings=(
             Finding(
                 "Recovery is close to total (but not total).",
-                f"for every width > 0 the final hour's mean is at least {_CLOSE_TO_TOTAL:.0%} of the "
+                f"for every width > 0 the final hour's mean is at least {_pct(_CLOSE_TO_TOTAL)} of the "
                 "window just before the removal (all widths pooled: they are the same runs until then)",
                 _check_close_to_total,
             ),
             Finding(
                 "The wider the strip, the slower the recovery.",
-                f"first measurement with the mean back at {_RECOVERED:.0%} of the pre-removal level "
+                f"first measurement with the mean back at {_pct(RECOVERED_SHARE)} of the pre-removal level "
                 "is no earlier for a wider strip (never counts as latest; 800-step resolution)",
                 _check_slower_wider,
             ),

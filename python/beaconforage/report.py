@@ -2,12 +2,14 @@
 
 `build_report` reads results directories (docs/results-format.md), tests the experiment's
 metric at the last measurement (one-way ANOVA and Tukey HSD at p = 0.05, as the paper
-does), draws the paper's figure, and writes `report.md` and `report.html` with one
-section per experiment: what was run, the figure, the ANOVA line, the homogeneous groups
-(Table 1 for the removal experiment), and a "paper vs ours" table whose every row names
-the test behind it. `report.html` is self-contained (figures inline as SVG); `report.md`
-shows the PNG files written beside it. Every file is written atomically and depends on the
-results alone (no dates), so the same results give the same report.
+does), draws the paper's figure, and writes `report.md` with one section per experiment:
+what was run, the figure, the ANOVA line, the homogeneous groups (Table 1 for the removal
+experiment), and a "paper vs ours" table whose every row names the test behind it. The
+report is written once, as Markdown; `report.html` is that Markdown converted by
+markdown-it-py, self-contained (figures inline as SVG, where `report.md` shows the PNG
+files beside it) and with Table 1's overbars. Numbers are written as `beaconforage.text`
+says. Every file is written atomically and depends on the results alone (no dates), so the
+same results give the same report.
 
 Example:
     >>> from beaconforage.report import build_report
@@ -24,17 +26,30 @@ import dataclasses
 import html
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from markdown_it import MarkdownIt
+from markdown_it.token import Token
 
 from beaconforage import activity, figures, paper
 from beaconforage.files import write_atomically
 from beaconforage.results import ResultsError, load_results
-from beaconforage.stats import ALPHA, MEDIUM_EFFECT, Comparison, ExperimentStats, analyse
+from beaconforage.stats import (
+    ALPHA,
+    MEDIUM_EFFECT,
+    RECOVERED_SHARE,
+    Comparison,
+    ExperimentStats,
+    analyse,
+    calibration,
+    event_step,
+    strip_recovery,
+)
+from beaconforage.text import interval, number, p_value, setting, share, when
 
 __all__ = ["FIGURE_OMISSIONS", "build_report"]
 
@@ -42,7 +57,8 @@ FIGURE_OMISSIONS: dict[str, dict[str, tuple[float, ...]]] = {"removal": {"p_occl
 """Treatments the paper's figures leave out: Figure 5 omits 10% occlusion "for clarity"
 (Table 1 keeps it)."""
 
-_STEPS_PER_HOUR = figures.STEPS_PER_HOUR
+_TITLE = "beaconforage: our results beside the paper's"
+_TABLE_1_TITLE = "Table 1: settings sorted by performance at each level"
 
 
 def build_report(
@@ -95,11 +111,12 @@ def build_report(
     for directory, manifest, frame in loaded:
         stem = _unique(re.sub(r"[^A-Za-z0-9_-]+", "-", str(manifest.get("name", "experiment"))), stems)
         sections.append(_experiment_section(directory, manifest, frame, out, stem, alpha, paper_omissions))
-    document = _document(sections, directories)
+    parts = _document(sections, directories)
     if other_readings:
-        document += _sensitivity(sections, other_readings, alpha)
-    write_atomically(out / "report.md", _markdown(document).encode("utf-8"))
-    write_atomically(out / "report.html", _html(document).encode("utf-8"))
+        parts += _sensitivity(sections, other_readings, alpha)
+    markdown = "\n\n".join(parts) + "\n"
+    write_atomically(out / "report.md", markdown.encode("utf-8"))
+    write_atomically(out / "report.html", _html(markdown, out).encode("utf-8"))
     return out
 
 
@@ -110,64 +127,32 @@ def _load(directory: Path) -> tuple[Path, dict[str, Any], pd.DataFrame]:
     return directory, manifest, frame
 
 
-# --- the document --------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class _Heading:
-    level: int
-    text: str
-
-
-@dataclasses.dataclass(frozen=True)
-class _Text:
-    text: str  # `code` is the only markup
-
-
-@dataclasses.dataclass(frozen=True)
-class _Table:
-    headers: list[str]
-    rows: list[list[str]]
-    # Per row, (first, last) column spans to draw an overbar above (Table 1's groups).
-    bars: list[list[tuple[int, int]]] | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class _Image:
-    png: str  # file name beside the report
-    svg: bytes
-    alt: str
-    caption: str
-
-
-_Block = _Heading | _Text | _Table | _Image
+# --- the document: a list of Markdown blocks ------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
 class _Section:
     name: str
-    blocks: list[_Block]
+    blocks: list[str]
     tally: dict[str, int]  # agree / disagree / undecided counts
     verdicts: list[tuple[paper.Finding, paper.Verdict]] = dataclasses.field(default_factory=list)
 
 
-def _document(sections: list[_Section], directories: list[Path]) -> list[_Block]:
+def _document(sections: list[_Section], directories: list[Path]) -> list[str]:
     try:
         package = version("beaconforage")
     except PackageNotFoundError:  # a source tree that was never installed
         package = "unknown"
-    blocks: list[_Block] = [
-        _Heading(1, "beaconforage: our results beside the paper's"),
-        _Text(
-            "The experiments of \"Swarm Robot Foraging with Wireless Sensor Motes\" (AAMAS 2015), "
-            f"re-run in simulation and tested as the paper tests them: one-way ANOVA and Tukey's HSD "
-            f"at the last measurement. Report by beaconforage {package} from "
-            + ", ".join(f"`{d}`" for d in directories) + "."
-        ),
+    blocks = [
+        f"# {_TITLE}",
+        "The experiments of \"Swarm Robot Foraging with Wireless Sensor Motes\" (AAMAS 2015), "
+        f"re-run in simulation and tested as the paper tests them: one-way ANOVA and Tukey's HSD "
+        f"at the last measurement. Report by beaconforage {package} from "
+        + ", ".join(f"`{d}`" for d in directories) + ".",
     ]
     if len(sections) > 1:
         rows = [[s.name, str(s.tally["yes"]), str(s.tally["no"]), str(s.tally["undecided"])] for s in sections]
-        blocks += [_Heading(2, "Summary"), _Table(["experiment", "agree", "disagree", "undecided"], rows)]
+        blocks += ["## Summary", _table(["experiment", "agree", "disagree", "undecided"], rows)]
     for section in sections:
         blocks += section.blocks
     return blocks
@@ -187,35 +172,35 @@ def _experiment_section(
     title = f"{name} ({figure_name})" if figure_name else name
     if manifest.get("reading"):
         title += f", reading {manifest['reading']['name']}"
-    blocks: list[_Block] = [_Heading(2, title)]
+    blocks = [f"## {title}"]
     if manifest.get("description"):
-        blocks.append(_Text(str(manifest["description"])))
+        blocks.append(str(manifest["description"]))
     blocks += _what_was_run(directory, manifest, frame)
 
-    strip_step = paper.event_step(manifest) if name == "strip-removal" else None
+    strip_step = event_step(manifest) if name == "strip-removal" else None
     omit = FIGURE_OMISSIONS.get(name, {}) if paper_omissions else {}
     figure = figures.plot_experiment(frame, manifest, omit=omit, event_step=strip_step[0] if strip_step else None)
-    png_path, svg_path = figures.save_figure(figure, out / stem)
+    png_path, _ = figures.save_figure(figure, out / stem)
     caption = (
         "Mean over runs per treatment, with the t-based 95% confidence interval of the mean "
         "as a band (mean +- t(0.975, n - 1) sd / sqrt(n))."
     )
     if omit:
-        left_out = "; ".join(f"{factor} = {', '.join(f'{v:g}' for v in values)}" for factor, values in omit.items())
+        left_out = "; ".join(f"{factor} = {', '.join(setting(v) for v in values)}" for factor, values in omit.items())
         caption += f" Left out as in the paper's figure: {left_out} (the statistics include them)."
     alt = f"{name}: {manifest.get('metric')} against time"
-    blocks.append(_Image(png_path.name, svg_path.read_bytes(), alt, caption))
+    blocks.append(f"![{alt}]({png_path.name})\n\n{caption}")  # _html inlines the SVG beside it
 
     tally = {"yes": 0, "no": 0, "undecided": 0}
     try:
         stats = analyse(manifest, frame, alpha)
     except ValueError as error:
-        blocks.append(_Text(f"No statistics: {error}."))
+        blocks.append(f"No statistics: {error}.")
         blocks += _what_the_robots_did(manifest, frame, out, stem)
         return _Section(name, blocks, tally)
 
-    blocks.append(_Heading(3, "Statistics"))
-    blocks.append(_Text(_anova_line(stats, stats.overall, f"{len(stats.overall.summaries)} treatments")))
+    blocks.append("### Statistics")
+    blocks.append(_anova_line(stats, stats.overall, f"{len(stats.overall.summaries)} treatments"))
     if stats.within:
         blocks += _table_1(stats)
     else:
@@ -231,16 +216,16 @@ def _experiment_section(
     return _Section(name, blocks, tally, verdicts)
 
 
-def _what_the_robots_did(manifest: Mapping[str, Any], frame: pd.DataFrame, out: Path, stem: str) -> list[_Block]:
+def _what_the_robots_did(manifest: Mapping[str, Any], frame: pd.DataFrame, out: Path, stem: str) -> list[str]:
     """The algorithm's counters and the robots' time use per treatment (beaconforage.activity),
     and every window column's per-run mean in a CSV file beside the report."""
     factors = [f["name"] for f in manifest.get("factors", [])]
-    blocks: list[_Block] = [_Heading(3, "What the robots did")]
+    blocks = ["### What the robots did"]
     if activity.missing(frame, activity.ACTIVITY_TABLES[0]):
-        blocks.append(_Text(
+        blocks.append(
             "These results have no counters of the algorithm (an earlier beaconforage made them); "
             "sweep the experiment again into another directory to see what the robots did."
-        ))
+        )
         return blocks
     totals = activity.run_totals(frame, factors)
     means = totals.drop(columns=["treatment", "replicate"]).groupby("label", sort=False).mean()
@@ -250,24 +235,23 @@ def _what_the_robots_did(manifest: Mapping[str, Any], frame: pd.DataFrame, out: 
     scenario = treatments[0].get("scenario")
     straight = (
         f" An undisturbed leg between the nest and the food, straight at forward speed with no survey, "
-        f"takes {activity.straight_trip_steps(scenario):,.0f} steps."
+        f"takes {number(activity.straight_trip_steps(scenario))} steps."
         if scenario else ""
     )
-    blocks.append(_Text(
+    blocks.append(
         "Counted by the controllers as they ran (`forage_core::Counters`) and by the world "
         f"(time use), summed over each run. `{csv_name}` beside this report has every column's "
         f"per-run mean by treatment.{straight}"
-    ))
+    )
     for table in activity.ACTIVITY_TABLES:
         if activity.missing(frame, table):
             continue
-        blocks.append(_Heading(4, table.title))
-        blocks.append(_Text(table.text))
-        blocks.append(_Table(["treatment", *(c.header for c in table.columns)], table.rows(totals)))
+        headers = ["treatment", *(c.header for c in table.columns)]
+        blocks += [f"#### {table.title}", table.text, _table(headers, table.rows(totals))]
     return blocks
 
 
-def _what_was_run(directory: Path, manifest: Mapping[str, Any], frame: pd.DataFrame) -> list[_Block]:
+def _what_was_run(directory: Path, manifest: Mapping[str, Any], frame: pd.DataFrame) -> list[str]:
     runs = frame.groupby("label")["replicate"].nunique()
     planned = int(manifest.get("runs", 0))
     treatments = sorted(manifest.get("treatments", []), key=lambda t: t["index"])
@@ -278,84 +262,90 @@ def _what_was_run(directory: Path, manifest: Mapping[str, Any], frame: pd.DataFr
         ["results", f"`{directory}`"],
         ["metric", f"`{manifest.get('metric')}`"],
         *[
-            [f"factor `{f['name']}`", f"{f.get('label') or f['name']} = " + ", ".join(f"{v:g}" for v in f["values"])
+            [f"factor `{f['name']}`", f"{f.get('label') or f['name']} = " + ", ".join(setting(v) for v in f["values"])
              + (f" (sets {', '.join(f'`{k}`' for k in f.get('keys', []))})" if f.get("keys") else "")]
             for f in manifest.get("factors", [])
         ],
         ["treatments", str(len(treatments))],
-        ["runs per treatment", f"{planned} planned; {_span(found)} found"],
-        ["steps", f"{steps:,} ({_when(steps)}), measured every {every:,} steps" if every else f"{steps:,}"],
+        ["runs per treatment", f"{planned} planned; {_runs_found(found)} found"],
+        ["steps", f"{steps:,} ({when(steps)}), measured every {every:,} steps" if every else f"{steps:,}"],
         *([["reading", f"{manifest['reading']['label']}: {manifest['reading']['description']}"]]
           if manifest.get("reading") else []),
         ["experiment hash", f"`{str(manifest.get('hash', ''))[:16]}`"],
         ["simulator version", str(manifest.get("version", "unknown"))],
     ]
-    blocks: list[_Block] = [_Heading(3, "What was run"), _Table(["", ""], rows)]
+    blocks = ["### What was run", _table(["", ""], rows)]
     missing = [t["label"] for t, n in zip(treatments, found) if n < planned]
     if missing:
-        blocks.append(_Text(
+        blocks.append(
             f"Incomplete sweep: {len(missing)} of {len(treatments)} treatments have fewer than the "
             f"{planned} planned runs (first: {missing[0]}). The statistics use the runs found."
-        ))
+        )
     return blocks
+
+
+def _runs_found(runs: list[int]) -> str:
+    """`100`, or `95 to 100` when the treatments have different numbers of runs."""
+    low, high = min(runs, default=0), max(runs, default=0)
+    return number(low) if low == high else interval(low, high)
 
 
 def _anova_line(stats: ExperimentStats, comparison: Comparison, what: str) -> str:
     runs = sum(s.n for s in comparison.summaries)
     verdict = (
-        f"the treatment means differ (p < {stats.alpha:g})" if comparison.anova.significant
-        else f"no significant difference at p = {stats.alpha:g}"
+        f"the treatment means differ (p < {setting(stats.alpha)})" if comparison.anova.significant
+        else f"no significant difference at p = {setting(stats.alpha)}"
     )
     power = comparison.anova.power()
     power_text = "" if math.isnan(power) else (
-        f" With these runs it finds a medium effect (Cohen's f = {MEDIUM_EFFECT:g}) {power:.0%} of the time."
+        f" With these runs it finds a medium effect (Cohen's f = {setting(MEDIUM_EFFECT)}) {share(power)} of the time."
     )
     return (
-        f"One-way ANOVA of `{stats.metric}` at step {stats.step:,} ({_when(stats.step)}), "
+        f"One-way ANOVA of `{stats.metric}` at step {stats.step:,} ({when(stats.step)}), "
         f"{what}, {runs} runs: {comparison.anova.describe()}: {verdict}.{power_text}"
     )
 
 
-def _groups(stats: ExperimentStats) -> list[_Block]:
+def _groups(stats: ExperimentStats) -> list[str]:
     comparison = stats.overall
     letters = comparison.groups.letters()
     rows = []
     for rank, label in enumerate(comparison.groups.order, 1):
         s = comparison.summary(label)
-        interval = _interval(s.ci_low, s.ci_high)
-        rows.append([str(rank), label, str(s.n), f"{s.mean:.3g}", _number(s.sd), interval, letters[label]])
+        rows.append([str(rank), label, str(s.n), number(s.mean), number(s.sd), interval(s.ci_low, s.ci_high),
+                     letters[label]])
     groups = "; ".join("{" + ", ".join(group) + "}" for group in comparison.groups.groups)
     pairs = [
-        [t.first, t.second, f"{t.mean_difference:+.3g}", _p(t.p_adjusted), _interval(t.low, t.high),
-         "yes" if t.significant else "no"]
+        [t.first, t.second, number(t.mean_difference, signed=True), p_value(t.p_adjusted, ""),
+         interval(t.low, t.high), "yes" if t.significant else "no"]
         for t in comparison.tukey.tests
     ]
     return [
-        _Heading(3, "Tukey groups"),
-        _Text(
-            f"Treatments sorted worst to best by mean at step {stats.step:,}; those sharing a letter "
-            f"do not differ significantly (Tukey HSD, family-wise alpha {stats.alpha:g}). "
-            f"Homogeneous groups: {groups}."
-        ),
-        _Table(["rank", "treatment", "runs", "mean", "sd", "95% CI", "group"], rows),
-        _Heading(4, "Every pair (Tukey HSD)"),
-        _Table(["treatment", "vs", "difference", "p adj", "95% simultaneous CI", "significant"], pairs),
+        "### Tukey groups",
+        f"Treatments sorted worst to best by mean at step {stats.step:,}; those sharing a letter "
+        f"do not differ significantly (Tukey HSD, family-wise alpha {setting(stats.alpha)}). "
+        f"Homogeneous groups: {groups}.",
+        _table(["rank", "treatment", "runs", "mean", "sd", "95% CI", "group"], rows),
+        "#### Every pair (Tukey HSD)",
+        _table(["treatment", "vs", "difference", "p adj", "95% simultaneous CI", "significant"], pairs),
     ]
 
 
 def _level(factor_name: str, value: float) -> str:
-    return f"{value * 100:g}%" if factor_name.startswith("p_") else f"{value:g}"
+    """A factor's level, in percent for a probability (`p_occlude`)."""
+    return setting(value, percent=factor_name.startswith("p_"))
 
 
-def _table_1(stats: ExperimentStats) -> list[_Block]:
+def _table_1(stats: ExperimentStats) -> list[str]:
     rows_factor, columns_factor = stats.factors
-    rows, bars, lines = [], [], []
+    rows, lines = [], []
     for level, comparison in stats.within.items():
         letters = comparison.groups.letters()
         cells = []
         for label in comparison.groups.order:
             value = stats.levels[label][1]
-            cells.append(f"{_level(columns_factor.name, value)} ({comparison.mean(label):.3g}) {letters[label]}")
+            # NOTE: _overbars reads the groups back from these trailing letters.
+            cells.append(f"{_level(columns_factor.name, value)} ({number(comparison.mean(label))}) {letters[label]}")
         expected = next((order for key, order in paper.TABLE_1.items() if math.isclose(key, level, abs_tol=1e-9)), None)
         ours = tuple(stats.levels[label][1] for label in comparison.groups.order)
         if expected is None:
@@ -365,8 +355,6 @@ def _table_1(stats: ExperimentStats) -> list[_Block]:
             order = " < ".join(_level(columns_factor.name, v) for v in expected)
             paper_text = f"{order} (ours: {'same' if same else 'another'} order)"
         rows.append([_level(rows_factor.name, level), *cells, paper_text])
-        position = {label: i for i, label in enumerate(comparison.groups.order)}
-        bars.append([(1 + position[g[0]], 1 + position[g[-1]]) for g in comparison.groups.groups if len(g) > 1])
         what = f"the {len(comparison.summaries)} settings at this level"
         lines.append([_level(rows_factor.name, level), _anova_line(stats, comparison, what)])
     settings = max(len(r) for r in rows) - 2
@@ -374,63 +362,54 @@ def _table_1(stats: ExperimentStats) -> list[_Block]:
     middle = [""] * max(settings - 2, 0)
     headers = [rows_factor.label, "worst", *middle, "best"][: settings + 1] + ["paper (worst to best)"]
     return [
-        _Heading(3, "Table 1: settings sorted by performance at each level"),
-        _Text(
-            f"Each row: the {columns_factor.label} settings at one {rows_factor.label} level, sorted by "
-            f"mean `{stats.metric}` at step {stats.step:,} (in brackets), worst to best. Settings sharing "
-            "a letter do not differ significantly (Tukey HSD among the settings of that row; the "
-            "paper's overbars, drawn as bars in the HTML report)."
-        ),
-        _Table(headers, rows, bars),
-        _Heading(4, "ANOVA per level"),
-        _Table([rows_factor.label, "test"], lines),
+        f"### {_TABLE_1_TITLE}",
+        f"Each row: the {columns_factor.label} settings at one {rows_factor.label} level, sorted by "
+        f"mean `{stats.metric}` at step {stats.step:,} (in brackets), worst to best. Settings sharing "
+        "a letter do not differ significantly (Tukey HSD among the settings of that row; the "
+        "paper's overbars, drawn as bars in the HTML report).",
+        _table(headers, rows),
+        "#### ANOVA per level",
+        _table([rows_factor.label, "test"], lines),
     ]
 
 
-def _calibration(stats: ExperimentStats) -> list[_Block]:
+def _calibration(stats: ExperimentStats) -> list[str]:
     try:
-        values = paper.calibration(stats)
+        values = calibration(stats)
     except KeyError as error:
-        return [_Heading(3, "Calibration"), _Text(f"Not computed: {error.args[0]}.")]
-    rows = [[label, f"{value:.0f}", str(paper.CALIBRATION_STEPS)] for label, value in values.items()]
+        return ["### Calibration", f"Not computed: {error.args[0]}."]
+    rows = [[label, number(value), str(paper.CALIBRATION_STEPS)] for label, value in values.items()]
     return [
-        _Heading(3, "Calibration: steps per twelve loop iterations"),
-        _Text(
-            f"Per run 12 x step x robots_released / loop_iterations at step {stats.step:,}, mean over "
-            "runs. The paper measured about 800 steps (15 minutes of robot time). Robots released late "
-            "count from step 0, so large staggered swarms read high."
-        ),
-        _Table(["treatment", "ours", "paper"], rows),
+        "### Calibration: steps per twelve loop iterations",
+        f"Per run 12 x step x robots_released / loop_iterations at step {stats.step:,}, mean over "
+        "runs. The paper measured about 800 steps (15 minutes of robot time). Robots released late "
+        "count from step 0, so large staggered swarms read high.",
+        _table(["treatment", "ours", "paper"], rows),
     ]
 
 
-def _recovery(stats: ExperimentStats) -> list[_Block]:
+def _recovery(stats: ExperimentStats) -> list[str]:
     try:
-        recoveries = paper.strip_recovery(stats)
+        recoveries = strip_recovery(stats)
     except (ValueError, KeyError) as error:
-        return [_Heading(3, "Recovery from the strip removal"), _Text(f"Not computed: {error}.")]
+        return ["### Recovery from the strip removal", f"Not computed: {error}."]
+    back = setting(RECOVERED_SHARE, percent=True)
     rows = [
-        [s.label, f"{s.before_own:.3g}", f"{s.lowest:.3g}", f"{s.after:.3g}", _share(recoveries.ratio(s)),
-         "never" if s.recovered_at is None else f"{s.recovered_at:,} ({_when(s.recovered_at)})"]
+        [s.label, number(s.before_own), number(s.lowest), number(s.after), share(recoveries.ratio(s)),
+         "never" if s.recovered_at is None else f"{s.recovered_at:,} ({when(s.recovered_at)})"]
         for s in recoveries.strips
     ]
     final = recoveries.final_steps
     return [
-        _Heading(3, "Recovery from the strip removal"),
-        _Text(
-            f"The strips are removed at step {recoveries.step:,} (from {recoveries.source}). Before: the "
-            f"window ending at step {recoveries.before_step:,}; the level the removal interrupts is its "
-            f"mean over every run of every width, {recoveries.baseline:.3g} (the treatments are the same "
-            f"scenario until then). Lowest: the lowest treatment mean after the removal. Final: the mean "
-            f"over the windows ending at steps {final[0]:,} to {final[-1]:,}. Back at 90%: the first "
-            "measurement with the treatment mean at 90% of the level before."
-        ),
-        _Table(["treatment", "before", "lowest", "final", "final / level before", "back at 90%"], rows),
+        "### Recovery from the strip removal",
+        f"The strips are removed at step {recoveries.step:,} (from {recoveries.source}). Before: the "
+        f"window ending at step {recoveries.before_step:,}; the level the removal interrupts is its "
+        f"mean over every run of every width, {number(recoveries.baseline)} (the treatments are the same "
+        f"scenario until then). Lowest: the lowest treatment mean after the removal. Final: the mean "
+        f"over the windows ending at steps {final[0]:,} to {final[-1]:,}. Back at {back}: the first "
+        f"measurement with the treatment mean at {back} of the level before.",
+        _table(["treatment", "before", "lowest", "final", "final / level before", f"back at {back}"], rows),
     ]
-
-
-def _share(value: float) -> str:
-    return "-" if math.isnan(value) else f"{value:.0%}"
 
 
 _MARKS = {True: "yes", False: "no", None: "undecided"}
@@ -455,10 +434,10 @@ def _decidable(
 
 def _paper_vs_ours(
     stats: ExperimentStats, verdicts: list[tuple[paper.Finding, paper.Verdict]], tally: dict[str, int]
-) -> list[_Block]:
+) -> list[str]:
     entry = paper.PAPER.get(stats.name)
     if entry is None:
-        return [_Heading(3, "Paper vs ours"), _Text(f"The paper reports nothing under the name `{stats.name}`.")]
+        return ["### Paper vs ours", f"The paper reports nothing under the name `{stats.name}`."]
     rows = []
     agreed, disagreed, undecided = [], [], []
     for finding, verdict in verdicts:
@@ -471,20 +450,20 @@ def _paper_vs_ours(
         summary.append("We disagree on: " + " ".join(disagreed))
     if undecided:
         summary.append("Our results cannot decide: " + " ".join(undecided))
-    blocks: list[_Block] = [
-        _Heading(3, "Paper vs ours"),
-        _Text(f"The paper (section {entry.section}, {entry.figure}): \"{entry.words}\""),
-        _Table(["paper", "ours", "agree", "test"], rows),
-        _Text(" ".join(summary)),
+    blocks = [
+        "### Paper vs ours",
+        f"The paper (section {entry.section}, {entry.figure}): \"{entry.words}\"",
+        _table(["paper", "ours", "agree", "test"], rows),
+        " ".join(summary),
     ]
     if entry.note:
-        blocks.append(_Text(entry.note))
+        blocks.append(entry.note)
     return blocks
 
 
 def _sensitivity(
     sections: list[_Section], readings: list[tuple[Path, dict[str, Any], pd.DataFrame]], alpha: float
-) -> list[_Block]:
+) -> list[str]:
     """Each finding of the paper under the defaults and under every other reading that was
     run: agree or not, and the numbers behind it."""
     names: list[str] = []  # readings in the order given
@@ -506,17 +485,15 @@ def _sensitivity(
         if entry is not None:
             verdicts[(experiment, reading["name"])] = {f.claim: v for f, v in _decidable(stats, entry.check(stats))}
     defaults = "defaults"
-    blocks: list[_Block] = [
-        _Heading(2, "Sensitivity: each finding under each reading"),
-        _Text(
-            "Where the paper's text allows more than one reading, `docs/decisions.md` takes one; "
-            "here each such decision is run under its other reading "
-            "(`scenarios/experiments/readings/`), on the same seeds as the defaults above, so every "
-            "difference between columns is the reading's. A reading runs only the experiments its "
-            "decision can change; the others show `-`. Each cell: whether we agree with the paper "
-            "(yes, no, undecided), then the numbers behind it, tested as in the sections above."
-        ),
-        _Table(
+    blocks = [
+        "## Sensitivity: each finding under each reading",
+        "Where the paper's text allows more than one reading, `docs/decisions.md` takes one; "
+        "here each such decision is run under its other reading "
+        "(`scenarios/experiments/readings/`), on the same seeds as the defaults above, so every "
+        "difference between columns is the reading's. A reading runs only the experiments its "
+        "decision can change; the others show `-`. Each cell: whether we agree with the paper "
+        "(yes, no, undecided), then the numbers behind it, tested as in the sections above.",
+        _table(
             ["reading", "decision", "what it changes", "experiments"],
             [[name, described[name]["decision"], described[name]["description"], ", ".join(runs[name])] for name in names],
         ),
@@ -536,8 +513,8 @@ def _sensitivity(
             row.append(f"{agree} of {len(found)}")
         summary.append(row)
     blocks += [
-        _Text("Findings we agree on, by experiment and reading:"),
-        _Table(["reading", *(s.name for s in sections)], summary),
+        "Findings we agree on, by experiment and reading:",
+        _table(["reading", *(s.name for s in sections)], summary),
     ]
     for section in sections:
         if not section.verdicts:
@@ -552,32 +529,25 @@ def _sensitivity(
                 other = verdicts[(section.name, name)].get(finding.claim)
                 row.append("-" if other is None else f"{_MARKS[other.agrees]}: {other.ours}")
             rows.append(row)
-        blocks += [_Heading(3, f"{section.name} under each reading"), _Table(["paper", *columns], rows)]
+        blocks += [f"### {section.name} under each reading", _table(["paper", *columns], rows)]
     return blocks
 
 
-# --- rendering -----------------------------------------------------------------------
+# --- Markdown, and its HTML -------------------------------------------------------------
 
 
-def _markdown(blocks: list[_Block]) -> str:
-    parts = []
-    for block in blocks:
-        if isinstance(block, _Heading):
-            parts.append("#" * block.level + " " + block.text)
-        elif isinstance(block, _Text):
-            parts.append(block.text)
-        elif isinstance(block, _Table):
-            lines = ["| " + " | ".join(_cell(h) for h in block.headers) + " |", "|" + " --- |" * len(block.headers)]
-            lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in block.rows]
-            parts.append("\n".join(lines))
-        else:
-            parts.append(f"![{block.alt}]({block.png})\n\n{block.caption}")
-    return "\n\n".join(parts) + "\n"
+def _table(headers: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(_cell(h) for h in headers) + " |", "|" + " --- |" * len(headers)]
+    lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
 
 
 def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
+
+# CommonMark and its tables; raw HTML stays text, as a description's `<` should.
+_MARKDOWN = MarkdownIt("commonmark", {"html": False}).enable("table")
 
 _CSS = """
 body { font-family: system-ui, sans-serif; max-width: 64rem; margin: 2rem auto; padding: 0 1rem;
@@ -586,53 +556,61 @@ table { border-collapse: collapse; margin: 0.8rem 0; font-size: 0.9rem; }
 th, td { border-bottom: 1px solid #ddd; padding: 0.25rem 0.6rem; text-align: left; vertical-align: top; }
 tr.bar td { border: none; padding: 0 0.6rem; height: 0.35rem; }
 tr.bar td.on { border-top: 2px solid #333; }
-figure { margin: 1rem 0; }
-figure img { max-width: 100%; }
-figcaption { font-size: 0.85rem; color: #555; }
+img { max-width: 100%; }
 code { background: #f4f4f4; padding: 0 0.2rem; }
 """
 
 
-def _html(blocks: list[_Block]) -> str:
-    title = next((b.text for b in blocks if isinstance(b, _Heading)), "report")
-    parts = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
-    ]
-    for block in blocks:
-        if isinstance(block, _Heading):
-            parts.append(f"<h{block.level}>{_inline(block.text)}</h{block.level}>")
-        elif isinstance(block, _Text):
-            parts.append(f"<p>{_inline(block.text)}</p>")
-        elif isinstance(block, _Table):
-            parts.append(_html_table(block))
-        else:
-            data = base64.b64encode(block.svg).decode("ascii")
-            parts.append(
-                f'<figure><img alt="{html.escape(block.alt)}" src="data:image/svg+xml;base64,{data}">'
-                f"<figcaption>{_inline(block.caption)}</figcaption></figure>"
-            )
-    parts.append("</body></html>")
-    return "\n".join(parts) + "\n"
+def _html(markdown: str, out: Path) -> str:
+    """`markdown` as a self-contained page: each figure's SVG (beside its PNG in `out`)
+    inline, and Table 1's overbars drawn."""
+    tokens = _MARKDOWN.parse(markdown)
+    for token in tokens:
+        for child in token.children or []:
+            if child.type == "image":
+                svg = (out / str(child.attrGet("src"))).with_suffix(".svg").read_bytes()
+                child.attrSet("src", "data:image/svg+xml;base64," + base64.b64encode(svg).decode("ascii"))
+    body = _MARKDOWN.renderer.render(_overbars(tokens), _MARKDOWN.options, {})
+    return (
+        "<!DOCTYPE html>\n"
+        '<html lang="en"><head><meta charset="utf-8">\n'
+        f"<title>{html.escape(_TITLE)}</title><style>{_CSS}</style></head><body>\n"
+        f"{body}</body></html>\n"
+    )
 
 
-def _html_table(table: _Table) -> str:
-    rows = ["<table>", "<tr>" + "".join(f"<th>{_inline(h)}</th>" for h in table.headers) + "</tr>"]
-    for index, row in enumerate(table.rows):
-        for line in _bar_lines(table.bars[index] if table.bars else []):
-            cells, column = [], 0
-            for first, last in line:
-                if first > column:
-                    cells.append(f'<td colspan="{first - column}"></td>')
-                cells.append(f'<td class="on" colspan="{last - first + 1}"></td>')
-                column = last + 1
-            if column < len(row):
-                cells.append(f'<td colspan="{len(row) - column}"></td>')
-            rows.append('<tr class="bar">' + "".join(cells) + "</tr>")
-        rows.append("<tr>" + "".join(f"<td>{_inline(cell)}</td>" for cell in row) + "</tr>")
-    rows.append("</table>")
-    return "\n".join(rows)
+_LETTERS = re.compile(r"\) ([a-z]+)$")  # `25% (11.2) ab`: a Table 1 setting and its groups
+
+
+def _overbars(tokens: list[Token]) -> list[Token]:
+    """The tokens with a row of bars before each row of Table 1, one over each run of
+    settings that share a letter, as the paper draws its groups."""
+    drawn: list[Token] = []
+    heading = ""
+    for index, token in enumerate(tokens):
+        if token.type == "inline" and tokens[index - 1].type == "heading_open":
+            heading = token.content
+        elif token.type == "tr_open" and heading == _TABLE_1_TITLE and tokens[index - 1].type != "thead_open":
+            cells = []
+            for cell in tokens[index + 1 :]:
+                if cell.type == "tr_close":
+                    break
+                if cell.type == "inline":
+                    cells.append(cell.content)
+            for line in _bar_lines(_group_spans(cells)):
+                drawn.append(Token("html_block", "", 0, content=_bar_row(line, len(cells)) + "\n"))
+        drawn.append(token)
+    return drawn
+
+
+def _group_spans(cells: list[str]) -> list[tuple[int, int]]:
+    """(first, last) column of each group of two or more settings, from their letters."""
+    columns: dict[str, list[int]] = {}
+    for column, cell in enumerate(cells):
+        match = _LETTERS.search(cell)
+        for letter in match.group(1) if match else "":
+            columns.setdefault(letter, []).append(column)
+    return [(group[0], group[-1]) for group in columns.values() if len(group) > 1]
 
 
 def _bar_lines(spans: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
@@ -648,39 +626,19 @@ def _bar_lines(spans: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
     return lines
 
 
-def _inline(text: str) -> str:
-    escaped = html.escape(text)
-    return re.sub(r"`([^`]+)`", r"<code>\1</code>", escaped)
+def _bar_row(line: list[tuple[int, int]], width: int) -> str:
+    cells, column = [], 0
+    for first, last in line:
+        if first > column:
+            cells.append(f'<td colspan="{first - column}"></td>')
+        cells.append(f'<td class="on" colspan="{last - first + 1}"></td>')
+        column = last + 1
+    if column < width:
+        cells.append(f'<td colspan="{width - column}"></td>')
+    return '<tr class="bar">' + "".join(cells) + "</tr>"
 
 
-# --- formatting ----------------------------------------------------------------------
-
-
-def _when(step: int) -> str:
-    """`hour 12`, `60 min`, `hour 4.5`: the paper's units (800 steps = 15 minutes)."""
-    minutes = step * 60 / _STEPS_PER_HOUR
-    if minutes <= 60:
-        return f"{minutes:g} min"
-    return f"hour {minutes / 60:g}"
-
-
-def _span(values: list[int]) -> str:
-    low, high = min(values, default=0), max(values, default=0)
-    return f"{low}" if low == high else f"{low} to {high}"
-
-
-def _number(value: float) -> str:
-    return "-" if math.isnan(value) else f"{value:.3g}"
-
-
-def _interval(low: float, high: float) -> str:
-    return "-" if math.isnan(low) or math.isnan(high) else f"{low:.3g} to {high:.3g}"
-
-
-def _p(value: float) -> str:
-    if math.isnan(value):
-        return "-"
-    return "< 0.001" if value < 0.001 else f"{value:.3f}"
+# --- helpers -------------------------------------------------------------------------
 
 
 def _unique(stem: str, taken: set[str]) -> str:

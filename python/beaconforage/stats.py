@@ -4,7 +4,10 @@ The paper tests every experiment "using an ANOVA at p = 0.05 with a Tukey post-h
 at the last measurement. `compare` does both for one metric at one measurement time and
 adds the homogeneous groups of Table 1: the treatments sorted by mean (worst first) and
 the maximal runs of consecutive treatments, in that order, that Tukey's test does not tell
-apart (the paper's overbars). `analyse` does it for a whole results directory.
+apart (the paper's overbars). `analyse` does it for a whole results directory. Beside the
+tests, the report shows what the paper measured in other ways: the steps per twelve loop
+iterations (`calibration`), when food first arrives (`first_food`) and how the swarm
+recovers from a strip removal (`strip_recovery`).
 
 Example:
     >>> from beaconforage.stats import compare
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import warnings
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import Any
@@ -28,8 +32,12 @@ import pandas as pd
 from numpy.typing import ArrayLike
 from scipy import stats as _scipy
 
+from beaconforage.text import number, p_value, setting
+
 __all__ = [
     "ALPHA",
+    "EVENT_STEP",
+    "RECOVERED_SHARE",
     "Anova",
     "Comparison",
     "ExperimentStats",
@@ -37,12 +45,18 @@ __all__ = [
     "GroupSummary",
     "HomogeneousGroups",
     "PairTest",
+    "StripRecoveries",
+    "StripRecovery",
     "Tukey",
     "analyse",
+    "calibration",
     "compare",
+    "event_step",
+    "first_food",
     "homogeneous_groups",
     "one_way_anova",
     "samples_at",
+    "strip_recovery",
     "summarize",
     "tukey_hsd",
 ]
@@ -132,8 +146,8 @@ class Anova:
         return float(FTestAnovaPower().power(effect_size=effect, nobs=runs, alpha=self.alpha, k_groups=groups))
 
     def describe(self) -> str:
-        """`F(5, 594) = 12.3, p = 1.2e-05`, as a paper writes it."""
-        return f"F({self.df_between}, {self.df_within}) = {_number(self.f)}, p {_p_text(self.p)}"
+        """`F(5, 594) = 12.3, p < 0.001`, as a paper writes it."""
+        return f"F({self.df_between}, {self.df_within}) = {number(self.f)}, {p_value(self.p)}"
 
 
 def one_way_anova(samples: Mapping[str, ArrayLike], alpha: float = ALPHA) -> Anova:
@@ -464,7 +478,7 @@ class ExperimentStats:
         for label, levels in self.levels.items():
             if len(levels) == len(values) and all(math.isclose(a, b, abs_tol=1e-9) for a, b in zip(levels, values)):
                 return label
-        shown = ", ".join(f"{f.name}={v:g}" for f, v in zip(self.factors, values))
+        shown = ", ".join(f"{f.name}={setting(v)}" for f, v in zip(self.factors, values))
         raise KeyError(f"no treatment with {shown} in the results")
 
     def samples(self, step: int | None = None, labels: Iterable[str] | None = None) -> dict[str, np.ndarray]:
@@ -528,6 +542,156 @@ def analyse(manifest: Mapping[str, Any], frame: pd.DataFrame, alpha: float = ALP
     )
 
 
+# --- beside the tests: calibration, first food, recovery from a strip removal --------
+
+
+def calibration(stats: ExperimentStats) -> dict[str, float]:
+    """Steps per twelve loop iterations, per treatment, at the last measurement.
+
+    Per run 12 * step * robots_released / loop_iterations (the loop iterations a robot
+    does in the field, on average; robots released late count as in the field from step
+    0, so this overstates the steps for large staggered swarms), then the mean over runs.
+    Runs with no loop iteration are left out.
+
+    Raises:
+        KeyError: If the results lack `robots_released` or `loop_iterations`.
+    """
+    for column in ("robots_released", "loop_iterations"):
+        if column not in stats.frame.columns:
+            raise KeyError(f"the results have no column {column!r}")
+    rows = stats.frame[(stats.frame["step"] == stats.step) & (stats.frame["loop_iterations"] > 0)]
+    per_run = 12.0 * rows["step"] * rows["robots_released"] / rows["loop_iterations"]
+    means = per_run.groupby(rows["label"], sort=False).mean()
+    return {label: float(means[label]) for label in stats.levels if label in means.index}
+
+
+def first_food(stats: ExperimentStats) -> dict[str, float]:
+    """Per treatment, the mean over runs of the first measurement time with food
+    delivered; a run that never delivers counts as one measurement after the last."""
+    frame = stats.frame
+    fed = frame[frame["pellets_delivered"] > 0].groupby(["label", "replicate"])["step"].min()
+    runs = frame[["label", "replicate"]].drop_duplicates()
+    every = int(stats.manifest.get("measure_every") or 800)
+    never = stats.steps()[-1] + every
+    firsts = [fed.get((row.label, row.replicate), never) for row in runs.itertuples()]
+    means = pd.Series(firsts, index=runs["label"].to_numpy(), dtype=float).groupby(level=0, sort=False).mean()
+    return {label: float(means[label]) for label in stats.levels if label in means.index}
+
+
+EVENT_STEP = 12_800
+"""D19: the strip removal happens at hour 4, step 12,800, unless the results say otherwise."""
+
+RECOVERED_SHARE = 0.9
+"""A strip width has recovered once its treatment mean is back at this share of the level
+before the removal."""
+
+_FINAL_HOUR_WINDOWS = 4  # the last hour, four 15-minute windows
+
+
+def event_step(manifest: Mapping[str, Any]) -> tuple[int, str]:
+    """The strip-removal step and where it came from.
+
+    Looked for, in order: a top-level `event_step` in experiment.json; the first
+    `strip_removal` event of a treatment's resolved `scenario` (if the manifest carries
+    it); the description's "step 12,800"; else D19's 12,800.
+    """
+    if "event_step" in manifest:
+        return int(manifest["event_step"]), "experiment.json event_step"
+    for treatment in manifest.get("treatments", []):
+        for event in (treatment.get("scenario") or {}).get("events", []):
+            if event.get("kind") == "strip_removal" and "step" in event:
+                return int(event["step"]), "the treatments' scenarios in experiment.json"
+    match = re.search(r"\bstep\s+(\d[\d,_]*)", str(manifest.get("description", "")))
+    if match:
+        return int(re.sub(r"[,_]", "", match.group(1))), "the experiment's description"
+    return EVENT_STEP, "D19 (not in experiment.json)"
+
+
+@dataclasses.dataclass(frozen=True)
+class StripRecovery:
+    """How one strip width recovered.
+
+    Attributes:
+        label: The treatment.
+        width: The strip's width.
+        before_own: This treatment's mean metric in the window just before the removal.
+        after: Mean over runs of each run's mean over the final hour's windows.
+        lowest: Lowest treatment mean after the removal.
+        recovered_at: First measurement after the removal with the treatment mean back
+            at `RECOVERED_SHARE` of the baseline; None if never.
+        final_runs: Each run's mean over the final hour's windows (for Tukey's test).
+    """
+
+    label: str
+    width: float
+    before_own: float
+    after: float
+    lowest: float
+    recovered_at: int | None
+    final_runs: np.ndarray = dataclasses.field(repr=False, compare=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class StripRecoveries:
+    """The strip-removal experiment's recovery figures.
+
+    Attributes:
+        step: The removal step.
+        source: Where `step` came from (`event_step`).
+        before_step: The measurement just before (or at) the removal.
+        baseline: The mean metric over every run of every width at `before_step`:
+            until the removal all treatments run the same scenario, so their pooled
+            mean is the best estimate of the level the removal interrupts.
+        final_steps: The final hour's measurement times.
+        strips: One per width, in treatment order.
+    """
+
+    step: int
+    source: str
+    before_step: int
+    baseline: float
+    final_steps: tuple[int, ...]
+    strips: tuple[StripRecovery, ...]
+
+    def ratio(self, strip: StripRecovery) -> float:
+        """The final hour's level as a share of the baseline."""
+        return strip.after / self.baseline if self.baseline > 0 else math.nan
+
+    def removed(self) -> list[StripRecovery]:
+        """The widths above 0, narrowest first."""
+        return sorted((s for s in self.strips if s.width > 0), key=lambda s: s.width)
+
+
+def strip_recovery(stats: ExperimentStats) -> StripRecoveries:
+    """Level before the removal, final-hour level, dip and time back at
+    `RECOVERED_SHARE`, per width.
+
+    Raises:
+        ValueError: If there are no measurements on both sides of the removal.
+    """
+    step, source = event_step(stats.manifest)
+    steps = stats.steps()
+    before_steps = [s for s in steps if s <= step]
+    after_steps = [s for s in steps if s > step]
+    if not before_steps or not after_steps:
+        raise ValueError(f"no measurements on both sides of the removal at step {step:,} ({source})")
+    before_step = before_steps[-1]
+    final = tuple(after_steps[-_FINAL_HOUR_WINDOWS:])
+    frame = stats.frame
+    metric = stats.metric
+    baseline = float(frame.loc[frame["step"] == before_step, metric].mean())
+    means = frame.groupby(["label", "step"])[metric].mean()
+    per_run_final = frame[frame["step"].isin(final)].groupby(["label", "replicate"])[metric].mean()
+    strips = []
+    for label, (width,) in stats.levels.items():
+        series = [float(means[(label, s)]) for s in after_steps]
+        runs = per_run_final.loc[label].to_numpy(dtype=float)
+        back = next((s for s, m in zip(after_steps, series) if m >= RECOVERED_SHARE * baseline), None)
+        before_own = float(means[(label, before_step)])
+        strips.append(StripRecovery(label, width, before_own, float(runs.mean()), min(series), back, runs))
+    return StripRecoveries(step, source, before_step, baseline, final, tuple(strips))
+
+
 def _check_samples(samples: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
     groups = {str(label): np.asarray(values, dtype=float).ravel() for label, values in samples.items()}
     empty = [label for label, values in groups.items() if values.size == 0]
@@ -549,18 +713,3 @@ def _letter(index: int) -> str:
         text = chr(ord("a") + rest) + text
     return text
 
-
-def _number(value: float) -> str:
-    if math.isnan(value):
-        return "undefined"
-    if math.isinf(value):
-        return "inf"
-    return f"{value:.3g}"
-
-
-def _p_text(p: float) -> str:
-    if math.isnan(p):
-        return "undefined"
-    if p < 1e-15:
-        return "< 1e-15"
-    return f"= {p:.2g}"
