@@ -289,7 +289,7 @@ def test_a_panic_in_the_simulator_reaches_python_as_a_runtime_error() -> None:
 
     # Past validation (which refuses it for the memory it needs), straight to the core.
     scenario = load_scenario(DEFAULTS).to_core()
-    scenario["field"] = {"width": 1e12, "height": 1e12}
+    scenario["field"] = {**scenario["field"], "width": 1e12, "height": 1e12}
     with pytest.raises(RuntimeError, match=r"^the simulator failed \(capacity overflow at .*\); this is a bug"):
         core.Simulation(scenario, 1)
 

@@ -103,7 +103,7 @@ def test_reading_what_is_not_a_recording_says_why(tmp_path: Path) -> None:
         ),
         (
             _zip(tmp_path / "newer.zip", {"header.json": json.dumps({"format": FORMAT, "version": 99}).encode()}),
-            "recording format version 99 is newer than this beaconforage reads (2)",
+            "recording format version 99 is newer than this beaconforage reads (3)",
         ),
         (_zip(tmp_path / "broken.zip", {"header.json": b"{"}), "damaged recording"),
     ]
@@ -130,11 +130,11 @@ def test_a_recording_keeps_what_the_robots_did_at_each_frame(tmp_path: Path) -> 
     assert recording.frame(0).activity.sum() == 0, "nothing done at step 0"
 
 
-def test_a_version_1_recording_reads_without_counters(tmp_path: Path) -> None:
+def test_a_version_1_recording_reads_without_counters_and_with_its_one_nest_and_food(tmp_path: Path) -> None:
     path = tmp_path / "old.bfrec"
     with zipfile.ZipFile(path, "w") as archive:
         header = {"format": "beaconforage-recording", "version": 1, "seed": 1, "every": 10, "frames": 1,
-                  "scenario": {}, "layout": {}}
+                  "scenario": {}, "layout": {"width": 100.0, "nest": [10.0, 10.0, 1.5], "food": [90.0, 90.0, 1.5]}}
         archive.writestr("header.json", json.dumps(header))
         arrays = {"step": np.array([0]), "pellets_delivered": np.array([0])}
         arrays |= {f"robots/{name}": np.zeros((1, 2), dtype) for name, dtype in ROBOT_FIELDS.items()}
@@ -146,6 +146,10 @@ def test_a_version_1_recording_reads_without_counters(tmp_path: Path) -> None:
     recording = read_recording(path)
     assert recording.activity.shape == (1, 0)
     assert recording.frame(0).activity.size == 0
+    # Before version 3, one nest and one food, in a field without walls.
+    assert recording.layout == {
+        "width": 100.0, "nests": [[10.0, 10.0, 1.5]], "foods": [[90.0, 90.0, 1.5]], "walls": [], "solid_walls": []
+    }
 
 
 @pytest.mark.core

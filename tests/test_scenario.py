@@ -125,7 +125,7 @@ BAD_FILES = [
     ),
     (
         '[[events]]\nkind = "flood"\nstep = 100',
-        "events[0].kind = \"flood\": unknown event kind (known: 'strip_removal')",
+        "events[0].kind = \"flood\": unknown event kind (known: 'strip_removal', 'food_move')",
     ),
     ("[[events]]\nstep = 100", "events[0].kind: missing key"),
     (
@@ -133,6 +133,23 @@ BAD_FILES = [
         "robots.forward_speed = 1e+300: more than beacons.range = 20: one step would pass everything a robot can see",
     ),
     ("[robots]\nrotation_speed = 7.0", "robots.rotation_speed = 7.0: must be at most 6.28319"),
+    # Several nests and food sources (D55), and a food source that moves (D54).
+    ("[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\ny = 50.0", "nest[1].x: missing key"),
+    ("[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\nx = 11.0\ny = 11.0", "nest[1] = (11, 11): disk overlaps nest[0]'s"),
+    ("[[food]]\nx = 90.0\ny = 90.0\n[[food]]\nx = 10.0\ny = 11.0", "food[1] = (10, 11): disk overlaps the nest's"),
+    ("[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\nx = 10.0\ny = 101.0", "nest[1].y = 101.0: outside the field"),
+    ("nest = []", "nest = []: must not be empty"),
+    (
+        '[[events]]\nkind = "food_move"\nstep = 100\nfood = 1\nx = 50.0\ny = 50.0',
+        "events[0].food = 1: there are 1 food sources (0 to 0)",
+    ),
+    ('[[events]]\nkind = "food_move"\nstep = 100\nx = 150.0\ny = 50.0', "events[0].x = 150.0: outside the field"),
+    ('[[events]]\nkind = "food_move"\nstep = 100\nx = 11.0\ny = 10.0', "events[0] = (11, 10): disk overlaps the nest's"),
+    ('[[events]]\nkind = "food_move"\nstep = 100\ny = 10.0', "events[0].x: missing key"),
+    (
+        '[field]\nwalls = [{points = [[40.0, 60.0], [60.0, 40.0]]}]\n[[events]]\nkind = "food_move"\nstep = 100\nx = 50.0\ny = 50.0',
+        "events[0] = (50, 50): closer than 1.5 to field.walls[0]: no robot can reach it",
+    ),
     ("a = " + "[" * 10_000 + "]" * 10_000, "invalid TOML: values nested too deeply"),
 ]
 
@@ -228,8 +245,8 @@ def test_defaults_file_is_the_model_defaults() -> None:
 def test_defaults_resolve_derived_values() -> None:
     scenario = load_scenario(DEFAULTS)
     result = (
-        scenario.nest.radius,
-        scenario.food.radius,
+        scenario.nests[0].radius,
+        scenario.foods[0].radius,
         scenario.beacons.disuse_period,
         scenario.controller.gamma,
         scenario.world.detour_distance,
@@ -240,7 +257,7 @@ def test_defaults_resolve_derived_values() -> None:
 
 def test_validation_resolves_landmark_radius_from_robot_radius() -> None:
     scenario = load_scenario(VALIDATION)
-    result = (scenario.nest.radius, scenario.food.radius, scenario.world.detour_distance)
+    result = (scenario.nests[0].radius, scenario.foods[0].radius, scenario.world.detour_distance)
     expected = (6.0, 6.0, 4.0)
     assert result == expected
 
@@ -254,7 +271,7 @@ def test_disuse_period_rounds_half_up() -> None:
 
 def test_derived_defaults_follow_overrides() -> None:
     scenario = load_scenario(DEFAULTS, {"robots.radius": "1.0", "beacons.decay": "0.95"})
-    result = (scenario.nest.radius, scenario.world.detour_distance, scenario.controller.gamma)
+    result = (scenario.nests[0].radius, scenario.world.detour_distance, scenario.controller.gamma)
     expected = (3.0, 2.0, 0.95)
     assert result == expected
 
@@ -262,8 +279,8 @@ def test_derived_defaults_follow_overrides() -> None:
 def test_partial_landmark_table_keeps_the_default_position(tmp_path: Path) -> None:
     scenario = load_scenario(write(tmp_path, "[nest]\nradius = 2.0\n[food]\ny = 80.0\n"))
     result = (
-        (scenario.nest.x, scenario.nest.y, scenario.nest.radius),
-        (scenario.food.x, scenario.food.y, scenario.food.radius),
+        (scenario.nests[0].x, scenario.nests[0].y, scenario.nests[0].radius),
+        (scenario.foods[0].x, scenario.foods[0].y, scenario.foods[0].radius),
     )
     expected = ((10.0, 10.0, 2.0), (90.0, 80.0, 1.5))
     assert result == expected
@@ -272,7 +289,7 @@ def test_partial_landmark_table_keeps_the_default_position(tmp_path: Path) -> No
 def test_explicit_value_beats_derived_default(tmp_path: Path) -> None:
     path = write(tmp_path, "[nest]\nx = 10.0\ny = 10.0\nradius = 4.0\n[controller]\ngamma = 0.5\n")
     scenario = load_scenario(path, {"robots.radius": "1.0"})
-    result = (scenario.nest.radius, scenario.food.radius, scenario.controller.gamma)
+    result = (scenario.nests[0].radius, scenario.foods[0].radius, scenario.controller.gamma)
     expected = (4.0, 3.0, 0.5)
     assert result == expected
 
@@ -394,10 +411,10 @@ def test_validation_trail_carries_reward_times_gamma_to_the_hops() -> None:
         expected = (0.0, 0.0) if k is None else (0.99**k, 0.99 ** (9 - k))
         assert result == pytest.approx(expected, rel=1e-9), (beacon.x, beacon.y)
     landmarks = (
-        scenario.food.foraging,
-        scenario.food.ferrying,
-        scenario.nest.foraging,
-        scenario.nest.ferrying,
+        scenario.foods[0].foraging,
+        scenario.foods[0].ferrying,
+        scenario.nests[0].foraging,
+        scenario.nests[0].ferrying,
     )
     assert landmarks == pytest.approx((1.0, 0.99**9, 0.99**9, 1.0), rel=1e-9)
 
@@ -409,8 +426,8 @@ def test_validation_follows_section_5_1() -> None:
         s.steps,
         s.measure_every,
         (s.field.width, s.field.height),
-        (s.nest.x, s.nest.y),
-        (s.food.x, s.food.y),
+        (s.nests[0].x, s.nests[0].y),
+        (s.foods[0].x, s.foods[0].y),
         (
             s.robots.count,
             s.robots.radius,
@@ -509,3 +526,39 @@ def test_the_memory_estimate_is_within_a_factor_of_two_of_what_a_run_takes(overr
     taken = resident() - before
     estimated = sum(memory_estimate(scenario).values())
     assert taken / 2 <= estimated <= taken * 2, f"estimated {estimated / 2**20:.0f} MB, took {taken / 2**20:.0f} MB"
+
+
+def test_several_nests_are_a_list_and_one_is_written_as_the_table_it_always_was(tmp_path: Path) -> None:
+    two = load_scenario(write(tmp_path, "[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\nx = 90.0\ny = 10.0"))
+    assert [(n.x, n.y, n.radius) for n in two.nests] == [(10.0, 10.0, 1.5), (90.0, 10.0, 1.5)]
+    assert two.to_core()["nest"] == [n.model_dump() for n in two.nests]
+    assert [key for key, _ in two.landmarks()] == ["nest[0]", "nest[1]", "food"]
+    # One `[[nest]]` is the paper's `[nest]`: the same resolved scenario, the same hash.
+    one = load_scenario(write(tmp_path, "[[nest]]\nx = 10.0\ny = 10.0"))
+    assert one.to_core()["nest"] == load_scenario(DEFAULTS).to_core()["nest"]
+    assert one.scenario_hash() == load_scenario(write(tmp_path, "[nest]\nx = 10.0\ny = 10.0")).scenario_hash()
+
+
+def test_an_override_reaches_one_of_several_nests_by_its_index(tmp_path: Path) -> None:
+    path = write(tmp_path, "[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\nx = 90.0\ny = 10.0")
+    moved = load_scenario(path, {"nest.1.y": "50.0"})
+    assert [(n.x, n.y) for n in moved.nests] == [(10.0, 10.0), (90.0, 50.0)]
+    assert error_of(path, {"nest.x": "5.0"}) == "--set nest.x=5.0: nest.x: nest is a list: name an item by its index (nest.0.x)"
+    # The paper's one nest still takes `nest.x`.
+    assert load_scenario(DEFAULTS, {"nest.x": "20.0"}).nests[0].x == 20.0
+
+
+def test_a_food_move_event_resolves_with_the_only_food_by_default() -> None:
+    scenario = load_scenario(DEFAULTS, {"events": '[{kind = "food_move", step = 100, x = 90.0, y = 10.0}]'})
+    assert scenario.to_core()["events"] == [{"kind": "food_move", "step": 100, "food": 0, "x": 90.0, "y": 10.0}]
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_scenario_loads_and_runs(path: Path) -> None:
+    from beaconforage import run
+
+    scenario = load_scenario(path)
+    assert scenario.name == path.stem
+    result = run(scenario, seed=1)
+    assert result.measurements["step"].iloc[-1] == scenario.steps and result.measurements["pellets_delivered"].iloc[-1] > 0

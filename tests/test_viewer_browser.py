@@ -147,7 +147,7 @@ def test_new_seed_and_hovering_a_robot_shows_its_state(page: Any) -> None:
     # The paper's c, p and n, each said in words.
     assert "beacon at hand (c): " in text and "came from (p): " in text and "going to (n): " in text, text
     assert "program: " in text
-    nest = page.evaluate("viewer.clientPoint(...viewer.hello.layout.nest.slice(0, 2))")
+    nest = page.evaluate("viewer.clientPoint(...viewer.hello.layout.nests[0].slice(0, 2))")
     page.mouse.click(*nest)
     assert page.inner_text("#inspector").startswith(("Beacon nest 0", "Robot ")), page.inner_text("#inspector")
 
@@ -221,3 +221,74 @@ def test_replay_plays_a_recording_with_a_time_slider(browser: Any, tmp_path: Pat
         page.close()
         replay.stop()
     assert problems == []
+
+
+BEYOND = """name = "beyond"
+[field]
+width = 60.0
+height = 60.0
+[[field.walls]]
+points = [[20.0, 40.0], [40.0, 20.0]]
+[[field.walls]]
+points = [[45.0, 45.0], [52.0, 45.0], [52.0, 52.0]]
+closed = true
+[[nest]]
+x = 8.0
+y = 8.0
+[[nest]]
+x = 52.0
+y = 8.0
+[food]
+x = 8.0
+y = 52.0
+[robots]
+count = 10
+[[events]]
+kind = "food_move"
+step = 300
+x = 30.0
+y = 52.0
+"""
+
+
+def test_walls_several_nests_and_a_food_that_moves_are_drawn_where_they_are(browser: Any, tmp_path: Path) -> None:
+    """A world beyond the paper's: the walls are painted, the second nest is a nest to the
+    pointer, and the food is drawn where it went once it moved."""
+    scenario = tmp_path / "beyond.toml"
+    scenario.write_text(BEYOND)
+    process = Viewer(scenario, "--speed", "200")
+    opened = browser.new_page()
+    problems: list[str] = []
+    opened.on("pageerror", lambda error: problems.append(f"page error: {error}"))
+    opened.on("console", lambda message: problems.append(message.text) if message.type in ("error", "warning") else None)
+    try:
+        opened.goto(process.url)
+        opened.wait_for_function("viewer.frame !== null && viewer.hello !== null")
+        layout = opened.evaluate("viewer.hello.layout")
+        assert [disk[:2] for disk in layout["nests"]] == [[8.0, 8.0], [52.0, 8.0]] and len(layout["foods"]) == 1
+        assert layout["walls"][0] == [20.0, 40.0, 40.0, 20.0] and len(layout["solid_walls"]) == 1
+        # The wall's middle, and the inside of the solid one, are painted in the walls' colour.
+        colours = opened.evaluate(
+            """(() => {
+              const canvas = document.getElementById('field'), box = canvas.getBoundingClientRect(), s = devicePixelRatio;
+              const picture = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height);  // one readback
+              return [[30, 30], [50, 47]].map(([x, y]) => {
+                const [px, py] = viewer.clientPoint(x, y);
+                const at = 4 * (Math.round((py - box.top) * s) * canvas.width + Math.round((px - box.left) * s));
+                return Array.from(picture.data.slice(at, at + 3));
+              });
+            })()"""
+        )
+        assert colours == [[0x3D, 0x3D, 0x3D]] * 2, colours
+        opened.click("#play")  # pause where the robots are not on the second nest
+        second = opened.evaluate("viewer.clientPoint(52.0, 8.0)")
+        opened.mouse.click(*second)
+        assert opened.inner_text("#inspector").startswith(("Beacon nest 1", "Robot ")), opened.inner_text("#inspector")
+        opened.click("#play")
+        opened.wait_for_function("viewer.frame.step > 300")
+        food = opened.evaluate("[viewer.frame.beacons.x[2], viewer.frame.beacons.y[2]]")
+        assert food == [30.0, 52.0]
+    finally:
+        opened.close()
+        process.stop()
+    assert problems == [], problems

@@ -66,7 +66,7 @@ def test_hello_then_frames_from_step_0() -> None:
     async def conversation(page: Page) -> None:
         hello = await page.receive("hello")
         assert (hello["mode"], hello["name"], hello["seed"], hello["total_steps"]) == ("live", "validation", 1, 3200)
-        assert hello["layout"]["width"] == 65.0 and hello["layout"]["nest"] == [50.0, 95.0, 6.0]
+        assert hello["layout"]["width"] == 65.0 and hello["layout"]["nests"] == [[50.0, 95.0, 6.0]]
         assert hello["probabilities"] == load_scenario(VALIDATION).probabilities.model_dump()
         assert "restarts the run" in hello["note"]
         first = await page.receive("frame")

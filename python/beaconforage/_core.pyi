@@ -105,14 +105,16 @@ class Simulation:
 
     def layout(self) -> dict[str, Any]:
         """The stage a view draws on: `width`, `height`, `robot_radius`, `beacon_range`,
-        `interaction_distance`, `nest` and `food` as (x, y, radius), the names of the
-        `programs` and `places` codes used in snapshots, and the names of a snapshot's
-        `activity` values."""
+        `interaction_distance`, `nests` and `foods` as lists of (x, y, radius) at the start
+        (beacons 0, 1, ... in that order), `walls` as segments (x1, y1, x2, y2) and
+        `solid_walls` as polygons, the names of the `programs` and `places` codes used in
+        snapshots, and the names of a snapshot's `activity` values."""
 
     def snapshot(self) -> dict[str, Any]:
         """The world now, for views: `step`, `pellets_delivered`, and `robots` and
         `beacons`, each a dict from field name to a list with one entry per robot or
-        beacon (beacon lists are indexed by beacon id; 0 is the nest, 1 the food).
+        beacon (beacon lists are indexed by beacon id: the nests, the foods, then the
+        regular beacons; 0 is the nest, 1 the food in the paper's world).
 
         Robot fields: `x`, `y`, `heading` (radians), `released`, `ferrying`, `food`,
         `beacons_carried`, `c`, `p`, `n` (beacon ids, -1 for none), `program` (an index
@@ -146,7 +148,7 @@ def serve_motes(
     """Serve `count` virtual beacon motes (docs/protocol.md) on consecutive UDP ports
     from `bind` ("HOST:PORT", or "HOST" for port 5683; port 0 gives each a free port).
 
-    Beacon i listens on port PORT + i: 0 is the nest, 1 the food, the rest regular, all
+    Beacon i listens on port PORT + i: the landmarks first (0 the nest, 1 the food), the rest regular, all
     deployed with zero pheromones. With `join_group` the motes also answer discovery on
     the IPv4 multicast `group` ("ADDR:PORT", or "ADDR" for port 5683; None: 224.0.1.187:5683,
     or no group when `bind` is IPv6), joined on the interface of `bind`'s address. With a

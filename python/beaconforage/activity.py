@@ -246,11 +246,19 @@ ACTIVITY_TABLES: tuple[ActivityTable, ...] = (
 
 
 def straight_trip_steps(scenario: Mapping[str, Any]) -> float:
-    """Steps of one undisturbed leg between the nest and the food: the gap between their
-    interaction zones, in a straight line at forward speed (no survey, no turn, no detour)."""
-    nest, food = scenario["nest"], scenario["food"]
+    """Steps of one undisturbed leg between the nest and the food (the nearest pair of
+    several): the gap between their interaction zones, in a straight line at forward speed
+    (no survey, no turn, no detour)."""
     reach = scenario["beacons"]["interaction_distance"]
-    gap = math.hypot(nest["x"] - food["x"], nest["y"] - food["y"]) - nest["radius"] - food["radius"] - 2 * reach
+
+    def every(landmarks: Any) -> list[Mapping[str, Any]]:
+        return landmarks if isinstance(landmarks, list) else [landmarks]  # one is written as a table
+
+    gap = min(
+        math.hypot(nest["x"] - food["x"], nest["y"] - food["y"]) - nest["radius"] - food["radius"] - 2 * reach
+        for nest in every(scenario["nest"])
+        for food in every(scenario["food"])
+    )
     return max(gap, 0.0) / scenario["robots"]["forward_speed"]
 
 

@@ -54,9 +54,10 @@ __all__ = [
 FORMAT = "beaconforage-recording"
 """The `format` value in every recording's header."""
 
-VERSION = 2
+VERSION = 3
 """The recording format version this code writes; it reads every version up to it
-(version 1 has no `activity`)."""
+(version 1 has no `activity`; before version 3 the layout has one `nest` and one `food`
+and no walls)."""
 
 _HEADER = "header.json"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: no wall clock in the bytes
@@ -308,13 +309,22 @@ def read_recording(path: str | Path) -> Recording:
         seed=int(header["seed"]),
         every=int(header["every"]),
         scenario=header["scenario"],
-        layout=header["layout"],
+        layout=_layout_of_version(header["layout"], header["version"]),
         steps=arrays["step"],
         pellets_delivered=arrays["pellets_delivered"],
         robots={name: arrays[f"robots/{name}"] for name in ROBOT_FIELDS},
         beacons={name: arrays[f"beacons/{name}"] for name in BEACON_FIELDS},
         activity=arrays["activity"],
     )
+
+
+def _layout_of_version(layout: dict[str, Any], version: int) -> dict[str, Any]:
+    """A recording's layout as this version names it: before version 3, the one nest and
+    the one food become lists of one, in a field without walls."""
+    if version >= 3:
+        return layout
+    upgraded = {key: value for key, value in layout.items() if key not in ("nest", "food")}
+    return {**upgraded, "nests": [layout["nest"]], "foods": [layout["food"]], "walls": [], "solid_walls": []}
 
 
 def _mapped_array(archive: zipfile.ZipFile, name: str) -> np.ndarray:

@@ -32,11 +32,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.patches import Circle, Polygon, Rectangle
 
 from beaconforage.files import format_by_extension, write_atomically
 from beaconforage.run import PHEROMONES
-from beaconforage.snapshots import KIND_REGULAR, STEPS_PER_HOUR, Frame, layout_message
+from beaconforage.snapshots import KIND_REGULAR, STEPS_PER_HOUR, Frame, landmark_radii, layout_message
 from beaconforage.style import STYLE
 
 if TYPE_CHECKING:
@@ -192,9 +192,10 @@ class FrameDrawing:
         )
         if self.pheromones:
             self._draw_heat(frame)
+        self._draw_walls()
         self._draw_edges(frame)
         self._draw_beacons(frame)
-        self._draw_landmarks()
+        self._draw_landmarks(frame)
         self._draw_robots(frame)
         headline = f"{self.title}  ·  " if self.title else ""
         self.header.set_text(f"{headline}{time_label(frame.step)}  ·  {frame.pellets_delivered} pellets delivered")
@@ -246,9 +247,20 @@ class FrameDrawing:
                 ring = Circle(centre, radius * 1.6, facecolor="none", edgecolor=STYLE["beacon_locked"], linewidth=1.0, zorder=3)
                 self.axes.add_patch(ring)
 
-    def _draw_landmarks(self) -> None:
-        for name in ("nest", "food"):
-            x, y, radius = self.layout[name]
+    def _draw_walls(self) -> None:
+        """The walls inside the field: solid polygons filled, every piece a thick line."""
+        for polygon in self.layout["solid_walls"]:
+            self.axes.add_patch(Polygon(polygon, closed=True, facecolor=STYLE["wall"], edgecolor="none", zorder=2))
+        pieces = [((x1, y1), (x2, y2)) for x1, y1, x2, y2 in self.layout["walls"]]
+        if pieces:
+            self.axes.add_collection(LineCollection(pieces, colors=STYLE["wall"], linewidths=3, capstyle="round", zorder=2))
+
+    def _draw_landmarks(self, frame: Frame) -> None:
+        # Where the frame's landmark beacons are (a food source may move), with the layout's radii.
+        nests = len(self.layout["nests"])
+        for index, radius in enumerate(landmark_radii(self.layout)):
+            name = "nest" if index < nests else "food"
+            x, y = frame.beacons["x"][index], frame.beacons["y"][index]
             self.axes.add_patch(Circle((x, y), radius, facecolor=STYLE[name], edgecolor="none", alpha=0.85, zorder=4))
             # Over the robots that crowd it (zorder 8), on a white halo.
             label = self.axes.annotate(

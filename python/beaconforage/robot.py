@@ -404,6 +404,11 @@ def _failure(stderr: str) -> str | None:
     return lines[-1] if lines else None
 
 
+def kind_of(config: RobotConfig, beacon: int) -> str:
+    """The kind of the configuration's beacon `beacon`."""
+    return next(entry.kind for entry in config.beacons if entry.beacon == beacon)
+
+
 def telemetry_recording(config: RobotConfig, out: str | Path) -> int:
     """Turn the robot's telemetry log into a recording that `beaconforage view --replay`
     and `render` play (one robot; the beacons it saw, where it saw them); the frames.
@@ -422,33 +427,38 @@ def telemetry_recording(config: RobotConfig, out: str | Path) -> int:
     if not frames:
         raise ValueError(f"telemetry log {path}: no frames (did the robot start?)")
     kinds = {"nest": KIND_NEST, "food": KIND_FOOD, "regular": KIND_REGULAR}
-    ids = sorted({entry.beacon for entry in config.beacons})
+    # A recording's beacon is its index, the landmarks first (the nest, then the food):
+    # the robot's beacon ids are renumbered so, its c, p and n with them.
+    ids = sorted((entry.beacon for entry in config.beacons), key=lambda b: (kinds[kind_of(config, b)], b))
+    index_of = {beacon: index for index, beacon in enumerate(ids)} | {-1: -1}
     places = [(b["x"], b["y"]) for f in frames for b in f["beacons"]] + [(f["robot"]["x"], f["robot"]["y"]) for f in frames]
     margin = 4 * config.body.radius
     x0, y0 = min(p[0] for p in places) - margin, min(p[1] for p in places) - margin
     width = max(p[0] for p in places) - x0 + margin
     height = max(p[1] for p in places) - y0 + margin
-    landmark = dict.fromkeys(("nest", "food"), (0.0, 0.0, 0.0))
-    kind_of = {entry.beacon: entry.kind for entry in config.beacons}
+    # A landmark stands where it was first seen, also in the frames before that.
+    first_seen: dict[int, dict[str, Any]] = {}
+    for frame in reversed(frames):
+        first_seen.update((beacon["id"], beacon) for beacon in frame["beacons"])
     last: dict[int, dict[str, Any]] = {}
     recorder = Recorder(config.model_dump(mode="json"), config.seed, every=1)
     for frame in frames:
-        for beacon in frame["beacons"]:
-            last[beacon["id"]] = beacon
-            if beacon["kind"] in landmark:
-                landmark[beacon["kind"]] = (beacon["x"] - x0, beacon["y"] - y0, 3 * config.body.radius)
+        last.update((beacon["id"], beacon) for beacon in frame["beacons"])
         robot = frame["robot"]
         robots = {
             "x": [robot["x"] - x0], "y": [robot["y"] - y0], "heading": [robot["heading"]], "released": [True],
             "ferrying": [robot["ferrying"]], "food": [robot["food"]], "beacons_carried": [robot["beacons_carried"]],
-            "c": [robot["c"]], "p": [robot["p"]], "n": [robot["n"]], "program": [PROGRAMS.index(robot["program"])],
+            "c": [index_of[robot["c"]]], "p": [index_of[robot["p"]]], "n": [index_of[robot["n"]]],
+            "program": [PROGRAMS.index(robot["program"])],
         }  # fmt: skip
         beacons: dict[str, list[Any]] = {name: [] for name in BEACON_FIELDS}
         for beacon in ids:
             seen = last.get(beacon)
-            beacons["kind"].append(kinds[kind_of[beacon]])
-            beacons["x"].append(seen["x"] - x0 if seen else 0.0)
-            beacons["y"].append(seen["y"] - y0 if seen else 0.0)
+            kind = kind_of(config, beacon)
+            drawn = seen or (first_seen.get(beacon) if kind != "regular" else None)
+            beacons["kind"].append(kinds[kind])
+            beacons["x"].append(drawn["x"] - x0 if drawn else 0.0)
+            beacons["y"].append(drawn["y"] - y0 if drawn else 0.0)
             # A beacon not seen yet is drawn nowhere, as a removed one.
             beacons["place"].append(PLACE_FIELD if seen else PLACES.index("removed"))
             beacons["deployed"].append(bool(seen and seen["deployed"]))
@@ -465,10 +475,14 @@ def telemetry_recording(config: RobotConfig, out: str | Path) -> int:
                 activity=np.zeros(0, dtype=np.int64),
             )
         )
+    def disks(kind: str) -> list[list[float]]:
+        at = {beacon: (seen["x"] - x0, seen["y"] - y0) for beacon, seen in first_seen.items()}
+        return [[*at.get(beacon, (0.0, 0.0)), 3 * config.body.radius] for beacon in ids if kind_of(config, beacon) == kind]
+
     recorder.layout = {
         "width": width, "height": height, "robot_radius": config.body.radius,
         "beacon_range": config.controller.beacon_range, "interaction_distance": config.body.interaction_distance,
-        "nest": list(landmark["nest"]), "food": list(landmark["food"]), "activity": [],
+        "nests": disks("nest"), "foods": disks("food"), "walls": [], "solid_walls": [], "activity": [],
         "programs": list(PROGRAMS), "places": list(PLACES),
     }  # fmt: skip
     recorder.save(out)

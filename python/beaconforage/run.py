@@ -353,6 +353,8 @@ class Simulation:
         """
         import numpy as np
 
+        from beaconforage.snapshots import landmark_radii
+
         if kind not in PHEROMONES:
             raise ValueError(f"pheromone {kind!r}: unknown (use {', '.join(PHEROMONES)})")
         layout = self.layout
@@ -368,8 +370,8 @@ class Simulation:
         bx, by = np.array([beacons["x"][i] for i in shown]), np.array([beacons["y"][i] for i in shown])
         values = np.array([beacons[kind][i] for i in shown], dtype=np.float64)
         # Range counts from a landmark's edge (D20), from a regular beacon's centre.
-        edges = {0: layout["nest"][2], 1: layout["food"][2]}
-        radii = np.array([edges.get(beacons["kind"][i], 0.0) for i in shown])
+        edges = landmark_radii(layout)
+        radii = np.array([edges[beacons["id"][i]] if beacons["id"][i] < len(edges) else 0.0 for i in shown])
         field = np.full((rows, columns), np.nan)
         if not shown:
             return field

@@ -31,7 +31,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_serializer, model_validator
 from pydantic_core import PydanticCustomError
 
 __all__ = [
@@ -323,8 +323,28 @@ class StripRemoval(_Table):
     width: float = Field(ge=0)
 
 
-# One member today; a new event kind is one more class in this union.
-EventSpec = Annotated[StripRemoval, Field(discriminator="kind")]
+class FoodMove(_Table):
+    """At `step`, the food source `food` is carried to (`x`, `y`) (D54, beyond the paper).
+
+    Its beacon goes with it, memory and all; robots it would cover are pushed aside.
+
+    Attributes:
+        kind: Always `food_move`.
+        step: When the food moves.
+        food: Which food source: its index among the scenario's (0 for the only one).
+        x: Where it goes, x.
+        y: Where it goes, y.
+    """
+
+    kind: Literal["food_move"]
+    step: int = Field(ge=1, le=_U64_MAX)  # D35: applied at the end of step `step`
+    food: int = Field(0, ge=0, le=_U32_MAX)
+    x: float
+    y: float
+
+
+# A new event kind is one more class in this union.
+EventSpec = Annotated[StripRemoval | FoodMove, Field(discriminator="kind")]
 
 
 _NEST_AT = {"x": 10.0, "y": 10.0}
@@ -353,8 +373,8 @@ class Scenario(_Table):
         steps: Number of timesteps to simulate (3,200 steps are an hour).
         measure_every: Measurement interval in steps (800 = 15 minutes).
         field: The field.
-        nest: The nest.
-        food: The food source.
+        nest: The nest (`[nest]`), or several nests (`[[nest]]`); read them as `nests`.
+        food: The food source, or several (`[[food]]`); read them as `foods`.
         robots: The robots.
         beacons: The beacons.
         controller: The controller's constants.
@@ -372,8 +392,10 @@ class Scenario(_Table):
     steps: int = Field(38_400, ge=1, le=_U64_MAX)
     measure_every: int = Field(800, ge=1, le=_U64_MAX)
     field: FieldSpec = Field(default_factory=FieldSpec)
-    nest: LandmarkSpec = Field(default_factory=lambda: LandmarkSpec(**_NEST_AT))
-    food: LandmarkSpec = Field(default_factory=lambda: LandmarkSpec(**_FOOD_AT))
+    # One landmark or several: a table or a list of them, kept as a list here and written
+    # back as it was given (one as a table), so that the paper's scenarios keep their hashes.
+    nest: list[LandmarkSpec] = Field(default_factory=lambda: [LandmarkSpec(**_NEST_AT)], min_length=1)
+    food: list[LandmarkSpec] = Field(default_factory=lambda: [LandmarkSpec(**_FOOD_AT)], min_length=1)
     robots: RobotSpec = Field(default_factory=RobotSpec)
     beacons: BeaconSpec = Field(default_factory=BeaconSpec)
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
@@ -385,22 +407,46 @@ class Scenario(_Table):
     @classmethod
     def _default_landmark_positions(cls, data: Any) -> Any:
         # Nest and food share a model but not a default position; fill it in here so
-        # that `[nest]` with only `radius` keeps the paper's (10, 10).
+        # that `[nest]` with only `radius` keeps the paper's (10, 10). Several landmarks
+        # (`[[nest]]`) each give their place.
         if isinstance(data, dict):
             data = dict(data)
             for name, position in (("nest", _NEST_AT), ("food", _FOOD_AT)):
                 if isinstance(data.get(name), dict):
-                    data[name] = {**position, **data[name]}
+                    data[name] = [{**position, **data[name]}]
         return data
+
+    @field_serializer("nest", "food")
+    def _one_as_a_table(self, landmarks: list[LandmarkSpec]) -> Any:
+        dumped = [landmark.model_dump() for landmark in landmarks]
+        return dumped[0] if len(dumped) == 1 else dumped
+
+    @property
+    def nests(self) -> list[LandmarkSpec]:
+        """The nests (one in the paper's world)."""
+        return self.nest
+
+    @property
+    def foods(self) -> list[LandmarkSpec]:
+        """The food sources (one in the paper's world)."""
+        return self.food
+
+    def landmarks(self) -> list[tuple[str, LandmarkSpec]]:
+        """Every nest and food source with its key as errors name it: `nest` for the only
+        one, `nest[1]` for the second of several."""
+        return [
+            (name if len(group) == 1 else f"{name}[{i}]", landmark)
+            for name, group in (("nest", self.nest), ("food", self.food))
+            for i, landmark in enumerate(group)
+        ]
 
     @model_validator(mode="after")
     def _resolve_derived_defaults(self) -> Self:
         # Copies, not in-place edits: a nested model passed in by a caller may be shared.
         radius = self.robots.radius
-        if self.nest.radius is None:  # D20
-            self.nest = self.nest.model_copy(update={"radius": 3.0 * radius})
-        if self.food.radius is None:  # D20
-            self.food = self.food.model_copy(update={"radius": 3.0 * radius})
+        for name in ("nest", "food"):  # D20
+            resolved = [landmark.model_copy(update={"radius": landmark.radius or 3.0 * radius}) for landmark in getattr(self, name)]
+            setattr(self, name, resolved)
         if self.beacons.disuse_period is None:  # D22
             travel = 3.0 * self.controller.deploy_fraction * self.beacons.range
             period = travel / self.robots.forward_speed
@@ -423,20 +469,13 @@ class Scenario(_Table):
                 _format_value(speed),
                 f"more than beacons.range = {reach:g}: one step would pass everything a robot can see",
             )
-        for name in ("nest", "food"):
-            landmark: LandmarkSpec = getattr(self, name)
-            _check_inside(f"{name}.x", landmark.x, width, "field.width")
-            _check_inside(f"{name}.y", landmark.y, height, "field.height")
-        nest, food = self.nest, self.food
-        distance = math.hypot(nest.x - food.x, nest.y - food.y)
-        assert nest.radius is not None and food.radius is not None  # resolved above
-        if distance < nest.radius + food.radius:
-            raise _constraint(
-                "food",
-                f"({food.x:g}, {food.y:g})",
-                f"disk overlaps the nest's (centres {distance:g} apart, radii "
-                f"{food.radius:g} + {nest.radius:g})",
-            )
+        landmarks = self.landmarks()
+        for key, landmark in landmarks:
+            _check_inside(f"{key}.x", landmark.x, width, "field.width")
+            _check_inside(f"{key}.y", landmark.y, height, "field.height")
+        for later, (key, landmark) in enumerate(landmarks):
+            for other_key, other in landmarks[:later]:
+                _check_apart(key, landmark, other_key, other)
         _check_walls(self)
         placed = self.beacons.placed
         if len(placed) > self.beacons.total:
@@ -457,8 +496,8 @@ class Scenario(_Table):
                     f"({beacon.x:g}, {beacon.y:g})",
                     f"closer to a wall than robots.radius = {radius:g}: no robot can reach it",
                 )
-            for name in ("nest", "food"):
-                landmark = getattr(self, name)
+            for name, landmark in landmarks:
+                assert landmark.radius is not None  # resolved above
                 if math.hypot(beacon.x - landmark.x, beacon.y - landmark.y) < landmark.radius + radius:
                     raise _constraint(
                         f"beacons.placed[{index}]",
@@ -466,12 +505,14 @@ class Scenario(_Table):
                         f"inside the {name}'s disk (plus robots.radius): no robot can reach it",
                     )
         for index, event in enumerate(self.events):
-            if event.width > width:
+            if isinstance(event, StripRemoval) and event.width > width:
                 raise _constraint(
                     f"events[{index}].width",
                     _format_value(event.width),
                     f"wider than field.width = {width:g}",
                 )
+            if isinstance(event, FoodMove):
+                self._check_food_move(index, event)
             if event.step > self.steps:
                 raise _constraint(
                     f"events[{index}].step",
@@ -479,6 +520,19 @@ class Scenario(_Table):
                     f"after the last step ({self.steps})",
                 )
         return self
+
+    def _check_food_move(self, index: int, event: FoodMove) -> None:
+        """The food moves to a place in the field where it could have stood from the start."""
+        key = f"events[{index}]"
+        if event.food >= len(self.food):
+            raise _constraint(f"{key}.food", _format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
+        _check_inside(f"{key}.x", event.x, self.field.width, "field.width")
+        _check_inside(f"{key}.y", event.y, self.field.height, "field.height")
+        moved = self.food[event.food].model_copy(update={"x": event.x, "y": event.y})
+        for other_key, other in self.landmarks():
+            if other is not self.food[event.food]:
+                _check_apart(key, moved, other_key, other)
+        _check_clear_of_walls(self, key, moved, moved.radius)
 
     @model_validator(mode="after")
     def _check_memory(self) -> Self:
@@ -618,16 +672,21 @@ def _check_walls(scenario: Scenario) -> None:
             if a == b:
                 raise _constraint(f"{where}.points[{j}]", _format_value(a), "the same point as the next: a wall of no length")
     radius = scenario.robots.radius
-    spots = [(name, getattr(scenario, name), getattr(scenario, name).radius) for name in ("nest", "food")]
+    spots = [(name, landmark, landmark.radius) for name, landmark in scenario.landmarks()]
     spots += [(f"beacons.placed[{i}]", beacon, radius) for i, beacon in enumerate(scenario.beacons.placed)]
     for key, spot, clearance in spots:
-        assert clearance is not None  # resolved before the check
-        for index, wall in enumerate(field.walls):
-            near = min(_distance_to_piece((spot.x, spot.y), a, b) for a, b in _wall_pieces(wall))
-            solid = wall.closed and _inside_polygon((spot.x, spot.y), wall.points)
-            if near < clearance or solid:
-                what = "inside" if solid else f"closer than {clearance:g} to"
-                raise _constraint(key, f"({spot.x:g}, {spot.y:g})", f"{what} field.walls[{index}]: no robot can reach it")
+        _check_clear_of_walls(scenario, key, spot, clearance)
+
+
+def _check_clear_of_walls(scenario: Scenario, key: str, spot: LandmarkSpec | PlacedBeacon, clearance: float | None) -> None:
+    """`spot` lies outside every solid wall and `clearance` from every wall."""
+    assert clearance is not None  # resolved before the check
+    for index, wall in enumerate(scenario.field.walls):
+        near = min(_distance_to_piece((spot.x, spot.y), a, b) for a, b in _wall_pieces(wall))
+        solid = wall.closed and _inside_polygon((spot.x, spot.y), wall.points)
+        if near < clearance or solid:
+            what = "inside" if solid else f"closer than {clearance:g} to"
+            raise _constraint(key, f"({spot.x:g}, {spot.y:g})", f"{what} field.walls[{index}]: no robot can reach it")
 
 
 def _wall_pieces(wall: WallSpec) -> list[tuple[list[float], list[float]]]:
@@ -652,6 +711,19 @@ def _inside_polygon(point: tuple[float, float], polygon: list[list[float]]) -> b
         if (ay > y) != (by > y) and x < ax + (y - ay) / (by - ay) * (bx - ax):
             inside = not inside
     return inside
+
+
+def _check_apart(key: str, landmark: LandmarkSpec, other_key: str, other: LandmarkSpec) -> None:
+    """Two landmarks' disks may touch, never overlap."""
+    assert landmark.radius is not None and other.radius is not None  # resolved before the check
+    distance = math.hypot(landmark.x - other.x, landmark.y - other.y)
+    if distance < landmark.radius + other.radius:
+        whose = "the nest's" if other_key == "nest" else "the food's" if other_key == "food" else f"{other_key}'s"
+        raise _constraint(
+            key,
+            f"({landmark.x:g}, {landmark.y:g})",
+            f"disk overlaps {whose} (centres {distance:g} apart, radii {landmark.radius:g} + {other.radius:g})",
+        )
 
 
 def _check_inside(key: str, value: float, limit: float, limit_key: str) -> None:
@@ -700,22 +772,30 @@ class Override:
 def _schema_paths(
     model: type[BaseModel], prefix: tuple[str, ...] = ()
 ) -> Iterator[tuple[tuple[str, ...], bool]]:
-    """Every (dotted path, is_leaf) of the schema; lists (placed, events) are leaves."""
+    """Every (dotted path, is_leaf) of the schema; lists (placed, events) are leaves, but
+    the landmarks' fields are reached as those of their table (`nest.x`)."""
     for name, info in model.model_fields.items():
         path = (*prefix, name)
         annotation = info.annotation
         if isinstance(annotation, type) and issubclass(annotation, BaseModel):
             yield path, False
             yield from _schema_paths(annotation, path)
+        elif ".".join(path) in _LANDMARK_PATHS:
+            yield path, False
+            yield from _schema_paths(LandmarkSpec, path)
         else:
             yield path, True
+
+
+# A nest or food source, written as one table (`nest.x`) or as several (`nest.1.x`).
+_LANDMARK_PATHS = ("nest", "food")
 
 
 _PATHS: dict[str, bool] = {".".join(path): leaf for path, leaf in _schema_paths(Scenario)}
 
 
 # List-valued keys whose items an override may reach by index: `events.0.width`.
-_LIST_PATHS = ("beacons.placed", "events")
+_LIST_PATHS = ("beacons.placed", "events", *_LANDMARK_PATHS)
 
 
 def _resolve_key(override: Override) -> tuple[str, ...]:
@@ -756,18 +836,29 @@ def _apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, sou
     table: Any = data
     for depth, part in enumerate(path[:-1]):
         dotted = ".".join(path[: depth + 1])
-        if isinstance(table, list):  # an index into events or beacons.placed
+        if isinstance(table, list):  # an index into events, beacons.placed or the landmarks
+            if not part.isdigit():
+                raise _not_an_index(source, path[:depth], part)
             if int(part) >= len(table):
                 raise ScenarioError(source, f"no item {part} (there are {len(table)})", dotted)
             child = table[int(part)]
         else:
-            child = table.setdefault(part, [] if ".".join(path[: depth + 1]) in _LIST_PATHS else {})
+            indexed = path[depth + 1].isdigit()
+            child = table.setdefault(part, [] if ".".join(path[: depth + 1]) in _LIST_PATHS and indexed else {})
         if not isinstance(child, dict | list):
             raise ScenarioError(source, "must be a table", dotted, _format_value(child))
         table = child
     if isinstance(table, list):
+        if not path[-1].isdigit():
+            raise _not_an_index(source, path[:-1], path[-1])
         raise ScenarioError(source, "set a field of the item, not the item", ".".join(path))
     table[path[-1]] = value
+
+
+def _not_an_index(source: str, listed: tuple[str, ...], part: str) -> ScenarioError:
+    """A key that goes into a list (`nest`, written as several) by a field name, not an index."""
+    name = ".".join(listed)
+    return ScenarioError(source, f"{name} is a list: name an item by its index ({name}.0.{part})", f"{name}.{part}")
 
 
 # --- loading and error translation -----------------------------------------------------
@@ -901,6 +992,8 @@ def _translate(
     loc: tuple[str | int, ...] = tuple(error["loc"])
     if len(loc) > 2 and loc[0] == "events" and isinstance(loc[2], str) and loc[2] != "kind":
         loc = loc[:2] + loc[3:]  # pydantic puts the union's tag in the location
+    if len(loc) > 1 and loc[0] in _LANDMARK_PATHS and loc[1] == 0 and not isinstance(data.get(str(loc[0])), list):
+        loc = loc[:1] + loc[2:]  # a landmark written as one table: no index to show
     blamed: list[tuple[str, ...]] = []
     if kind == "scenario_constraint":
         key, value = ctx["key"], ctx["value"]
@@ -954,6 +1047,8 @@ def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: 
             return "must be a string"
         case "string_too_short":
             return "must not be empty"
+        case "too_short":
+            return "must not be empty" if ctx["min_length"] == 1 else f"must have at least {ctx['min_length']} items"
         case "bool_type" | "bool_parsing":
             return "must be true or false"
         case "literal_error":

@@ -18,6 +18,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,7 @@ __all__ = [
     "ROBOT_FIELDS",
     "STEPS_PER_HOUR",
     "Frame",
+    "landmark_radii",
     "layout_message",
 ]
 
@@ -127,8 +129,14 @@ class Frame:
 
 
 def layout_message(layout: dict[str, Any]) -> dict[str, Any]:
-    """`Simulation.layout()` as plain JSON-ready values (tuples become lists)."""
-    return {key: list(value) if isinstance(value, tuple) else value for key, value in layout.items()}
+    """`Simulation.layout()` as plain JSON-ready values (tuples, nested ones too, become lists)."""
+    plain: dict[str, Any] = json.loads(json.dumps(layout))
+    return plain
+
+
+def landmark_radii(layout: dict[str, Any]) -> list[float]:
+    """The radius of each landmark, by beacon id: the nests', then the foods' (D20)."""
+    return [radius for _, _, radius in [*layout["nests"], *layout["foods"]]]
 
 
 def _columns(table: dict[str, Any], fields: dict[str, np.dtype[Any]]) -> dict[str, np.ndarray]:

@@ -49,8 +49,9 @@ pub struct Controller<B: Body, L: BeaconLink> {
     pub survey: Survey,
     pub params: ControllerParams,
     rng: ChaCha8Rng,
-    nest: Option<BeaconId>,
-    food: Option<BeaconId>,
+    /// The nests and the food sources seen so far (one of each in the paper's world).
+    nests: Vec<BeaconId>,
+    foods: Vec<BeaconId>,
     /// Scratch for the second look of a deployment.
     looked: Vec<Sighting>,
 }
@@ -68,8 +69,8 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
             survey: Survey::default(),
             params,
             rng,
-            nest: None,
-            food: None,
+            nests: Vec::new(),
+            foods: Vec::new(),
             looked: Vec::new(),
         }
     }
@@ -142,15 +143,26 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     }
 
     fn learn_landmark(&mut self, sighting: &Sighting) {
-        match sighting.kind {
-            BeaconKind::Nest => self.nest = Some(sighting.beacon),
-            BeaconKind::Food => self.food = Some(sighting.beacon),
-            BeaconKind::Regular => {}
+        let known = match sighting.kind {
+            BeaconKind::Nest => &mut self.nests,
+            BeaconKind::Food => &mut self.foods,
+            BeaconKind::Regular => return,
+        };
+        if !known.contains(&sighting.beacon) {
+            known.push(sighting.beacon);
         }
     }
 
+    fn is_nest(&self, beacon: Option<BeaconId>) -> bool {
+        beacon.is_some_and(|b| self.nests.contains(&b))
+    }
+
+    fn is_food(&self, beacon: Option<BeaconId>) -> bool {
+        beacon.is_some_and(|b| self.foods.contains(&b))
+    }
+
     fn at_nest(&self) -> bool {
-        self.state.c.is_some() && self.state.c == self.nest
+        self.is_nest(self.state.c)
     }
 
     fn can_carry_another(&self) -> bool {
@@ -175,8 +187,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
             if let Some(beacon) = self.body.take_from_dispenser().await {
                 acquired = self.link.lock(beacon).await == Ok(true);
                 if acquired {
-                    self.state.carrying.push(beacon);
-                    self.state.c = self.nest;
+                    self.state.carrying.push(beacon); // c stays the nest it was taken at
                 } else {
                     self.body.return_to_dispenser(beacon).await;
                 }
@@ -480,12 +491,12 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
         self.state.p = self.state.c;
         self.state.c = Some(beacon);
         self.state.n = None;
-        if Some(beacon) == self.food {
+        if self.is_food(Some(beacon)) {
             self.body.pick_up_food().await;
             self.state.food = true;
             self.state.r_foraging = self.params.reward;
             self.state.mode = Mode::Ferrying;
-        } else if Some(beacon) == self.nest {
+        } else if self.is_nest(Some(beacon)) {
             let arrived_with_food = self.body.drop_food().await;
             self.state.food = false;
             self.state.r_ferrying = self.params.reward;
@@ -590,7 +601,7 @@ impl<B: Body, L: BeaconLink> Controller<B, L> {
     /// D26: the nest and the food are immobile beacons: never moved, never removed.
     /// Reported as condition 0, ahead of the paper's numbered ones.
     fn c_is_regular(&self) -> Result<(), Unmet> {
-        let landmark = self.state.c.is_some() && (self.state.c == self.nest || self.state.c == self.food);
+        let landmark = self.is_nest(self.state.c) || self.is_food(self.state.c);
         if landmark { Err(Unmet(0)) } else { Ok(()) }
     }
 

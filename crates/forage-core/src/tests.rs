@@ -559,10 +559,12 @@ fn try_to_acquire_beacon_takes_one_from_the_dispenser_at_the_nest() {
     place(&motes, BeaconId(40), Status::Inactive, 0.0, 0.0);
     ctl.body.looks = vec![vec![sighting(NEST, BeaconKind::Nest, 1.0, 0.0)]];
     ctl.body.dispenser.push(BeaconId(40));
+    ctl.state.c = Some(NEST);
     run(ctl.survey_surroundings());
+    assert!(run(ctl.can_acquire_beacon()), "the dispenser is offered at the nest only");
     run(ctl.try_to_acquire_beacon());
     assert_eq!(ctl.state.carrying, vec![BeaconId(40)]);
-    assert_eq!(ctl.state.c, Some(NEST));
+    assert_eq!(ctl.state.c, Some(NEST), "it stays at the nest");
     assert_eq!(motes.borrow().memory[&BeaconId(40)].lock_holder(), Some(RobotId(1)), "carried beacons are locked");
 }
 

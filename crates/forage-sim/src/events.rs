@@ -1,4 +1,5 @@
-//! Scheduled events: the strip removal of SPEC section 5 (Figure 7).
+//! Scheduled events: the strip removal of SPEC section 5 (Figure 7), and a food source
+//! that moves (beyond the paper).
 
 use forage_core::{BeaconId, BeaconKind, Vec2};
 
@@ -9,12 +10,53 @@ use crate::world::{Place, World};
 /// Stage: apply every event scheduled for the step that has just run (D35: after sensing,
 /// before this step's measurement).
 pub fn apply_events(world: &mut World, events: &[EventSpec]) {
-    for event in events {
+    let now = world.step;
+    for event in events.iter().filter(|event| event.step() == now) {
         match *event {
-            EventSpec::StripRemoval { step, width } if step == world.step => remove_strip(world, width),
-            EventSpec::StripRemoval { .. } => {}
+            EventSpec::StripRemoval { width, .. } => remove_strip(world, width),
+            EventSpec::FoodMove { food, x, y, .. } => move_food(world, food, Vec2::new(x, y)),
         }
     }
+}
+
+/// D54: the food source `food` is carried to `to`. Its beacon goes with it, memory and
+/// all, so the pheromones that led to it now lead to where it was, until the robots
+/// learn the new way; each robot it now covers is pushed straight out to the nearest
+/// free place.
+pub fn move_food(world: &mut World, food: u32, to: Vec2) {
+    let id = world.beacons.foods[food as usize];
+    let beacon = &mut world.beacons.list[id.0 as usize];
+    beacon.position = to;
+    let clearance = beacon.radius + world.constants.robot_radius;
+    for i in 0..world.robots.len() {
+        let position = world.robots[i].position;
+        if !world.robots[i].released || position.distance(to) >= clearance {
+            continue;
+        }
+        let outwards = (position - to).normalized_or(Vec2::new(1.0, 0.0));
+        if let Some(spot) = free_spot_around(world, i, to, clearance, outwards) {
+            world.robot_grid.relocate(i as u32, spot);
+            world.robots[i].position = spot;
+        }
+    }
+}
+
+/// The free place nearest the disk of `clearance` around `centre` in the direction
+/// `outwards`: round the disk's rim (alternating either side), then a robot's diameter
+/// further out, and so on.
+fn free_spot_around(world: &World, robot: usize, centre: Vec2, clearance: f64, outwards: Vec2) -> Option<Vec2> {
+    let spacing = 2.2 * world.constants.robot_radius;
+    let reach = libm::hypot(world.constants.width, world.constants.height);
+    (0..=(reach / spacing).ceil() as u32).find_map(|ring| {
+        let distance = clearance + spacing * (0.05 + f64::from(ring));
+        let around = (core::f64::consts::TAU * distance / spacing).floor().max(1.0) as i64;
+        (0..around).find_map(|k| {
+            let turns = if k % 2 == 0 { k / 2 } else { -(k + 1) / 2 };
+            let angle = core::f64::consts::TAU * turns as f64 / around as f64;
+            let spot = centre + outwards.turned(Vec2::from_angle(angle)) * distance;
+            is_free(world, spot, Some(robot)).then_some(spot)
+        })
+    })
 }
 
 /// D19, D36: every regular beacon lying in the vertical strip of `width` centred on the field

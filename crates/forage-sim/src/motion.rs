@@ -6,11 +6,11 @@
 
 use core::f64::consts::TAU;
 
-use forage_core::{Travel, Vec2, Walk};
+use forage_core::{BeaconId, Travel, Vec2, Walk};
 
 use crate::port::Reply;
 use crate::program::{Detour, Program, Route, SpiralState, TravelState};
-use crate::world::{World, FOOD, NEST};
+use crate::world::World;
 
 /// Gap kept between touching bodies, so rounding never turns contact into overlap.
 const SKIN: f64 = 1e-9;
@@ -76,12 +76,14 @@ pub fn advance_programs(world: &mut World) {
 fn book_place(world: &mut World, i: usize) {
     let position = world.robots[i].position;
     let reach = world.constants.interaction_distance + 1e-6;
-    let at = |landmark| {
-        let b = world.beacons.get(landmark);
-        let limit = b.radius + reach;
-        (position - b.position).length_squared() <= limit * limit
+    let at = |landmarks: &[BeaconId]| {
+        landmarks.iter().any(|&landmark| {
+            let b = world.beacons.get(landmark);
+            let limit = b.radius + reach;
+            (position - b.position).length_squared() <= limit * limit
+        })
     };
-    let (at_nest, at_food) = (at(NEST), at(FOOD));
+    let (at_nest, at_food) = (at(&world.beacons.nests), at(&world.beacons.foods));
     world.time_use.time_at_nest += u64::from(at_nest);
     world.time_use.time_at_food += u64::from(at_food);
 }
@@ -260,7 +262,7 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
             consider((room / speed - SKIN / length).max(0.0), normal, None, false);
         }
     }
-    for landmark in [NEST, FOOD] {
+    for landmark in world.beacons.landmarks() {
         let b = world.beacons.get(landmark);
         if let Some((t, normal)) = circle_contact(from, displacement, length, b.position, b.radius + r) {
             consider(t, normal, None, false);
@@ -327,7 +329,7 @@ pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
     if !inside {
         return false;
     }
-    let clear_of_landmarks = [NEST, FOOD].into_iter().all(|landmark| {
+    let clear_of_landmarks = world.beacons.landmarks().all(|landmark| {
         let b = world.beacons.get(landmark);
         point.distance(b.position) >= b.radius + r + SKIN
     });

@@ -18,8 +18,12 @@ pub struct Scenario {
     /// Measurement interval in steps (800 = 15 minutes of robot time).
     pub measure_every: u64,
     pub field: FieldSpec,
-    pub nest: LandmarkSpec,
-    pub food: LandmarkSpec,
+    /// The nests: the paper's one (`[nest]`), or several (`[[nest]]`).
+    #[serde(rename = "nest")]
+    pub nests: Landmarks,
+    /// The food sources, likewise (`[food]` or `[[food]]`).
+    #[serde(rename = "food")]
+    pub foods: Landmarks,
     pub robots: RobotSpec,
     pub beacons: BeaconSpec,
     pub controller: ControllerSpec,
@@ -60,6 +64,49 @@ pub struct LandmarkSpec {
     pub foraging: f64,
     /// Initial FERRYING pheromone of the landmark's beacon.
     pub ferrying: f64,
+}
+
+/// One landmark or several of a kind, written as the scenario writes them: one as a table,
+/// several as a list, so that the paper's scenarios read (and hash) as they always did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "OneOrMany", into = "OneOrMany")]
+pub struct Landmarks(pub Vec<LandmarkSpec>);
+
+#[derive(Clone, Serialize, Deserialize)]
+#[serde(untagged)]
+enum OneOrMany {
+    One(LandmarkSpec),
+    Many(Vec<LandmarkSpec>),
+}
+
+impl From<OneOrMany> for Landmarks {
+    fn from(written: OneOrMany) -> Landmarks {
+        match written {
+            OneOrMany::One(landmark) => Landmarks(vec![landmark]),
+            OneOrMany::Many(landmarks) => Landmarks(landmarks),
+        }
+    }
+}
+
+impl From<Landmarks> for OneOrMany {
+    fn from(Landmarks(mut landmarks): Landmarks) -> OneOrMany {
+        if landmarks.len() == 1 {
+            OneOrMany::One(landmarks.remove(0))
+        } else {
+            OneOrMany::Many(landmarks)
+        }
+    }
+}
+
+impl Landmarks {
+    /// The first (the only one, in the paper's scenarios).
+    pub fn first(&self) -> &LandmarkSpec {
+        &self.0[0]
+    }
+
+    pub fn iter(&self) -> std::slice::Iter<'_, LandmarkSpec> {
+        self.0.iter()
+    }
 }
 
 /// How robots enter the field.
@@ -193,6 +240,10 @@ pub enum EventSpec {
     /// Remove every beacon in a vertical strip centred on the field (D19), and push the
     /// robots inside it to its nearer border.
     StripRemoval { step: u64, width: f64 },
+    /// The food source `food` (its index among the scenario's foods) is carried to
+    /// (`x`, `y`): its beacon goes with it, memory and all, and robots in its way are
+    /// pushed aside (D54).
+    FoodMove { step: u64, food: u32, x: f64, y: f64 },
 }
 
 impl EventSpec {
@@ -200,6 +251,7 @@ impl EventSpec {
     pub fn step(&self) -> u64 {
         match *self {
             EventSpec::StripRemoval { step, .. } => step,
+            EventSpec::FoodMove { step, .. } => step,
         }
     }
 }

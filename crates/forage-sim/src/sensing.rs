@@ -10,7 +10,7 @@ use forage_core::{BeaconId, Sighting, Status, Travel};
 
 use crate::program::Program;
 use crate::port::Reply;
-use crate::world::{Place, World, FOOD, NEST};
+use crate::world::{Place, World};
 
 /// What a travelling robot's sight check found (D21).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -98,7 +98,7 @@ impl World {
     fn beacons_in_range(&mut self, robot: usize, deployed_only: bool) -> Vec<BeaconId> {
         let mut found = std::mem::take(&mut self.scratch);
         found.clear();
-        found.extend([NEST, FOOD].into_iter().filter(|&l| self.in_range(robot, l)));
+        found.extend(self.beacons.landmarks().filter(|&l| self.in_range(robot, l)));
         let (position, range) = (self.robots[robot].position, self.constants.beacon_range);
         let (beacons, walls) = (&self.beacons, &self.walls);
         beacons.grid.for_each_near(position, range, |id, at| {

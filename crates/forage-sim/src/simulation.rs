@@ -18,7 +18,7 @@ use crate::program::Program;
 use crate::port::{open, Exchange, Port, Reply, SharedExchange, SimBody, SimLink};
 use crate::scenario::{fork_refusal, Scenario};
 use crate::sensing::check_sight;
-use crate::world::{constants_of, Answer, RemoteBeacons, SetupError, World, NEST};
+use crate::world::{constants_of, Answer, RemoteBeacons, SetupError, World};
 
 /// A controller that makes this many calls in one step without starting a motor program
 /// is stuck in a loop: a bug, reported loudly rather than hanging the run.
@@ -225,7 +225,7 @@ impl Simulation {
             };
             next_place += offset;
             let place = world.start_places[next_place];
-            let nest = world.beacons.get(NEST).position;
+            let nest = world.beacons.get(world.beacons.nearest_nest(place)).position;
             let robot = &mut self.world.robots[i];
             robot.position = place;
             robot.heading = (place - nest).normalized_or(Vec2::new(1.0, 0.0)); // D40: away from the nest

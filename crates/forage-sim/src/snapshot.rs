@@ -7,7 +7,7 @@ use forage_core::{BeaconId, BeaconKind, Counters, Mode, Status};
 use crate::measure::Totals;
 use crate::time_use::TimeUse;
 use crate::program::Program;
-use crate::world::{Place, World, FOOD, NEST};
+use crate::world::{Place, World};
 
 /// The parts of a run that never change: the stage a view draws on, and the names of the
 /// codes a snapshot uses. Serialized as it is for views (the Python binding's `layout`).
@@ -18,9 +18,15 @@ pub struct Layout {
     pub robot_radius: f64,
     pub beacon_range: f64,
     pub interaction_distance: f64,
-    /// (x, y, radius) of the nest and of the food.
-    pub nest: (f64, f64, f64),
-    pub food: (f64, f64, f64),
+    /// (x, y, radius) of each nest and each food source at the start: beacons 0, 1, ...
+    /// in this order. A food source may move (`food_move`): views draw the landmarks
+    /// where the snapshot's beacons are, with these radii.
+    pub nests: Vec<(f64, f64, f64)>,
+    pub foods: Vec<(f64, f64, f64)>,
+    /// The walls inside the field, as segments (x1, y1, x2, y2), and the closed ones
+    /// also as the solid polygons they bound.
+    pub walls: Vec<(f64, f64, f64, f64)>,
+    pub solid_walls: Vec<Vec<(f64, f64)>>,
     /// Names of [`Snapshot::activity`]'s values, in order.
     pub activity: Vec<&'static str>,
     /// Names of [`RobotView::program`]'s codes ([`PROGRAMS`]).
@@ -103,8 +109,10 @@ impl World {
             robot_radius: c.robot_radius,
             beacon_range: c.beacon_range,
             interaction_distance: c.interaction_distance,
-            nest: disk(NEST),
-            food: disk(FOOD),
+            nests: self.beacons.nests.iter().map(|&id| disk(id)).collect(),
+            foods: self.beacons.foods.iter().map(|&id| disk(id)).collect(),
+            walls: self.walls.segments.iter().map(|s| (s.a.x, s.a.y, s.b.x, s.b.y)).collect(),
+            solid_walls: self.walls.solids.iter().map(|polygon| polygon.iter().map(|p| (p.x, p.y)).collect()).collect(),
             activity: [&TimeUse::NAMES[..], &Counters::NAMES[..]].concat(),
             programs: &PROGRAMS,
             places: &PLACES,

@@ -4,9 +4,10 @@ use proptest::prelude::*;
 
 use crate::program::Program;
 use crate::scenario::*;
-use crate::world::{Place, NEST};
+use crate::world::Place;
 use crate::fixtures::{defaults, validation};
 use crate::{Simulation, World};
+use forage_core::Vec2;
 
 /// Every invariant that must hold between any two steps.
 fn check_invariants(world: &World, total_beacons: usize) {
@@ -26,12 +27,14 @@ fn check_invariants(world: &World, total_beacons: usize) {
                 assert!(d >= 2.0 * r - 1e-9, "step {}: robots {i} and {j} overlap ({d} < {})", world.step, 2.0 * r);
             }
         }
-        for landmark in &world.beacons.list[..2] {
+        for landmark in world.beacons.landmarks() {
+            let landmark = world.beacons.get(landmark);
             let d = p.distance(landmark.position);
             assert!(d >= landmark.radius + r - 1e-9, "step {}: robot {i} inside a landmark", world.step);
         }
+        assert!(world.walls.clear(p, r - 1e-9), "step {}: robot {i} at {p:?} in a wall", world.step);
     }
-    let regular = &world.beacons.list[2..];
+    let regular = &world.beacons.list[world.beacons.landmarks().count()..];
     assert_eq!(regular.len(), total_beacons, "beacons appeared or vanished");
     let carried: u32 = world.robots.iter().map(|r| r.beacons_carried).sum();
     let carried_beacons = regular.iter().filter(|b| matches!(b.place, Place::Carried(_))).count();
@@ -205,7 +208,7 @@ fn every_robot_starts_at_the_nest_and_first_walks_to_it() {
     scenario.robots.count = 4;
     let mut sim = Simulation::new(&scenario, 9).unwrap();
     sim.advance(200);
-    let nest = sim.world().beacons.get(NEST).position;
+    let nest = sim.world().beacons.get(sim.world().beacons.nests[0]).position;
     for robot in &sim.world().robots {
         assert!(robot.position.distance(nest) < 25.0, "robot wandered off at once: {:?}", robot.position);
         assert!(robot.telemetry.loop_iterations >= 1, "robot never completed a loop iteration");
@@ -248,8 +251,8 @@ fn small_world() -> impl Strategy<Value = (Scenario, u64)> {
             let mut s = defaults();
             s.steps = 400;
             s.field = FieldSpec { width, height, ..s.field.clone() };
-            s.nest = LandmarkSpec { x: width * 0.2, y: height * 0.2, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 };
-            s.food = LandmarkSpec { x: width * 0.8, y: height * 0.8, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 };
+            s.nests = Landmarks(vec![LandmarkSpec { x: width * 0.2, y: height * 0.2, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 }]);
+            s.foods = Landmarks(vec![LandmarkSpec { x: width * 0.8, y: height * 0.8, radius: 3.0 * radius, foraging: 0.0, ferrying: 0.0 }]);
             s.robots.count = count;
             s.robots.radius = radius;
             s.world.detour_distance = 2.0 * radius;
@@ -576,4 +579,99 @@ fn taking_snapshots_does_not_change_the_run() {
     assert_eq!(snapshot.beacons.len(), 28);
     assert_eq!(snapshot.beacons[0].kind, 0, "beacon 0 is the nest");
     assert!(snapshot.beacons[2..].iter().all(|b| b.place == 0 && b.deployed), "all 26 placed beacons stay deployed");
+}
+
+fn landmark(x: f64, y: f64) -> LandmarkSpec {
+    LandmarkSpec { x, y, radius: 1.5, foraging: 0.0, ferrying: 0.0 }
+}
+
+/// D53: robots never enter a wall, and no survey sees a beacon behind one.
+#[test]
+fn walls_keep_robots_out_and_hide_the_beacons_behind_them() {
+    let mut scenario = defaults();
+    scenario.steps = 12_800;
+    scenario.field.walls = vec![
+        WallSpec { points: vec![(25.0, 75.0), (75.0, 25.0)], closed: false },
+        WallSpec { points: vec![(70.0, 60.0), (85.0, 60.0), (85.0, 70.0), (70.0, 70.0)], closed: true },
+    ];
+    let mut sim = Simulation::new(&scenario, 4).unwrap();
+    while !sim.finished() {
+        sim.step();
+        check_invariants(sim.world(), 160);
+    }
+    let mut world = sim.world().clone();
+    let (mut seen, mut hidden) = (0, 0);
+    let released: Vec<usize> = (0..world.robots.len()).filter(|&i| world.robots[i].released).collect();
+    for robot in released {
+        let at = world.robots[robot].position;
+        let mut sightings = Vec::new();
+        world.look_around(robot, &mut sightings);
+        for sighting in &sightings {
+            assert!(world.walls.sight(at, world.beacons.get(sighting.beacon).position), "a beacon seen through a wall");
+        }
+        seen += sightings.len();
+        let range = world.constants.beacon_range;
+        let field = world.beacons.list.iter().filter(|b| b.place == Place::Field && b.position.distance(at) <= range);
+        hidden += field.filter(|b| !world.walls.sight(at, b.position)).count();
+    }
+    assert!(seen > 0 && hidden > 0, "the test must see beacons and have some hidden ({seen} seen, {hidden} hidden)");
+    assert!(sim.world().pellets_delivered > 0, "the swarm found its way round the wall");
+}
+
+/// D55: with a nest and a food source at each end of the field, robots deliver at both
+/// nests and pick up at both food sources.
+#[test]
+fn several_nests_and_food_sources_each_serve() {
+    let mut scenario = defaults();
+    scenario.steps = 12_800;
+    scenario.nests = Landmarks(vec![landmark(10.0, 10.0), landmark(90.0, 10.0)]);
+    scenario.foods = Landmarks(vec![landmark(10.0, 90.0), landmark(90.0, 90.0)]);
+    let mut sim = Simulation::new(&scenario, 5).unwrap();
+    let (mut delivered, mut picked) = ([0u32; 2], [0u32; 2]);
+    let nearest = |world: &World, robot: usize, ids: &[forage_core::BeaconId]| {
+        ids.iter().position(|&id| world.within_reach(robot, id)).expect("a pellet changes hands at a landmark")
+    };
+    while !sim.finished() {
+        let carrying: Vec<bool> = sim.world().robots.iter().map(|r| r.food).collect();
+        sim.step();
+        let world = sim.world();
+        for (robot, (&had, now)) in carrying.iter().zip(&world.robots).enumerate() {
+            match (had, now.food) {
+                (true, false) => delivered[nearest(world, robot, &world.beacons.nests)] += 1,
+                (false, true) => picked[nearest(world, robot, &world.beacons.foods)] += 1,
+                _ => {}
+            }
+        }
+        check_invariants(world, 160);
+    }
+    assert_eq!(u64::from(delivered.iter().sum::<u32>()), sim.world().pellets_delivered);
+    assert!(delivered.iter().all(|&n| n > 0) && picked.iter().all(|&n| n > 0), "delivered {delivered:?}, picked {picked:?}");
+    assert_eq!(sim.world().beacons.nests, [forage_core::BeaconId(0), forage_core::BeaconId(1)]);
+}
+
+/// D54: the food moves with its beacon, memory and all, pushes the robots it would cover
+/// aside, and the swarm goes on delivering from its new place.
+#[test]
+fn a_food_source_that_moves_takes_its_beacon_along_and_is_found_again() {
+    let mut scenario = defaults();
+    scenario.steps = 25_600;
+    scenario.events = vec![EventSpec::FoodMove { step: 12_800, food: 0, x: 90.0, y: 10.0 }];
+    let mut sim = Simulation::new(&scenario, 6).unwrap();
+    sim.advance(12_799);
+    let food = sim.world().beacons.foods[0];
+    let memory = sim.world().beacons.memory(food);
+    let delivered_before = sim.world().pellets_delivered;
+    assert!(delivered_before > 0, "the swarm should deliver by hour 4");
+    sim.step();
+    assert_eq!(sim.world().beacons.get(food).position, Vec2::new(90.0, 10.0));
+    assert_eq!(sim.world().beacons.memory(food), memory, "its mote went with it");
+    check_invariants(sim.world(), 160);
+    let mut picked_at_new_place = 0;
+    while !sim.finished() {
+        let carrying: Vec<bool> = sim.world().robots.iter().map(|r| r.food).collect();
+        sim.step();
+        let world = sim.world();
+        picked_at_new_place += carrying.iter().zip(&world.robots).filter(|(&had, now)| !had && now.food).count();
+    }
+    assert!(picked_at_new_place > 0 && sim.world().pellets_delivered > delivered_before, "never found again");
 }

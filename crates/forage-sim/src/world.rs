@@ -15,11 +15,6 @@ use crate::port::{Reply, Request, Telemetry};
 use crate::scenario::{PlacedStatus, Release, Scenario};
 use crate::walls::Walls;
 
-/// The nest's beacon id; the food's is [`FOOD`]; regular beacons follow.
-pub const NEST: BeaconId = BeaconId(0);
-/// The food's beacon id.
-pub const FOOD: BeaconId = BeaconId(1);
-
 /// Where a beacon is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Place {
@@ -64,10 +59,14 @@ pub trait RemoteBeacons: Send + Sync + std::fmt::Debug {
     fn remove(&self, beacon: BeaconId);
 }
 
-/// Every beacon of the run; ids index `list` and stay valid for the whole run.
+/// Every beacon of the run; ids index `list` and stay valid for the whole run. The
+/// landmarks come first, the nests and then the foods (the paper's one nest is beacon 0,
+/// its food beacon 1); regular beacons follow.
 #[derive(Clone, Debug)]
 pub struct Beacons {
     pub list: Vec<Beacon>,
+    pub nests: Vec<BeaconId>,
+    pub foods: Vec<BeaconId>,
     /// Stack of beacons in the nest's dispenser; robots take from the top.
     pub dispenser: Vec<BeaconId>,
     /// Regular beacons lying in the field (landmarks are checked directly).
@@ -80,6 +79,17 @@ impl Beacons {
     /// The beacon with id `id`.
     pub fn get(&self, id: BeaconId) -> &Beacon {
         &self.list[id.0 as usize]
+    }
+
+    /// The nests and the foods: the first beacons.
+    pub fn landmarks(&self) -> impl Iterator<Item = BeaconId> {
+        (0..(self.nests.len() + self.foods.len()) as u32).map(BeaconId)
+    }
+
+    /// The nest nearest `point` (D55: robots start, and dispensed beacons wait, at the first).
+    pub fn nearest_nest(&self, point: Vec2) -> BeaconId {
+        let distance = |id: &BeaconId| self.get(*id).position.distance(point);
+        *self.nests.iter().min_by(|a, b| distance(a).total_cmp(&distance(b))).expect("a scenario has a nest")
     }
 
     /// The beacon's memory, wherever it lives.
@@ -201,14 +211,26 @@ impl World {
     pub fn new(scenario: &Scenario, seed: u64) -> Result<World, SetupError> {
         let constants = constants_of(scenario);
         let (width, height) = (constants.width, constants.height);
+        let landmarks = scenario.nests.0.len() + scenario.foods.0.len();
         let mut beacons = Beacons {
-            list: Vec::with_capacity(2 + scenario.beacons.total as usize),
+            list: Vec::with_capacity(landmarks + scenario.beacons.total as usize),
+            nests: Vec::new(),
+            foods: Vec::new(),
             dispenser: Vec::new(),
             // A survey asks for beacons within range: cells of one range make it 3 x 3 cells.
             grid: Grid::new(width, height, constants.beacon_range),
             remote: None,
         };
-        for (kind, spec) in [(BeaconKind::Nest, &scenario.nest), (BeaconKind::Food, &scenario.food)] {
+        if scenario.nests.0.is_empty() || scenario.foods.0.is_empty() {
+            return Err(SetupError("a scenario needs a nest and a food source".into()));
+        }
+        let kinds = scenario.nests.iter().map(|spec| (BeaconKind::Nest, spec));
+        for (kind, spec) in kinds.chain(scenario.foods.iter().map(|spec| (BeaconKind::Food, spec))) {
+            let id = BeaconId(beacons.list.len() as u32);
+            match kind {
+                BeaconKind::Nest => beacons.nests.push(id),
+                _ => beacons.foods.push(id),
+            }
             let pheromones = Pheromones { foraging: spec.foraging, ferrying: spec.ferrying, wandering: 0.0 };
             beacons.list.push(Beacon {
                 kind,
@@ -238,7 +260,7 @@ impl World {
                 }
                 None => (BeaconMemory::new(Status::Inactive, Pheromones::default(), 0), None),
             };
-            let nest = beacons.list[NEST.0 as usize].position;
+            let nest = beacons.get(beacons.nests[0]).position;
             beacons.list.push(Beacon { kind: BeaconKind::Regular, position: nest, radius: 0.0, place: Place::Dispenser, memory });
             match position {
                 Some(position) => beacons.place_in_field(id, position),
@@ -263,7 +285,7 @@ impl World {
             // D37: each robot when the previous one is half-way through its first survey.
             Release::Staggered => u64::from(constants.look_steps).div_ceil(2),
         };
-        let nest = beacons.list[NEST.0 as usize].position;
+        let nest = beacons.get(beacons.nests[0]).position;
         let robots = (0..count)
             .map(|i| Robot {
                 position: nest,
@@ -314,6 +336,11 @@ impl World {
     pub fn within_reach(&self, robot: usize, beacon: BeaconId) -> bool {
         // Slack for rounding: a robot stopped by a landmark touches it from SKIN away.
         self.gap_to(robot, beacon) <= self.constants.interaction_distance + 1e-6
+    }
+
+    /// Is the robot within interaction distance of one of `landmarks` (a nest, a food)?
+    pub fn within_reach_of_any(&self, robot: usize, landmarks: &[BeaconId]) -> bool {
+        landmarks.iter().any(|&landmark| self.within_reach(robot, landmark))
     }
 
     /// Has a GoTo to `beacon` arrived (D28)? A landmark is reached within interaction
@@ -370,7 +397,7 @@ impl World {
                 Reply::Done
             }
             Request::TakeFromDispenser => {
-                let can = self.within_reach(robot, NEST)
+                let can = self.within_reach_of_any(robot, &self.beacons.nests)
                     && self.robots[robot].beacons_carried < self.constants.max_beacons_held;
                 let taken = if can { self.beacons.dispenser.pop() } else { None };
                 if let Some(beacon) = taken {
@@ -380,7 +407,7 @@ impl World {
                 Reply::Beacon(taken)
             }
             Request::DispenserHasBeacons => {
-                Reply::Flag(self.within_reach(robot, NEST) && !self.beacons.dispenser.is_empty())
+                Reply::Flag(self.within_reach_of_any(robot, &self.beacons.nests) && !self.beacons.dispenser.is_empty())
             }
             Request::ReturnToDispenser(beacon) => {
                 if self.beacons.get(beacon).place == Place::Carried(id) {
@@ -398,7 +425,7 @@ impl World {
             }
             // D39: one pellet per trip; picking up again while carrying one changes nothing.
             Request::PickUpFood => {
-                if !self.robots[robot].food && self.within_reach(robot, FOOD) {
+                if !self.robots[robot].food && self.within_reach_of_any(robot, &self.beacons.foods) {
                     let r = &mut self.robots[robot];
                     r.food = true;
                     self.time_use.pellets_picked_up += 1;
@@ -408,7 +435,7 @@ impl World {
                 Reply::Done
             }
             Request::DropFood => {
-                let delivered = self.robots[robot].food && self.within_reach(robot, NEST);
+                let delivered = self.robots[robot].food && self.within_reach_of_any(robot, &self.beacons.nests);
                 if delivered {
                     let r = &mut self.robots[robot];
                     r.food = false;
@@ -508,32 +535,45 @@ pub(crate) fn constants_of(scenario: &Scenario) -> Constants {
 
 /// D29: robots enter the field around the nest on a hexagonal lattice, `start_spacing`
 /// diameters apart (2 by default: room to turn and pass), at the nearest free place, inside
-/// the field and clear of both landmarks and the walls. Enough places for four swarms are
-/// kept.
+/// the field and clear of the landmarks and the walls. Enough places for four swarms are
+/// kept. D55: with several nests, each has its lattice and the places take turns, nest by
+/// nest; where two lattices overlap, release finds the place taken and goes on to the next.
 fn start_places(scenario: &Scenario, constants: &Constants, walls: &Walls) -> Vec<Vec2> {
     let wanted = 4 * (scenario.robots.count as usize).max(16);
+    let around: Vec<Vec<Vec2>> = scenario
+        .nests
+        .iter()
+        .map(|nest| places_around(Vec2::new(nest.x, nest.y), wanted.div_ceil(scenario.nests.0.len()), scenario, constants, walls))
+        .collect();
+    let longest = around.iter().map(Vec::len).max().unwrap_or(0);
+    (0..longest).flat_map(|k| around.iter().filter_map(move |places| places.get(k).copied())).take(wanted).collect()
+}
+
+/// The `wanted` places of D29's lattice nearest `nest`.
+fn places_around(nest: Vec2, wanted: usize, scenario: &Scenario, constants: &Constants, walls: &Walls) -> Vec<Vec2> {
     let spacing = 2.0 * constants.robot_radius * scenario.robots.start_spacing;
     let reach = libm::hypot(constants.width, constants.height);
     // The nearest `wanted` places lie within the smallest radius that holds that many:
     // start from the radius of a disk of them and double it until it does (or covers the
     // field), rather than lay the lattice over the whole field.
     let mut radius = (wanted as f64 * spacing * spacing * 3f64.sqrt() / 2.0 / core::f64::consts::PI).sqrt().min(reach);
-    let mut places = lattice_places(scenario, constants, walls, radius);
+    let mut places = lattice_places(nest, scenario, constants, walls, radius);
     while places.len() < wanted && radius < reach {
         radius = (2.0 * radius).min(reach);
-        places = lattice_places(scenario, constants, walls, radius);
+        places = lattice_places(nest, scenario, constants, walls, radius);
     }
-    places.into_iter().take(wanted).collect()
+    places.truncate(wanted);
+    places
 }
 
-/// The places of D29's lattice within `radius` of the nest (all of them from the field's
+/// The places of D29's lattice within `radius` of `nest` (all of them from the field's
 /// diagonal on), nearest first: by distance, then lattice row and column, which count from
 /// the nest and so do not depend on the radius.
-fn lattice_places(scenario: &Scenario, constants: &Constants, walls: &Walls, radius: f64) -> Vec<Vec2> {
+fn lattice_places(nest: Vec2, scenario: &Scenario, constants: &Constants, walls: &Walls, radius: f64) -> Vec<Vec2> {
     let r = constants.robot_radius;
     let spacing = 2.0 * r * scenario.robots.start_spacing;
-    let nest = Vec2::new(scenario.nest.x, scenario.nest.y);
-    let landmarks = [(nest, scenario.nest.radius), (Vec2::new(scenario.food.x, scenario.food.y), scenario.food.radius)];
+    let landmarks: Vec<(Vec2, f64)> =
+        scenario.nests.iter().chain(scenario.foods.iter()).map(|l| (Vec2::new(l.x, l.y), l.radius)).collect();
     let row_height = spacing * 3f64.sqrt() / 2.0;
     let reach = libm::hypot(constants.width, constants.height);
     let (radius, everywhere) = (radius.min(reach), radius >= reach);
@@ -566,7 +606,7 @@ mod tests {
     #[test]
     fn start_places_are_the_nearest_of_the_whole_lattice() {
         let mut middle = defaults();
-        (middle.nest.x, middle.nest.y) = (50.0, 50.0);
+        (middle.nests.0[0].x, middle.nests.0[0].y) = (50.0, 50.0);
         let mut crowded = defaults();
         crowded.robots.count = 500;
         let mut tall = validation();
@@ -575,9 +615,32 @@ mod tests {
             let constants = constants_of(&scenario);
             // D29 as first written: the lattice over the whole field, sorted.
             let walls = Walls::of(&scenario.field);
-            let mut everywhere = lattice_places(&scenario, &constants, &walls, f64::INFINITY);
+            let nest = scenario.nests.first();
+            let mut everywhere = lattice_places(Vec2::new(nest.x, nest.y), &scenario, &constants, &walls, f64::INFINITY);
             everywhere.truncate(4 * (scenario.robots.count as usize).max(16));
             assert_eq!(start_places(&scenario, &constants, &walls), everywhere);
         }
+    }
+
+    /// D55: with two nests, the start places take turns, each the next nearest its nest.
+    #[test]
+    fn start_places_take_turns_between_the_nests() {
+        let mut two = defaults();
+        let second = crate::scenario::LandmarkSpec { x: 90.0, y: 10.0, ..two.nests.first().clone() };
+        two.nests.0.push(second);
+        two.robots.count = 40;
+        let constants = constants_of(&two);
+        let walls = Walls::of(&two.field);
+        let places = start_places(&two, &constants, &walls);
+        assert_eq!(places.len(), 4 * 40);
+        let nearer_first = |place: &&Vec2| place.distance(Vec2::new(10.0, 10.0)) < place.distance(Vec2::new(90.0, 10.0));
+        let first: Vec<&Vec2> = places.iter().step_by(2).collect();
+        let second: Vec<&Vec2> = places.iter().skip(1).step_by(2).collect();
+        assert!(first.iter().all(nearer_first) && !second.iter().any(nearer_first));
+        // Around the first nest, the places one nest alone would have, in its order.
+        let mut one = defaults();
+        one.robots.count = 20;
+        let alone = start_places(&one, &constants_of(&one), &walls);
+        assert_eq!(first.into_iter().copied().collect::<Vec<_>>(), alone);
     }
 }

@@ -409,6 +409,34 @@
     ctx.arc(x, y, radius, 0, 2 * Math.PI);
   }
 
+  // The nests, then the food sources: beacons 0, 1, ... drawn where the frame has them (a
+  // food source may move), with the layout's radii.
+  function landmarks(layout, beacons) {
+    const named = [...layout.nests.map(() => "nest"), ...layout.foods.map(() => "food")];
+    const radii = [...layout.nests, ...layout.foods].map((disk) => disk[2]);
+    return named.map((name, i) => ({ name, id: i, x: beacons.x[i], y: beacons.y[i], r: radii[i] }));
+  }
+
+  function drawWalls(ctx, g, layout, style) {
+    ctx.fillStyle = style.wall;
+    for (const polygon of layout.solid_walls) {
+      ctx.beginPath();
+      polygon.forEach(([x, y], k) => (k === 0 ? ctx.moveTo(g.x(x), g.y(y)) : ctx.lineTo(g.x(x), g.y(y))));
+      ctx.closePath();
+      ctx.fill();
+    }
+    ctx.strokeStyle = style.wall;
+    ctx.lineWidth = 3 * g.ratio;
+    ctx.lineCap = "round";
+    ctx.beginPath();
+    for (const [x1, y1, x2, y2] of layout.walls) {
+      ctx.moveTo(g.x(x1), g.y(y1));
+      ctx.lineTo(g.x(x2), g.y(y2));
+    }
+    ctx.stroke();
+    ctx.lineCap = "butt";
+  }
+
   function drawField() {
     const ctx = field.getContext("2d");
     ctx.setTransform(1, 0, 0, 1, 0, 0);
@@ -425,6 +453,7 @@
 
     const beacons = frame.beacons;
     drawHeat(ctx, g, layout, style, beacons, hello.pheromones.filter((name) => viewer.layers[name]));
+    drawWalls(ctx, g, layout, style);
 
     if (viewer.layers.edges) {
       ctx.strokeStyle = style.edge;
@@ -462,8 +491,8 @@
       }
     }
 
-    for (const name of ["nest", "food"]) {
-      const [x, y, r] = layout[name];
+    const places = landmarks(layout, beacons);
+    for (const { name, x, y, r } of places) {
       ctx.globalAlpha = 0.85;
       circle(ctx, g.x(x), g.y(y), r * g.scale);
       ctx.fillStyle = style[name];
@@ -474,8 +503,7 @@
     drawRobots(ctx, g, layout, style, frame.robots);
 
     // The landmarks' names over the robots that crowd them, on a white halo.
-    for (const name of ["nest", "food"]) {
-      const [x, y, r] = layout[name];
+    for (const { name, x, y, r } of places) {
       ctx.font = `600 ${12 * px}px system-ui, sans-serif`;
       ctx.textAlign = "center";
       ctx.textBaseline = "bottom";
@@ -665,7 +693,7 @@
     const beacons = frame.beacons;
     for (let i = 0; i < beacons.x.length; i++) {
       if (!inField(beacons, i)) continue;
-      const size = beacons.kind[i] === 2 ? beaconRadius(hello.layout) : hello.layout[beacons.kind[i] === 0 ? "nest" : "food"][2];
+      const size = beacons.kind[i] === 2 ? beaconRadius(hello.layout) : landmarks(hello.layout, beacons)[i].r;
       consider("beacon", i, beacons.x[i], beacons.y[i], size);
     }
     return best;
@@ -673,7 +701,8 @@
 
   function describe(item) {
     const { hello, frame } = viewer;
-    const beaconName = (id) => (id < 0 ? "none" : id === 0 ? "0 (nest)" : id === 1 ? "1 (food)" : String(id));
+    const named = landmarks(hello.layout, frame.beacons);
+    const beaconName = (id) => (id < 0 ? "none" : id < named.length ? `${id} (${named[id].name})` : String(id));
     if (item.kind === "robot") {
       const r = frame.robots;
       const i = item.id;
