@@ -333,3 +333,27 @@ def test_too_few_runs_decide_no_finding_and_every_anova_gives_its_power(occlusio
     rows = [line for line in text.splitlines() if line.startswith("| Small amounts of occlusion")]
     assert rows and "| undecided |" in rows[0] and "n = 3 runs per treatment, too few to decide (at least 5)" in rows[0]
     assert "With these runs it finds a medium effect (Cohen's f = 0.25) " in text
+
+
+@pytest.mark.core
+def test_an_exchange_sweep_reports_what_the_radio_carried(tmp_path: Path) -> None:
+    """D56's cost: the motes' broadcasts beside the robots' calls, per treatment, from a real sweep."""
+    from conftest import beaconforage
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text('name = "short"\nsteps = 1600\n')
+    results = tmp_path / "results"
+    done = beaconforage("sweep", scenario, "--vary", "exchange.period=0,10,40", "--runs", "2", "--workers", "1", "--out", results)
+    assert done.returncode == 0, done.stderr
+    frame = load_results(results)[1]
+    last = frame.sort_values("step").groupby(["treatment", "replicate"]).tail(1)
+    broadcasts = last.groupby("treatment")["radio_mote_broadcasts"].mean().tolist()
+    assert broadcasts[0] == 0 and broadcasts[1] > broadcasts[2] > 0, broadcasts
+    assert (last["radio_robot_exchanges"] > 0).all()
+    text = (build_report(results) / "report.md").read_text()
+    section = text.split("### What the radio carried")[1].split("\n### ")[0]
+    rows = [line.split(" | ") for line in section.splitlines() if line.startswith("| period=")]
+    assert [row[0] for row in rows] == ["| period=0", "| period=10", "| period=40"]
+    for row, (_, runs) in zip(rows, last.groupby("treatment"), strict=True):
+        calls, sent = runs["radio_robot_exchanges"].mean(), runs["radio_mote_broadcasts"].mean()
+        assert row[4] == f"{2 * calls + sent:,.0f}", (row, calls, sent)  # two messages a call, one a broadcast

@@ -133,6 +133,11 @@ BAD_FILES = [
         "robots.forward_speed = 1e+300: more than beacons.range = 20: one step would pass everything a robot can see",
     ),
     ("[robots]\nrotation_speed = 7.0", "robots.rotation_speed = 7.0: must be at most 6.28319"),
+    # Mote-to-mote exchange (D56).
+    ("[exchange]\nloss = 1.5", "exchange.loss = 1.5: must be at most 1"),
+    ("[exchange]\nrange = 0.0", "exchange.range = 0.0: must be positive"),
+    ("[exchange]\nperiod = -1", "exchange.period = -1: must be at least 0"),
+    ("[exchange]\nperiod = 10\nrate = 2", "exchange.rate = 2: unknown key"),
     # Several nests and food sources (D55), and a food source that moves (D54).
     ("[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\ny = 50.0", "nest[1].x: missing key"),
     ("[[nest]]\nx = 10.0\ny = 10.0\n[[nest]]\nx = 11.0\ny = 11.0", "nest[1] = (11, 11): disk overlaps nest[0]'s"),
@@ -562,3 +567,10 @@ def test_every_shipped_scenario_loads_and_runs(path: Path) -> None:
     assert scenario.name == path.stem
     result = run(scenario, seed=1)
     assert result.measurements["step"].iloc[-1] == scenario.steps and result.measurements["pellets_delivered"].iloc[-1] > 0
+
+
+def test_exchange_is_off_and_reaches_as_far_as_robots_see_unless_given() -> None:
+    defaults = load_scenario(DEFAULTS)
+    assert defaults.exchange.period == 0 and defaults.exchange.range == defaults.beacons.range
+    assert load_scenario(DEFAULTS, {"beacons.range": "15"}).exchange.range == 15.0
+    assert load_scenario(DEFAULTS, {"beacons.range": "15", "exchange.range": "30"}).exchange.range == 30.0

@@ -63,6 +63,13 @@ class Simulation:
             OSError: If the motes' sockets cannot be had.
         """
 
+    def radio_stats(self) -> dict[str, int]:
+        """What went over the beacons' radio in process so far: `robot_exchanges` (the
+        robots' calls to beacons: read, write, touch, lock, unlock, status; each a request
+        and its answer), `mote_broadcasts` (mote-to-mote exchange, D56) and
+        `exchange_updates` (broadcasts heard that changed the hearer's pheromones). With
+        the beacons on the network the robots' calls go there (`network_stats`)."""
+
     def network_stats(self) -> dict[str, int] | None:
         """With the beacons on the network: `motes`, the robots' `exchanges`, `datagrams`,
         `no_replies`, lease `renewals` and `leases_lost`, and the radio's `radio_sent`,

@@ -212,8 +212,34 @@ def _experiment_section(
     entry = paper.PAPER.get(stats.name)
     verdicts = _decidable(stats, entry.check(stats) if entry is not None else [])
     blocks += _paper_vs_ours(stats, verdicts, tally)
+    blocks += _radio_cost(frame)
     blocks += _what_the_robots_did(manifest, frame, out, stem)
     return _Section(name, blocks, tally, verdicts)
+
+
+_RADIO = ("radio_robot_exchanges", "radio_mote_broadcasts")
+
+
+def _radio_cost(frame: pd.DataFrame) -> list[str]:
+    """For an experiment with mote-to-mote exchange (D56): what the radio carried per run
+    in each treatment, and the messages it took per pellet delivered."""
+    if any(column not in frame.columns for column in _RADIO) or not frame["radio_mote_broadcasts"].any():
+        return []
+    last = frame.sort_values("step").groupby(["treatment", "replicate"]).tail(1)
+    rows = []
+    for (_, label), runs in last.groupby(["treatment", "label"], sort=True):
+        calls, broadcasts, pellets = (runs[c].mean() for c in (*_RADIO, "pellets_delivered"))
+        messages = 2 * calls + broadcasts
+        per_pellet = number(messages / pellets) if pellets else "no pellet"
+        rows.append([str(label), number(pellets), number(calls), number(broadcasts), number(messages), per_pellet])
+    headers = ["treatment", "pellets delivered", "robots' calls", "motes' broadcasts", "messages", "messages per pellet"]
+    return [
+        "### What the radio carried",
+        "Means per run over the whole run. A robot's call to a beacon (a read, a write, a touch, a lock, "
+        "an unlock, a status change) is two messages, the request and its answer; a mote's broadcast to the "
+        "motes in range is one.",
+        _table(headers, rows),
+    ]
 
 
 def _what_the_robots_did(manifest: Mapping[str, Any], frame: pd.DataFrame, out: Path, stem: str) -> list[str]:

@@ -101,6 +101,8 @@ class RunResult:
         setup_time: Of `wall_time`, the seconds spent setting the run up.
         network: What went over the network (`_core.Simulation.network_stats`), for a
             run with its beacons on the network; None otherwise.
+        radio: What went over the beacons' radio in process (`_core.Simulation.radio_stats`):
+            the robots' calls and the motes' broadcasts, the cost of exchange (D56).
     """
 
     scenario: Scenario
@@ -110,6 +112,7 @@ class RunResult:
     wall_time: float
     setup_time: float = 0.0
     network: dict[str, int] | None = None
+    radio: dict[str, int] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def of(cls, simulation: Simulation, wall_time: float, setup_time: float) -> RunResult:
@@ -120,7 +123,7 @@ class RunResult:
         table = {name: list(columns[name]) for name in _core.MEASUREMENT_COLUMNS}
         return cls(
             simulation.scenario, simulation.seed, table, simulation.now, wall_time, setup_time,
-            simulation.core.network_stats(),
+            simulation.core.network_stats(), simulation.core.radio_stats(),
         )
 
     @functools.cached_property

@@ -307,6 +307,26 @@ class WorldSpec(_Table):
     walk_max_steps: int = Field(1000, ge=1, le=_U64_MAX)
 
 
+class ExchangeSpec(_Table):
+    """Mote-to-mote exchange (D56, beyond the paper: its future work). Deployed beacons
+    broadcast their pheromones; the deployed beacons in range take Equation 1 from them
+    without a reward, so the network runs value iteration by itself.
+
+    Attributes:
+        period: Steps between two broadcasts of one mote, its rate; 0 for none (the
+            paper's scenarios).
+        range: How far a broadcast carries; None means beacons.range.
+        loss: Probability that a mote in range misses a broadcast.
+        budget: Broadcasts a mote can afford in a run (its battery): its cost; 0 for
+            no limit.
+    """
+
+    period: int = Field(0, ge=0, le=_U64_MAX)
+    range: float | None = Field(None, gt=0)
+    loss: Probability = 0.0
+    budget: int = Field(0, ge=0, le=_U64_MAX)
+
+
 class StripRemoval(_Table):
     """At `step`, remove every beacon in a vertical strip centred on the field (D19).
 
@@ -380,6 +400,7 @@ class Scenario(_Table):
         controller: The controller's constants.
         probabilities: The probabilities.
         world: The simulated bodies.
+        exchange: Mote-to-mote exchange (off).
         events: Scheduled events.
 
     Example:
@@ -401,6 +422,7 @@ class Scenario(_Table):
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     probabilities: ProbabilitySpec = Field(default_factory=ProbabilitySpec)
     world: WorldSpec = Field(default_factory=WorldSpec)
+    exchange: ExchangeSpec = Field(default_factory=ExchangeSpec)
     events: list[EventSpec] = Field(default_factory=list)
 
     @model_validator(mode="before")
@@ -457,6 +479,8 @@ class Scenario(_Table):
             self.controller = self.controller.model_copy(update={"gamma": self.beacons.decay})
         if self.world.detour_distance is None:  # D25
             self.world = self.world.model_copy(update={"detour_distance": 2.0 * radius})
+        if self.exchange.range is None:  # D56: motes reach as far as robots see them
+            self.exchange = self.exchange.model_copy(update={"range": self.beacons.range})
         return self
 
     @model_validator(mode="after")

@@ -84,6 +84,8 @@ def run_task(task: RunTask) -> bytes:
             "scenario_hash": [task.scenario_hash] * rows,
             "version": [_version()] * rows,
             "wall_time": [result.wall_time] * rows,
+            # The run's radio traffic, in all (D56): what exchange costs beside the paper's calls.
+            **{f"radio_{name}": [count] * rows for name, count in result.radio.items()},
         }
     )
 

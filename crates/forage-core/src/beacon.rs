@@ -178,6 +178,31 @@ impl BeaconMemory {
         Ok(())
     }
 
+    /// Mote-to-mote exchange (beyond the paper, D56): `heard`, a neighbour's pheromones by
+    /// radio, taken as Equation 1 takes a neighbour's, without a reward: FORAGING and
+    /// FERRYING each become `gamma` times the neighbour's where that is larger (and not
+    /// below `epsilon`). WANDERING, the lock and the last use stay. True if the pheromones
+    /// changed; then the version goes up, as for any change.
+    pub fn absorb(&mut self, now: Tick, heard: Pheromones, gamma: f64, epsilon: f64, config: &BeaconConfig) -> bool {
+        let here = self.pheromones_at(now, config);
+        let taken = |own: f64, offered: f64| {
+            let offered = gamma * offered;
+            if offered > own && offered >= epsilon { offered } else { own }
+        };
+        let absorbed = Pheromones {
+            foraging: taken(here.foraging, heard.foraging),
+            ferrying: taken(here.ferrying, heard.ferrying),
+            wandering: here.wandering,
+        };
+        if absorbed == here {
+            return false;
+        }
+        self.pheromones = absorbed;
+        self.decayed_at = now;
+        self.version += 1;
+        true
+    }
+
     /// UpdateLastUsed: the beacon will not report disuse for a while.
     pub fn touch(&mut self, now: Tick) {
         self.last_used = now;

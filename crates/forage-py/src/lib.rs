@@ -76,6 +76,11 @@ impl Simulation {
         Ok(Some(dict))
     }
 
+    /// What went over the beacons' radio in process so far: robots' calls, motes' broadcasts.
+    fn radio_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        pythonize::pythonize(py, &self.inner.world().radio).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
     /// Run up to `steps` more steps, without the GIL, taking it back every
     /// `SIGNAL_CHECK` of wall time so that Ctrl-C stops a run of any length at once.
     fn advance(&mut self, py: Python<'_>, steps: u64) -> PyResult<()> {

@@ -279,10 +279,15 @@ fn a_bump_stops_an_arc_too_and_the_side_sensors_see_the_wall() {
 fn a_coarse_encoder_still_drives_at_its_speed() {
     let mut rig = Rig::start(&["--ticks-per-m", "400"]); // a 20-slot wheel: a tick every 2.5 mm
     rig.board.configure(Geometry { ticks_per_m: 400, ..GEOMETRY }).unwrap();
-    let started = Instant::now();
+    let started = rig.now().t_ms;
     assert_eq!(rig.ask(&Command::Drive { distance_mm: 300, speed_mm_s: 100 }).unwrap(), Reply::Done);
-    assert_eq!(rig.poll_until(6.0, finished).motion, Motion::Done);
-    let (x, took) = (rig.now().x, started.elapsed().as_secs_f64());
+    assert_eq!(rig.poll_until(20.0, finished).motion, Motion::Done);
+    let x = rig.now().x;
     assert!((x - 300.0).abs() <= 8.0, "drove {x:.1} mm of 300");
+    // By board-sim's clock (the simulated AVR's), not the wall's: a loaded machine runs
+    // simavr slower than real time.
+    let truth = rig.truth();
+    let driving: Vec<u64> = truth.iter().filter(|t| t.t_ms > started && (t.left_pwm != 0 || t.right_pwm != 0)).map(|t| t.t_ms).collect();
+    let took = (driving.last().expect("the wheels turned") - driving[0]) as f64 / 1000.0;
     assert!(took < 4.5, "300 mm at 100 mm/s took {took:.1} s: the wheels slowed down");
 }

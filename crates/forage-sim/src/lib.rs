@@ -7,6 +7,7 @@
 //! function of its [`Scenario`] and seed.
 
 pub mod events;
+pub mod exchange;
 #[cfg(any(test, feature = "fixtures"))]
 pub mod fixtures;
 pub mod grid;

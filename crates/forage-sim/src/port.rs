@@ -43,6 +43,21 @@ pub enum Request {
     SetStatus(BeaconId, Status),
 }
 
+impl Request {
+    /// A radio message to a beacon (the rest are the body's)?
+    pub fn is_radio(&self) -> bool {
+        matches!(
+            self,
+            Request::Read(_)
+                | Request::WritePheromones { .. }
+                | Request::Touch(_)
+                | Request::Lock(_)
+                | Request::Unlock(_)
+                | Request::SetStatus(..)
+        )
+    }
+}
+
 /// The world's answer to a [`Request`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Reply {

@@ -29,6 +29,8 @@ pub struct Scenario {
     pub controller: ControllerSpec,
     pub probabilities: ProbabilitySpec,
     pub world: WorldSpec,
+    /// Mote-to-mote exchange (beyond the paper; off in its scenarios).
+    pub exchange: ExchangeSpec,
     /// Scheduled events, applied at their step (SPEC section 5, strip removal).
     pub events: Vec<EventSpec>,
 }
@@ -231,6 +233,21 @@ pub struct WorldSpec {
     pub walk_gives_up: bool,
     /// Steps after which a walk that has not arrived ends (D51).
     pub walk_max_steps: u64,
+}
+
+/// Mote-to-mote exchange (D56, the paper's future work): deployed beacons broadcast their
+/// pheromones to the deployed beacons in radio range, which take Equation 1 from them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExchangeSpec {
+    /// Steps between two broadcasts of one mote, its rate; 0 for none (the paper's).
+    pub period: u64,
+    /// How far a mote's broadcast carries (from a landmark's edge, as sight does, D20).
+    pub range: f64,
+    /// Probability that a mote in range misses a broadcast.
+    pub loss: f64,
+    /// Broadcasts a mote can afford in a run, its battery: its cost; 0 for no limit.
+    pub budget: u64,
 }
 
 /// An event scheduled at a step.

@@ -12,6 +12,7 @@ use forage_core::{
 use rand_chacha::ChaCha8Rng;
 
 use crate::events::apply_events;
+use crate::exchange::exchange_pheromones;
 use crate::measure::{Measurement, Totals};
 use crate::motion::{advance_programs, is_free};
 use crate::program::Program;
@@ -78,6 +79,11 @@ impl Simulation {
         connect: impl FnOnce(&World) -> Result<Arc<dyn RemoteBeacons>, E>,
         start: impl FnMut(RobotSetup) -> Coroutine,
     ) -> Result<Simulation, E> {
+        if scenario.exchange.period > 0 {
+            // The motes on the network do not exchange yet: the run would not be the model's.
+            let refusal = format!("exchange.period = {}: mote-to-mote exchange runs in process only, not with the beacons on the network", scenario.exchange.period);
+            return Err(SetupError(refusal).into());
+        }
         let mut world = World::new(scenario, seed)?;
         world.beacons.remote = Some(connect(&world)?);
         Ok(Simulation::with_controllers(scenario, seed, world, start))
@@ -114,8 +120,10 @@ impl Simulation {
     ///    starts its next motor program (radio messages are answered at once);
     /// 3. `advance_programs`: motion, collisions, turning, in robot order;
     /// 4. `check_sight`: travel sight checks and panic searches;
-    /// 5. `apply_events`: events scheduled for this step;
-    /// 6. `record_measurements`.
+    /// 5. `exchange_pheromones`: motes due broadcast to the motes in range (D56; off in
+    ///    the paper's scenarios);
+    /// 6. `apply_events`: events scheduled for this step;
+    /// 7. `record_measurements`.
     ///
     /// Pheromone decay has no stage: beacons apply it lazily when read (D1).
     // NOTE: sensing after motion means a robot sees where everyone is after this step's
@@ -127,6 +135,7 @@ impl Simulation {
         self.run_controllers();
         advance_programs(&mut self.world);
         check_sight(&mut self.world);
+        exchange_pheromones(&mut self.world);
         apply_events(&mut self.world, &self.scenario.events);
         self.record_measurements();
     }

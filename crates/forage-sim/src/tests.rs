@@ -7,7 +7,7 @@ use crate::scenario::*;
 use crate::world::Place;
 use crate::fixtures::{defaults, validation};
 use crate::{Simulation, World};
-use forage_core::Vec2;
+use forage_core::{BeaconId, Vec2};
 
 /// Every invariant that must hold between any two steps.
 fn check_invariants(world: &World, total_beacons: usize) {
@@ -674,4 +674,45 @@ fn a_food_source_that_moves_takes_its_beacon_along_and_is_found_again() {
         picked_at_new_place += carrying.iter().zip(&world.robots).filter(|(&had, now)| !had && now.food).count();
     }
     assert!(picked_at_new_place > 0 && sim.world().pellets_delivered > delivered_before, "never found again");
+}
+
+/// D56: with mote-to-mote exchange, the food's reward runs down a line of deployed beacons
+/// with no robot near them, one hop per broadcast, discounted by gamma at each hop; each
+/// mote's budget caps its broadcasts. Without it the line stays at zero.
+#[test]
+fn exchange_runs_value_iteration_down_a_line_of_beacons() {
+    let line = |period: u64, budget: u64| {
+        let mut scenario = defaults();
+        scenario.robots.count = 1;
+        scenario.foods = Landmarks(vec![LandmarkSpec { foraging: 1.0, ..landmark(90.0, 90.0) }]);
+        scenario.beacons.placed = (1..=4)
+            .map(|k| PlacedBeacon { x: 90.0 - 15.0 * k as f64, y: 90.0, status: PlacedStatus::Deployed, foraging: 0.0, ferrying: 0.0 })
+            .collect();
+        scenario.exchange = ExchangeSpec { period, range: 20.0, loss: 0.0, budget };
+        let mut sim = Simulation::new(&scenario, 7).unwrap();
+        sim.advance(20);
+        sim
+    };
+    let sim = line(1, 0);
+    let world = sim.world();
+    let foraging = |sim: &Simulation, k: u32| {
+        let world = sim.world();
+        world.beacons.memory(BeaconId(1 + k)).pheromones_at(world.step, &world.constants.beacon).foraging
+    };
+    let values: Vec<f64> = (1..=4).map(|k| foraging(&sim, k)).collect();
+    assert!(values.iter().all(|&v| v > 0.0), "the reward reached every beacon: {values:?}");
+    assert!(values.windows(2).all(|pair| pair[1] < pair[0]), "falling away from the food: {values:?}");
+    // Hop k takes gamma of hop k - 1 once both have been heard, and both decay alike since.
+    let gamma = world.constants.gamma;
+    for pair in values.windows(2) {
+        assert!((pair[1] / pair[0] - gamma).abs() < 1e-9, "{values:?}");
+    }
+    // Every deployed mote broadcast every step: the nest is out of every beacon's range.
+    assert_eq!(world.radio.mote_broadcasts, 20 * (2 + 4));
+    assert!(world.radio.exchange_updates >= 4);
+    let thrifty = line(1, 3);
+    assert_eq!(thrifty.world().radio.mote_broadcasts, 3 * (2 + 4), "no mote broadcasts past its budget");
+    let off = line(0, 0);
+    assert!((1..=4).all(|k| foraging(&off, k) == 0.0));
+    assert_eq!((off.world().radio.mote_broadcasts, off.world().radio.exchange_updates), (0, 0));
 }

@@ -12,7 +12,7 @@ use crate::grid::Grid;
 use crate::time_use::TimeUse;
 use crate::program::{Program, Route, SpiralState, TravelState};
 use crate::port::{Reply, Request, Telemetry};
-use crate::scenario::{PlacedStatus, Release, Scenario};
+use crate::scenario::{ExchangeSpec, PlacedStatus, Release, Scenario};
 use crate::walls::Walls;
 
 /// Where a beacon is.
@@ -38,6 +38,8 @@ pub struct Beacon {
     /// 0 for regular beacons (points robots drive over); the disk radius of a landmark.
     pub radius: f64,
     pub place: Place,
+    /// Broadcasts its mote sent to others (mote-to-mote exchange, D56).
+    pub broadcasts: u64,
     /// The mote's memory, unless it lives in [`Beacons::remote`]: read it through
     /// [`Beacons::memory`].
     memory: BeaconMemory,
@@ -112,6 +114,13 @@ impl Beacons {
         &mut self.list[id.0 as usize]
     }
 
+    /// Mote-to-mote exchange: the beacon absorbs pheromones `heard` from a neighbour
+    /// ([`BeaconMemory::absorb`]); true if its own changed.
+    pub fn absorb(&mut self, id: BeaconId, now: Tick, heard: Pheromones, gamma: f64, epsilon: f64, config: &BeaconConfig) -> bool {
+        debug_assert!(self.remote.is_none(), "mote-to-mote exchange in process while the memory is remote");
+        self.get_mut(id).memory.absorb(now, heard, gamma, epsilon, config)
+    }
+
     /// Put a regular beacon down in the field at `position`.
     pub fn place_in_field(&mut self, id: BeaconId, position: Vec2) {
         let beacon = self.get_mut(id);
@@ -171,11 +180,28 @@ pub struct Constants {
     pub occlusion_per_robot: bool,
     pub walk_gives_up: bool,
     pub walk_max_steps: u64,
+    pub exchange: ExchangeSpec,
+    /// Equation 1's discount and the pheromone floor, for mote-to-mote exchange.
+    pub gamma: f64,
+    pub epsilon: f64,
     /// Steps of a full-turn survey (D3).
     pub look_steps: u32,
     /// One step's turn at rotation speed, and one step of a survey's turn (cos, sin).
     pub rotation_turn: Vec2,
     pub look_turn: Vec2,
+}
+
+/// What went over the beacons' radio: the cost of the paper's method, and of mote-to-mote
+/// exchange beside it (D56).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Radio {
+    /// Robots' calls to beacons (read, write, touch, lock, unlock, status): each a request
+    /// and its answer.
+    pub robot_exchanges: u64,
+    /// Motes' broadcasts to the motes in range.
+    pub mote_broadcasts: u64,
+    /// Broadcasts heard that changed the hearer's pheromones.
+    pub exchange_updates: u64,
 }
 
 /// A scenario the world cannot be built from, although it passed validation.
@@ -200,6 +226,8 @@ pub struct World {
     /// The world's own random stream (stream 0 of the run seed).
     pub rng: ChaCha8Rng,
     pub pellets_delivered: u64,
+    /// What went over the beacons' radio so far.
+    pub radio: Radio,
     /// Where the robots' time went so far, summed over robots.
     pub time_use: TimeUse,
     /// Reused buffer of beacon ids for surveys.
@@ -237,6 +265,7 @@ impl World {
                 position: Vec2::new(spec.x, spec.y),
                 radius: spec.radius,
                 place: Place::Field,
+                broadcasts: 0,
                 memory: BeaconMemory::new(Status::Deployed, pheromones, 0),
             });
         }
@@ -261,7 +290,14 @@ impl World {
                 None => (BeaconMemory::new(Status::Inactive, Pheromones::default(), 0), None),
             };
             let nest = beacons.get(beacons.nests[0]).position;
-            beacons.list.push(Beacon { kind: BeaconKind::Regular, position: nest, radius: 0.0, place: Place::Dispenser, memory });
+            beacons.list.push(Beacon {
+                kind: BeaconKind::Regular,
+                position: nest,
+                radius: 0.0,
+                place: Place::Dispenser,
+                broadcasts: 0,
+                memory,
+            });
             match position {
                 Some(position) => beacons.place_in_field(id, position),
                 None => beacons.dispenser.push(id),
@@ -314,6 +350,7 @@ impl World {
             start_places,
             rng: rng_stream(seed, 0),
             pellets_delivered: 0,
+            radio: Radio::default(),
             time_use: TimeUse::default(),
             scratch: Vec::new(),
         })
@@ -358,6 +395,7 @@ impl World {
     /// Answer a controller's request: at once, or by starting a motor program.
     pub fn handle(&mut self, robot: usize, request: Request) -> Answer {
         let id = robot as u32;
+        self.radio.robot_exchanges += u64::from(request.is_radio());
         let reply = match request {
             Request::Look => return Answer::Started(Program::Look { steps_left: self.constants.look_steps }),
             Request::TravelTo(beacon) => {
@@ -527,6 +565,9 @@ pub(crate) fn constants_of(scenario: &Scenario) -> Constants {
         occlusion_per_robot: world.occlusion_per_robot,
         walk_gives_up: world.walk_gives_up,
         walk_max_steps: world.walk_max_steps,
+        exchange: scenario.exchange,
+        gamma: scenario.controller.gamma,
+        epsilon: scenario.controller.epsilon,
         look_steps,
         rotation_turn: Vec2::from_angle(robots.rotation_speed.min(core::f64::consts::PI)),
         look_turn: Vec2::from_angle(core::f64::consts::TAU / f64::from(look_steps)),
