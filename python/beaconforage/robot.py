@@ -256,6 +256,7 @@ class RobotConfig(_Table):
         for key in ("device", "directory", "rendered"):
             del camera[key]
         camera["source"] = source
+        camera["lens"] = {key: camera.pop(key) for key in ("width", "height", "fx", "fy", "cx", "cy", "distortion")}
         key_file = data["motes"].pop("key_file")
         data["motes"]["key"] = None if key_file is None else read_key_file(Path(key_file), "motes.key_file").hex()
         data["seconds"] = seconds

@@ -108,7 +108,7 @@ pub struct Hardware {
 impl Hardware {
     /// The board (already configured) and camera of a robot of `config`.
     pub fn new(board: Board, camera: Box<dyn Camera>, config: &RobotConfig) -> Hardware {
-        let lens = config.camera.intrinsics();
+        let lens = config.camera.lens;
         let undistorter = (lens.distortion != [0.0; 5]).then(|| Undistorter::new(&lens));
         Hardware {
             board,

@@ -18,7 +18,8 @@ use rand_distr::{Distribution, Normal};
 
 /// A camera's intrinsics, in pixels (camera frame: x right, y down, z forward): a pinhole
 /// and its lens distortion, as `beaconforage camera calibrate` measures them.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Intrinsics {
     pub width: u32,
     pub height: u32,

@@ -33,16 +33,16 @@ impl Capture {
         let name = path.display();
         let device = Device::with_path(path).map_err(|e| format!("camera {name}: {e}"))?;
         let mut format = device.format().map_err(|e| format!("camera {name}: reading its format: {e}"))?;
-        (format.width, format.height, format.fourcc) = (camera.width, camera.height, FourCC::new(b"GREY"));
+        (format.width, format.height, format.fourcc) = (camera.lens.width, camera.lens.height, FourCC::new(b"GREY"));
         let mut set = device.set_format(&format).map_err(|e| format!("camera {name}: setting its format: {e}"))?;
         if set.fourcc != FourCC::new(b"GREY") {
             format.fourcc = FourCC::new(b"YUYV");
             set = device.set_format(&format).map_err(|e| format!("camera {name}: setting its format: {e}"))?;
         }
-        if (set.width, set.height) != (camera.width, camera.height) {
+        if (set.width, set.height) != (camera.lens.width, camera.lens.height) {
             return Err(format!(
                 "camera {name}: gives {}x{} pictures, not the calibrated {}x{} (camera.width, camera.height)",
-                set.width, set.height, camera.width, camera.height
+                set.width, set.height, camera.lens.width, camera.lens.height
             ));
         }
         if set.fourcc != FourCC::new(b"GREY") && set.fourcc != FourCC::new(b"YUYV") {

@@ -110,13 +110,8 @@ pub struct SimulatorConfig {
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     pub source: FrameSource,
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub distortion: [f64; 5],
+    /// What `beaconforage camera calibrate` measured.
+    pub lens: Intrinsics,
     /// The side of a tag's black square.
     pub tag_size: f64,
     /// How far ahead of the robot's centre the camera sits.
@@ -126,14 +121,9 @@ pub struct CameraConfig {
 }
 
 impl CameraConfig {
-    pub fn intrinsics(&self) -> Intrinsics {
-        let CameraConfig { width, height, fx, fy, cx, cy, distortion, .. } = *self;
-        Intrinsics { width, height, fx, fy, cx, cy, distortion }
-    }
-
     /// The horizontal field of view.
     pub fn field_of_view(&self) -> f64 {
-        2.0 * libm::atan(f64::from(self.width) / (2.0 * self.fx))
+        2.0 * libm::atan(f64::from(self.lens.width) / (2.0 * self.lens.fx))
     }
 }
 

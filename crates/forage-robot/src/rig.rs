@@ -98,7 +98,7 @@ impl BenchRig {
         RenderedCamera {
             truth: Arc::clone(&self.truth),
             start: self.start,
-            intrinsics: config.camera.intrinsics(),
+            intrinsics: config.camera.lens,
             tag_size: config.camera.tag_size,
             forward: config.camera.forward,
             tags,
