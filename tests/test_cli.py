@@ -338,11 +338,3 @@ def test_a_run_loads_no_heavy_library(tmp_path: Path, out: str | None) -> None:
     assert result.returncode == 0, result.stderr
     assert result.stdout.splitlines()[-1] == "[]", result.stdout
 
-
-@pytest.mark.core
-def test_exchange_with_the_beacons_on_the_network_is_refused_for_now() -> None:
-    done = beaconforage("run", "defaults", "--beacons-on-network", "--set", "exchange.period=10", "--steps", "10")
-    assert (done.returncode, done.stderr) == (
-        2,
-        "error: defaults: exchange.period = 10: mote-to-mote exchange runs in process only, not with the beacons on the network\n",
-    )

@@ -33,6 +33,16 @@ def test_validation_with_its_beacons_on_the_network_is_the_in_process_run(tmp_pa
     assert _figure(summary, "exchanges") > 1000, summary
 
 
+def test_motes_exchanging_over_the_network_is_the_in_process_run(tmp_path: Path) -> None:
+    """D56 on the network: each broadcast reaches its hearers as POST /b/offer."""
+    exchange = ["--set", "exchange.period=5", "--set", "exchange.loss=0.2"]
+    _, in_process = _run(tmp_path, "in-process", *exchange)
+    _, on_network = _run(tmp_path, "network", "--beacons-on-network", *exchange)
+    _, without = _run(tmp_path, "without")
+    assert on_network == in_process, "the same measurements, byte for byte"
+    assert in_process != without, "the exchange changed the run"
+
+
 def test_a_lossy_radio_changes_the_run_and_the_run_is_still_a_function_of_its_seed(tmp_path: Path) -> None:
     faults = ["--beacons-on-network", "--loss", "0.3", "--duplication", "0.2", "--delay", "200"]
     _, perfect = _run(tmp_path, "perfect")

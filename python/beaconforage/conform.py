@@ -29,7 +29,7 @@ TAG_OPTION = 65001
 """The swarm-key tag's option (section 9.1)."""
 CBOR = 60
 CODE_NAMES = {
-    "2.01": "Created", "2.02": "Deleted", "2.04": "Changed", "2.05": "Content", "4.00": "Bad Request",
+    "2.01": "Created", "2.02": "Deleted", "2.03": "Valid", "2.04": "Changed", "2.05": "Content", "4.00": "Bad Request",
     "4.01": "Unauthorized", "4.02": "Bad Option", "4.04": "Not Found", "4.05": "Method Not Allowed",
     "4.09": "Conflict", "4.12": "Precondition Failed", "4.15": "Unsupported Content-Format",
 }
@@ -280,6 +280,7 @@ class Suite:
             ("3.8", "release: by token only, idempotent", self.release),
             ("3.7, 3.9", "leases and fencing: an ended lease, a new token, an old token refused", self.fencing),
             ("3.9", "status: deploy and retire", self.status),
+            ("3.10", "offers: a neighbour's pheromones, the larger of each kept", self.offers),
             ("5", "duplicates: answered from the table, applied once", self.duplicates),
             ("9", "swarm key: tags checked, 4.01 not kept", self.swarm_key),
         ]
@@ -359,7 +360,8 @@ class Suite:
         self.code(reply, "2.05 Content", "GET /.well-known/core")
         self.check(reply.message.opt.content_format == 40, "Content-Format 40 (link format)", reply.message.opt.content_format)
         links = {link.href: link for link in linkformat.parse(reply.message.payload.decode()).links}
-        self.check(set(links) >= {"/b", "/b/ph", "/b/lock", "/b/status", "/b/touch"}, "links to /b, /b/ph, /b/lock, /b/status and /b/touch", sorted(links))
+        wanted = {"/b", "/b/ph", "/b/lock", "/b/status", "/b/touch", "/b/offer"}
+        self.check(set(links) >= wanted, "links to /b, /b/ph, /b/lock, /b/status, /b/touch and /b/offer", sorted(links))
         self.check(links["/b"].rt == ["forage.beacon"], 'rt="forage.beacon" on </b>', links["/b"].rt)
         for query in ("rt=forage.beacon", "rt=forage.*"):
             reply = self.exchange(_code("GET"), ".well-known/core", signed=reads, options=lambda m, q=query: _query(m, q))
@@ -408,6 +410,25 @@ class Suite:
         self.check(reply.etag == version.to_bytes(8, "big"), "the current ETag with 4.12", reply.etag and reply.etag.hex())
         unchanged, _ = self.state()
         self.check(unchanged[6] == version and unchanged[3] <= 0.5, "nothing changed by a refused write", unchanged.get(6))
+
+    def offers(self) -> None:
+        self._free()
+        self.send(self.datagram(_code("PUT"), "b/status", {2: 1}))  # only a deployed beacon takes offers
+        state, etag = self.state()
+        reply = self.exchange(_code("POST"), "b/offer", {3: state[3] / 2, 4: state[4] / 2})
+        self.code(reply, "2.03 Valid", "POST /b/offer of half the beacon's own values")
+        self.check(reply.etag == etag, "the version unchanged by an offer that beats nothing", reply.etag and reply.etag.hex())
+        offered = state[3] + 1.0
+        reply = self.exchange(_code("POST"), "b/offer", {3: offered, 4: state[4] / 2})
+        self.code(reply, "2.04 Changed", "POST /b/offer of a larger foraging")
+        version = state[6] + 1
+        self.check(reply.etag == version.to_bytes(8, "big"), f"the new ETag, version {version}", reply.etag and reply.etag.hex())
+        after, _ = self.state()
+        kept = 0.9 * state[4] <= after[4] <= state[4] + 1e-12 and 0.9 * abs(state[5]) <= abs(after[5]) <= abs(state[5]) + 1e-12
+        self.check(0.9 * offered <= after[3] <= offered + 1e-12 and kept, "foraging the offer's, ferrying and wandering the beacon's own (decayed by a tick or two)", {k: after.get(k) for k in (3, 4, 5)})
+        for what, body in [("no ferrying", {3: 1.0}), ("a wandering", {3: 1.0, 4: 1.0, 5: 1.0}), ("a negative foraging", {3: -1.0, 4: 0.0})]:
+            self.code(self.exchange(_code("POST"), "b/offer", body), "4.00 Bad Request", f"POST /b/offer with {what}")
+        self.code(self.exchange(_code("GET"), "b/offer"), "4.05 Method Not Allowed", "GET /b/offer")
 
     def touch(self) -> None:
         _, etag = self.state()

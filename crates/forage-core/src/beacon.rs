@@ -55,6 +55,14 @@ impl Pheromones {
         }
     }
 
+    /// What a mote offers its neighbours in mote-to-mote exchange (D56): FORAGING and
+    /// FERRYING discounted by `gamma`, as Equation 1 discounts a neighbour's, and 0 below
+    /// `epsilon`; no WANDERING (a count of visits, not a value to pass on).
+    pub fn offered(self, gamma: f64, epsilon: f64) -> Pheromones {
+        let discounted = |value: f64| if gamma * value < epsilon { 0.0 } else { gamma * value };
+        Pheromones { foraging: discounted(self.foraging), ferrying: discounted(self.ferrying), wandering: 0.0 }
+    }
+
     fn scaled(self, factor: f64) -> Pheromones {
         Pheromones {
             foraging: self.foraging * factor,
@@ -178,20 +186,16 @@ impl BeaconMemory {
         Ok(())
     }
 
-    /// Mote-to-mote exchange (beyond the paper, D56): `heard`, a neighbour's pheromones by
-    /// radio, taken as Equation 1 takes a neighbour's, without a reward: FORAGING and
-    /// FERRYING each become `gamma` times the neighbour's where that is larger (and not
-    /// below `epsilon`). WANDERING, the lock and the last use stay. True if the pheromones
-    /// changed; then the version goes up, as for any change.
-    pub fn absorb(&mut self, now: Tick, heard: Pheromones, gamma: f64, epsilon: f64, config: &BeaconConfig) -> bool {
+    /// Mote-to-mote exchange (beyond the paper, D56): a neighbour's `offer`
+    /// ([`Pheromones::offered`]) taken as Equation 1 takes a neighbour's, without a reward:
+    /// FORAGING and FERRYING each become the offer's where that is larger. WANDERING, the
+    /// lock and the last use stay. True if the pheromones changed; then the version goes
+    /// up, as for any change.
+    pub fn take_offer(&mut self, now: Tick, offer: Pheromones, config: &BeaconConfig) -> bool {
         let here = self.pheromones_at(now, config);
-        let taken = |own: f64, offered: f64| {
-            let offered = gamma * offered;
-            if offered > own && offered >= epsilon { offered } else { own }
-        };
         let absorbed = Pheromones {
-            foraging: taken(here.foraging, heard.foraging),
-            ferrying: taken(here.ferrying, heard.ferrying),
+            foraging: here.foraging.max(offer.foraging),
+            ferrying: here.ferrying.max(offer.ferrying),
             wandering: here.wandering,
         };
         if absorbed == here {

@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use forage_core::beacon::{BeaconId, BeaconMemory, RobotId, Status, Tick};
+use forage_core::beacon::{BeaconId, BeaconMemory, Pheromones, RobotId, Status, Tick};
 use forage_core::{rng_stream, Controller};
 use forage_mote::client::{ClientConfig, LinkStats, MoteLink};
 use forage_mote::host::{Clock, Host, HostConfig, Running};
@@ -80,6 +80,9 @@ pub struct BeaconsOnNetwork {
     addresses: Vec<SocketAddr>,
     radio: SharedRadio<UdpWire>,
     links: Vec<MoteLink<RadioPort<UdpWire>>>,
+    /// The motes' own radio, for mote-to-mote exchange (D56): the world decides who hears
+    /// a broadcast, and this link delivers it to each hearer's mote as `POST /b/offer`.
+    broadcasts: NetworkLink,
     running: Mutex<Option<Running>>,
 }
 
@@ -147,9 +150,10 @@ impl BeaconsOnNetwork {
         let clock = Arc::new(AtomicU64::new(world.step));
         let running = host.spawn_motes(motes.clone(), Clock::Shared(Arc::clone(&clock)), Arc::new(AtomicBool::new(false)), None)?;
         // A live mote on this machine answers in microseconds; ten seconds means it is gone
-        // (waiting less would make a loaded machine's run depend on its load).
-        let wire = UdpWire::bind(options.ip, robots, addresses.clone(), Duration::from_secs(10))?;
-        let radio = Radio::shared(wire, robots, faults, BeaconClock::Shared(Arc::clone(&clock)), rng_stream(seed, u64::from(robots) + 1));
+        // (waiting less would make a loaded machine's run depend on its load). One socket a
+        // robot, and one last for the motes' broadcasts.
+        let wire = UdpWire::bind(options.ip, robots + 1, addresses.clone(), Duration::from_secs(10))?;
+        let radio = Radio::shared(wire, robots + 1, faults, BeaconClock::Shared(Arc::clone(&clock)), rng_stream(seed, u64::from(robots) + 1));
         let client = ClientConfig {
             double_send: options.double_send,
             // D50: leases as long as the disuse period; the link renews them at half.
@@ -158,7 +162,10 @@ impl BeaconsOnNetwork {
             ..ClientConfig::default()
         };
         let links = (0..robots).map(|i| MoteLink::new(RobotId(i), Radio::port(&radio, i), client, draws.random())).collect();
-        Ok(BeaconsOnNetwork { clock, motes, addresses, radio, links, running: Mutex::new(Some(running)) })
+        // It takes no lock, so the id it would lock as is no robot's; drawn last, so that the
+        // robots' links are seeded as before.
+        let broadcasts = MoteLink::new(RobotId(robots), Radio::port(&radio, robots), client, draws.random());
+        Ok(BeaconsOnNetwork { clock, motes, addresses, radio, links, broadcasts, running: Mutex::new(Some(running)) })
     }
 
     /// The motes' addresses, in beacon id order.
@@ -206,6 +213,11 @@ impl RemoteBeacons for BeaconsOnNetwork {
 
     fn remove(&self, beacon: BeaconId) {
         self.radio.lock().expect("radio poisoned by an earlier panic").wire().silence(beacon);
+    }
+
+    fn offer(&self, beacon: BeaconId, offer: Pheromones) -> bool {
+        // An offer lost on the radio changed nothing, as a mote that never heard it.
+        self.broadcasts.offer(beacon, offer).unwrap_or(false)
     }
 }
 
@@ -295,6 +307,26 @@ mod tests {
         simulation.run_to_end();
         assert_eq!(simulation.measurements(), in_process(&scenario, 2).measurements());
         assert_eq!(network.stats().links.no_replies, 0, "no request was refused");
+    }
+
+    #[test]
+    fn motes_exchanging_over_the_network_is_the_in_process_run() {
+        // D56: every offer a mote's broadcast makes goes to the hearer's mote as POST /b/offer,
+        // signed with the swarm key; and lost offers (exchange.loss) are the world's draws.
+        let mut scenario = defaults();
+        scenario.robots.count = 20;
+        scenario.steps = 3_000;
+        scenario.exchange = forage_sim::scenario::ExchangeSpec { period: 5, range: 20.0, loss: 0.2, budget: 0 };
+        let expected = in_process(&scenario, 4);
+        let options = NetworkOptions { key: Some([3; KEY_LEN]), ..NetworkOptions::default() };
+        let (mut simulation, network) = simulation(&scenario, 4, &options).unwrap();
+        simulation.run_to_end();
+        assert_eq!(simulation.measurements(), expected.measurements());
+        assert_eq!(memories(&simulation), memories(&expected), "every beacon's memory, version and all");
+        let (radio, expected_radio) = (simulation.world().radio, expected.world().radio);
+        assert_eq!((radio.mote_broadcasts, radio.exchange_updates), (expected_radio.mote_broadcasts, expected_radio.exchange_updates));
+        assert!(expected_radio.exchange_updates > 100, "the motes changed each other's pheromones: {expected_radio:?}");
+        assert_eq!(network.stats().radio.lost, 0);
     }
 
     #[test]

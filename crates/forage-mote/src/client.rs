@@ -169,6 +169,16 @@ impl<T: Transport> MoteLink<T> {
         self.open().held.clone()
     }
 
+    /// Mote-to-mote exchange (D56): give `beacon` a neighbour's discounted pheromones,
+    /// as a mote's radio does (`POST /b/offer`); whether its own changed.
+    pub fn offer(&self, beacon: BeaconId, offer: Pheromones) -> Result<bool, LinkError> {
+        self.call(None, |endpoint| match endpoint.exchange(beacon, Request::Offer { pheromones: offer }) {
+            Some(Response::Changed { .. }) => Ok(true),
+            Some(Response::Valid { .. }) => Ok(false),
+            other => Err(link_error(other)),
+        })
+    }
+
     /// What the link has done so far.
     pub fn stats(&self) -> LinkStats {
         self.open().stats

@@ -31,7 +31,7 @@ pub const TAG_LEN: usize = 8;
 /// The resource type beacons advertise in `/.well-known/core`.
 pub const RESOURCE_TYPE: &str = "forage.beacon";
 /// The link-format description of a beacon's resources.
-pub const LINKS: &str = "</b>;rt=\"forage.beacon\";ct=60,</b/ph>;ct=60,</b/lock>;ct=60,</b/status>;ct=60,</b/touch>";
+pub const LINKS: &str = "</b>;rt=\"forage.beacon\";ct=60,</b/ph>;ct=60,</b/lock>;ct=60,</b/status>;ct=60,</b/touch>,</b/offer>;ct=60";
 
 /// The integer keys of the CBOR maps; one table for all payloads.
 pub mod key {
@@ -102,6 +102,12 @@ pub enum Request {
     Unlock {
         /// The token of the acquisition to release.
         fence: u64,
+    },
+    /// `POST /b/offer`: a neighbouring mote's pheromones, discounted (mote-to-mote
+    /// exchange, D56); the beacon keeps the larger of each.
+    Offer {
+        /// FORAGING and FERRYING offered (WANDERING is not exchanged).
+        pheromones: Pheromones,
     },
     /// `PUT /b/status`: deploy or retire.
     SetStatus {
@@ -199,6 +205,11 @@ pub enum Response {
     /// 2.04 Changed, with the ETag of the new version.
     Changed {
         /// Version after the change.
+        version: u64,
+    },
+    /// 2.03 Valid: an offer that changed nothing, with the ETag of the version as it stays.
+    Valid {
+        /// The beacon's version.
         version: u64,
     },
     /// 2.01 Created (new acquisition) or 2.04 Changed (renewal), with ETag.
@@ -419,6 +430,10 @@ pub fn encode_request(message: &RequestMessage) -> Vec<u8> {
             (RequestType::Put, &["b", "ph"], None, Some(*expected_version), Some(body))
         }
         Request::Touch => (RequestType::Post, &["b", "touch"], None, None, None),
+        Request::Offer { pheromones } => {
+            let body = Body { foraging: Some(pheromones.foraging), ferrying: Some(pheromones.ferrying), ..Body::default() };
+            (RequestType::Post, &["b", "offer"], None, None, Some(body))
+        }
         Request::Lock { holder, lease } => {
             let body = Body { holder: Some(holder.0), lease: Some(*lease), ..Body::default() };
             (RequestType::Post, &["b", "lock"], None, None, Some(body))
@@ -530,6 +545,16 @@ pub fn decode_request(bytes: &[u8], auth: Option<&Auth>) -> Result<RequestMessag
             Request::WritePheromones { pheromones: Pheromones { foraging, ferrying, wandering }, expected_version }
         }
         ([b"b", b"touch"], RequestType::Post) => Request::Touch,
+        ([b"b", b"offer"], RequestType::Post) => {
+            let body = body()?;
+            let (Some(foraging), Some(ferrying), None) = (body.foraging, body.ferrying, body.wandering) else {
+                return Err(missing("pheromones 3 and 4 are required, and 5 is not exchanged"));
+            };
+            if !(foraging >= 0.0 && ferrying >= 0.0 && foraging.is_finite() && ferrying.is_finite()) {
+                return Err(missing("pheromones 3 and 4 must be finite and at least 0"));
+            }
+            Request::Offer { pheromones: Pheromones { foraging, ferrying, wandering: 0.0 } }
+        }
         ([b"b", b"lock"], RequestType::Post) => {
             let body = body()?;
             let (Some(holder), Some(lease)) = (body.holder, body.lease) else {
@@ -550,7 +575,7 @@ pub fn decode_request(bytes: &[u8], auth: Option<&Auth>) -> Result<RequestMessag
             };
             Request::SetStatus { status, fence: body.fence, expected_version: if_match }
         }
-        ([b".well-known", b"core"] | [b"b"] | [b"b", b"ph" | b"touch" | b"lock" | b"status"], _) => {
+        ([b".well-known", b"core"] | [b"b"] | [b"b", b"ph" | b"touch" | b"lock" | b"status" | b"offer"], _) => {
             return Err(reject(ResponseType::MethodNotAllowed, "method not allowed on this resource"));
         }
         _ => return Err(reject(ResponseType::NotFound, "no such resource")),
@@ -587,6 +612,7 @@ pub fn encode_response(reply_to: &ReplyTo, own_message_id: u16, response: &Respo
             (ResponseType::Content, Some(view.version), Some(CONTENT_FORMAT_CBOR), cbor(&body))
         }
         Response::Changed { version } => (ResponseType::Changed, Some(*version), None, Vec::new()),
+        Response::Valid { version } => (ResponseType::Valid, Some(*version), None, Vec::new()),
         Response::Granted { new, fence, lease, version } => {
             let code = if *new { ResponseType::Created } else { ResponseType::Changed };
             let body = Body { fence: Some(*fence), lease: Some(*lease), ..Body::default() };
@@ -705,6 +731,7 @@ pub fn decode_response(bytes: &[u8]) -> Result<ResponseMessage, ResponseError> {
             }
         }
         ResponseType::Changed => Response::Changed { version: tag.ok_or(Malformed)? },
+        ResponseType::Valid => Response::Valid { version: tag.ok_or(Malformed)? },
         ResponseType::Deleted => Response::Released,
         ResponseType::Conflict => {
             let body = body()?;
@@ -745,6 +772,19 @@ mod tests {
             Request::SetStatus { status: Status::Deployed, fence: None, expected_version: None },
             Request::SetStatus { status: Status::Inactive, fence: Some(3), expected_version: Some(9) },
         ]
+    }
+
+    #[test]
+    fn an_offer_carries_foraging_and_ferrying_only_and_nothing_negative() {
+        let offer = Request::Offer { pheromones: Pheromones { foraging: 0.5, ferrying: 0.25, wandering: 0.0 } };
+        let bytes = encode_request(&RequestMessage { kind: Kind::Confirmable, message_id: 9, token: vec![1], request: offer.clone() });
+        assert_eq!(decode_request(&bytes, None).unwrap().request, offer);
+        let mut packet = Packet::from_bytes(&bytes).unwrap();
+        for bad in [Body { wandering: Some(-1.0), ..Body::default() }, Body { foraging: Some(-0.5), ferrying: Some(0.0), ..Body::default() }] {
+            packet.payload = cbor(&Body { foraging: bad.foraging.or(Some(0.5)), ferrying: bad.ferrying.or(Some(0.25)), ..bad });
+            let refused = decode_request(&packet.to_bytes().unwrap(), None);
+            assert!(matches!(refused, Err(DecodeError::Reject { code: ResponseType::BadRequest, .. })), "{refused:?}");
+        }
     }
 
     #[test]

@@ -162,6 +162,10 @@ impl Mote {
                 self.state.touch(now);
                 changed(self.state.version())
             }
+            Request::Offer { pheromones } => {
+                let answer = if self.state.take_offer(now, pheromones) { changed } else { valid };
+                answer(self.state.version())
+            }
             Request::Lock { holder, lease } => match self.state.lock(now, holder, lease) {
                 Ok(grant) => {
                     Response::Granted { new: grant.new, fence: grant.fence, lease: grant.lease, version: self.state.version() }
@@ -209,6 +213,10 @@ fn reply_to(message: &RequestMessage) -> ReplyTo {
 
 fn changed(version: u64) -> Response {
     Response::Changed { version }
+}
+
+fn valid(version: u64) -> Response {
+    Response::Valid { version }
 }
 
 fn refused(refusal: Refusal) -> Response {
@@ -269,6 +277,25 @@ mod tests {
 
     fn write(version: u64, foraging: f64) -> Request {
         Request::WritePheromones { pheromones: Pheromones { foraging, ..START }, expected_version: version }
+    }
+
+    #[test]
+    fn an_offer_raises_what_it_beats_and_leaves_the_rest() {
+        // D56: START decayed for 10 ticks is 0.904 foraging and 0.452 ferrying.
+        let mut mote = mote();
+        let offer = |mote: &mut Mote, id, foraging, ferrying| {
+            let request = Request::Offer { pheromones: Pheromones { foraging, ferrying, wandering: 0.0 } };
+            parse(&mote.handle(10, robot(1), &con(id, request)).unwrap())
+        };
+        let (code, tag, _) = offer(&mut mote, 1, 0.5, 0.25);
+        assert_eq!((code, tag), (ResponseType::Valid, Some(0)), "beaten on both: nothing changes");
+        let (code, tag, _) = offer(&mut mote, 2, 0.5, 0.75);
+        assert_eq!((code, tag), (ResponseType::Changed, Some(1)), "ferrying raised, the version with it");
+        let (_, _, body) = parse(&mote.handle(10, robot(1), &con(3, Request::Read)).unwrap());
+        assert!((body.foraging.unwrap() - 0.99f64.powi(10)).abs() < 1e-12 && body.ferrying == Some(0.75), "{body:?}");
+        assert!((body.wandering.unwrap() + 0.99f64.powi(10)).abs() < 1e-12, "wandering is not exchanged: {body:?}");
+        let mut retired = Mote::new(MoteConfig::new(BeaconId(1), BeaconKind::Regular, CONFIG), BeaconMemory::new(Status::Inactive, START, 0));
+        assert_eq!(offer(&mut retired, 4, 9.0, 9.0).0, ResponseType::Valid, "an inactive beacon is out of the network");
     }
 
     #[test]

@@ -110,6 +110,14 @@ impl BeaconState {
         Ok(self.version())
     }
 
+    /// Mote-to-mote exchange (D56): a neighbour's discounted `offer`, of which the beacon
+    /// keeps the larger of each pheromone; only a deployed beacon takes one. True if its
+    /// pheromones changed.
+    pub fn take_offer(&mut self, now: Tick, offer: Pheromones) -> bool {
+        self.expire_lease(now);
+        self.memory.status() == Status::Deployed && self.memory.take_offer(now, offer, &self.config)
+    }
+
     /// UpdateLastUsed.
     pub fn touch(&mut self, now: Tick) {
         self.memory.touch(now);

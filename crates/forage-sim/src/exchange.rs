@@ -1,7 +1,9 @@
 //! Mote-to-mote exchange (beyond the paper, D56): the paper's future work, "sensor motes can
 //! also easily communicate with one another". Deployed beacons broadcast their pheromones,
 //! and the deployed beacons in range take Equation 1 from them without a reward, so the
-//! network runs value iteration by itself between the robots' visits.
+//! network runs value iteration by itself between the robots' visits. The world is the
+//! motes' radio: it knows who is in range of whom. With the beacons on the network each
+//! offer goes to the hearer's mote as `POST /b/offer` (docs/protocol.md 3.10).
 //!
 //! Off in the paper's scenarios: the stage then returns at once and draws nothing.
 
@@ -28,7 +30,8 @@ pub fn exchange_pheromones(world: &mut World) {
             continue;
         }
         let (from, reach) = (sender.position, spec.range + sender.radius);
-        let heard = world.beacons.memory(BeaconId(id as u32)).pheromones_at(now, &world.constants.beacon);
+        let held = world.beacons.memory(BeaconId(id as u32)).pheromones_at(now, &world.constants.beacon);
+        let offer = held.offered(world.constants.gamma, world.constants.epsilon);
         world.beacons.list[id].broadcasts += 1;
         world.radio.mote_broadcasts += 1;
         hearers.clear();
@@ -49,8 +52,8 @@ pub fn exchange_pheromones(world: &mut World) {
             if world.rand(spec.loss) {
                 continue;
             }
-            let (gamma, epsilon, config) = (world.constants.gamma, world.constants.epsilon, world.constants.beacon);
-            if world.beacons.absorb(hearer, now, heard, gamma, epsilon, &config) {
+            let config = world.constants.beacon;
+            if world.beacons.take_offer(hearer, now, offer, &config) {
                 world.radio.exchange_updates += 1;
             }
         }

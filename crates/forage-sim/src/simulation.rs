@@ -79,11 +79,6 @@ impl Simulation {
         connect: impl FnOnce(&World) -> Result<Arc<dyn RemoteBeacons>, E>,
         start: impl FnMut(RobotSetup) -> Coroutine,
     ) -> Result<Simulation, E> {
-        if scenario.exchange.period > 0 {
-            // The motes on the network do not exchange yet: the run would not be the model's.
-            let refusal = format!("exchange.period = {}: mote-to-mote exchange runs in process only, not with the beacons on the network", scenario.exchange.period);
-            return Err(SetupError(refusal).into());
-        }
         let mut world = World::new(scenario, seed)?;
         world.beacons.remote = Some(connect(&world)?);
         Ok(Simulation::with_controllers(scenario, seed, world, start))

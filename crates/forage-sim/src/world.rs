@@ -59,6 +59,9 @@ pub trait RemoteBeacons: Send + Sync + std::fmt::Debug {
     fn retire(&self, beacon: BeaconId, now: Tick);
     /// The beacon is gone for good: its mote answers no one any more.
     fn remove(&self, beacon: BeaconId);
+    /// Mote-to-mote exchange (D56): a neighbour's broadcast `offer` reaches the beacon's
+    /// mote, over the beacon protocol; true if the mote's pheromones changed.
+    fn offer(&self, beacon: BeaconId, offer: Pheromones) -> bool;
 }
 
 /// Every beacon of the run; ids index `list` and stay valid for the whole run. The
@@ -114,11 +117,13 @@ impl Beacons {
         &mut self.list[id.0 as usize]
     }
 
-    /// Mote-to-mote exchange: the beacon absorbs pheromones `heard` from a neighbour
-    /// ([`BeaconMemory::absorb`]); true if its own changed.
-    pub fn absorb(&mut self, id: BeaconId, now: Tick, heard: Pheromones, gamma: f64, epsilon: f64, config: &BeaconConfig) -> bool {
-        debug_assert!(self.remote.is_none(), "mote-to-mote exchange in process while the memory is remote");
-        self.get_mut(id).memory.absorb(now, heard, gamma, epsilon, config)
+    /// Mote-to-mote exchange: the beacon takes a neighbour's `offer`
+    /// ([`BeaconMemory::take_offer`]), wherever its memory lives; true if its own changed.
+    pub fn take_offer(&mut self, id: BeaconId, now: Tick, offer: Pheromones, config: &BeaconConfig) -> bool {
+        match &self.remote {
+            Some(remote) => remote.offer(id, offer),
+            None => self.get_mut(id).memory.take_offer(now, offer, config),
+        }
     }
 
     /// Put a regular beacon down in the field at `position`.
