@@ -85,16 +85,33 @@ impl Rig {
         self.board.ask(command)
     }
 
-    /// Poll every 20 ms (which feeds the watchdog) until `done`, at most `seconds`.
+    /// Poll every 20 ms (which feeds the watchdog) until `done`, at most `seconds` of
+    /// board-sim's clock. Durations here are the simulated AVR's: a loaded machine runs
+    /// simavr slower than real time, and the firmware's timing is what is tested.
     fn poll_until(&mut self, seconds: f64, done: impl Fn(&Sensors) -> bool) -> Sensors {
-        let deadline = Instant::now() + Duration::from_secs_f64(seconds);
+        let deadline = self.clock_ms() + (seconds * 1000.0) as u64;
         loop {
             let sensors = self.board.sense().unwrap();
             if done(&sensors) {
                 return sensors;
             }
-            assert!(Instant::now() < deadline, "not done after {seconds} s: {sensors:?}");
+            assert!(self.clock_ms() < deadline, "not done after {seconds} s: {sensors:?}");
             thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Board-sim's clock: its last report's time.
+    fn clock_ms(&self) -> u64 {
+        self.truth().last().map_or(0, |t| t.t_ms)
+    }
+
+    /// Wait, doing nothing, until board-sim's clock reads `until_ms` (by the wall, at most
+    /// a minute: board-sim has stopped by then).
+    fn wait_until(&self, until_ms: u64) {
+        let patience = Instant::now() + Duration::from_secs(60);
+        while self.clock_ms() < until_ms {
+            assert!(Instant::now() < patience, "board-sim's clock stopped at {} ms", self.clock_ms());
+            thread::sleep(Duration::from_millis(10));
         }
     }
 
@@ -178,8 +195,8 @@ fn a_bump_stops_the_robot_and_it_may_back_away() {
 fn the_watchdog_stops_the_motors_when_the_host_falls_silent() {
     let mut board = Rig::configured(&[]);
     assert_eq!(board.ask(&Command::Wheels { left_mm_s: 150, right_mm_s: 150 }).unwrap(), Reply::Done);
-    let last_frame = board.truth().last().map_or(0, |t| t.t_ms);
-    thread::sleep(Duration::from_millis(1200)); // the host is silent
+    let last_frame = board.clock_ms();
+    board.wait_until(last_frame + 1200); // the host is silent
     let truth = board.truth();
     let moving = truth.iter().filter(|t| t.t_ms > last_frame && t.left_pwm != 0).count();
     assert!(moving > 0, "the wheels never turned");
@@ -245,9 +262,8 @@ fn speeds_past_the_maximum_are_refused_to_the_last_value() {
 fn refused_frames_do_not_feed_the_watchdog() {
     let mut rig = Rig::configured(&[]);
     assert_eq!(rig.ask(&Command::Wheels { left_mm_s: 150, right_mm_s: 150 }).unwrap(), Reply::Done);
-    let last_carried_out = rig.truth().last().map_or(0, |t| t.t_ms);
-    let until = Instant::now() + Duration::from_millis(1200);
-    while Instant::now() < until {
+    let last_carried_out = rig.clock_ms();
+    while rig.clock_ms() < last_carried_out + 1200 {
         assert_eq!(refused(rig.ask(&Command::Wheels { left_mm_s: 999, right_mm_s: 0 })), Refusal::BadValue);
         thread::sleep(Duration::from_millis(100));
     }
