@@ -42,6 +42,7 @@ __all__ = [
     "CALIBRATION_STEPS",
     "PAPER",
     "TABLE_1",
+    "TABLE_1_EXPERIMENT",
     "Finding",
     "PaperExperiment",
     "Verdict",
@@ -306,6 +307,9 @@ TABLE_1: dict[float, tuple[float, float, float]] = {
     1.0: (0.0, 0.25, 0.5),
 }
 """Table 1: P_occlude -> P_remove = P_optimize settings sorted worst to best."""
+
+TABLE_1_EXPERIMENT = "removal"
+"""The experiment Table 1 sorts; other two-factor experiments have no paper row to meet."""
 
 
 def _within(stats: ExperimentStats, occlusion: float) -> Comparison:

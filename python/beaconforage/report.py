@@ -58,7 +58,9 @@ FIGURE_OMISSIONS: dict[str, dict[str, tuple[float, ...]]] = {"removal": {"p_occl
 (Table 1 keeps it)."""
 
 _TITLE = "beaconforage: our results beside the paper's"
+_BEYOND_TITLE = "beaconforage: experiments beyond the paper"
 _TABLE_1_TITLE = "Table 1: settings sorted by performance at each level"
+_SORTED_TITLE = "Settings sorted by performance at each level"  # another two-factor experiment's
 
 
 def build_report(
@@ -143,14 +145,17 @@ def _document(sections: list[_Section], directories: list[Path]) -> list[str]:
         package = version("beaconforage")
     except PackageNotFoundError:  # a source tree that was never installed
         package = "unknown"
+    if any(section.name in paper.PAPER for section in sections):
+        title, what = _TITLE, "The experiments of \"Swarm Robot Foraging with Wireless Sensor Motes\" (AAMAS 2015), re-run"
+    else:
+        title, what = _BEYOND_TITLE, "Experiments beyond \"Swarm Robot Foraging with Wireless Sensor Motes\" (AAMAS 2015), run"
     blocks = [
-        f"# {_TITLE}",
-        "The experiments of \"Swarm Robot Foraging with Wireless Sensor Motes\" (AAMAS 2015), "
-        f"re-run in simulation and tested as the paper tests them: one-way ANOVA and Tukey's HSD "
+        f"# {title}",
+        f"{what} in simulation and tested as the paper tests its own: one-way ANOVA and Tukey's HSD "
         f"at the last measurement. Report by beaconforage {package} from "
         + ", ".join(f"`{d}`" for d in directories) + ".",
     ]
-    if len(sections) > 1:
+    if len(sections) > 1 and any(sum(s.tally.values()) for s in sections):  # findings of the paper to count
         rows = [[s.name, str(s.tally["yes"]), str(s.tally["no"]), str(s.tally["undecided"])] for s in sections]
         blocks += ["## Summary", _table(["experiment", "agree", "disagree", "undecided"], rows)]
     for section in sections:
@@ -177,7 +182,9 @@ def _experiment_section(
         blocks.append(str(manifest["description"]))
     blocks += _what_was_run(directory, manifest, frame)
 
-    strip_step = event_step(manifest) if name == "strip-removal" else None
+    scenarios = [treatment.get("scenario") or {} for treatment in manifest.get("treatments", [])]
+    strips = name == "strip-removal" or any(e.get("kind") == "strip_removal" for sc in scenarios for e in sc.get("events", []))
+    strip_step = event_step(manifest) if strips else None
     omit = FIGURE_OMISSIONS.get(name, {}) if paper_omissions else {}
     figure = figures.plot_experiment(frame, manifest, omit=omit, event_step=strip_step[0] if strip_step else None)
     png_path, _ = figures.save_figure(figure, out / stem)
@@ -364,6 +371,7 @@ def _level(factor_name: str, value: float) -> str:
 
 def _table_1(stats: ExperimentStats) -> list[str]:
     rows_factor, columns_factor = stats.factors
+    compared = stats.name == paper.TABLE_1_EXPERIMENT
     rows, lines = [], []
     for level, comparison in stats.within.items():
         letters = comparison.groups.letters()
@@ -374,7 +382,9 @@ def _table_1(stats: ExperimentStats) -> list[str]:
             cells.append(f"{_level(columns_factor.name, value)} ({number(comparison.mean(label))}) {letters[label]}")
         expected = next((order for key, order in paper.TABLE_1.items() if math.isclose(key, level, abs_tol=1e-9)), None)
         ours = tuple(stats.levels[label][1] for label in comparison.groups.order)
-        if expected is None:
+        if not compared:
+            paper_text = ""
+        elif expected is None:
             paper_text = "not in the paper"
         else:
             same = all(math.isclose(a, b, abs_tol=1e-9) for a, b in zip(ours, expected)) and len(ours) == len(expected)
@@ -387,8 +397,10 @@ def _table_1(stats: ExperimentStats) -> list[str]:
     rows = [r[:-1] + [""] * (settings + 2 - len(r)) + r[-1:] for r in rows]
     middle = [""] * max(settings - 2, 0)
     headers = [rows_factor.label, "worst", *middle, "best"][: settings + 1] + ["paper (worst to best)"]
+    if not compared:
+        rows, headers = [row[:-1] for row in rows], headers[:-1]
     return [
-        f"### {_TABLE_1_TITLE}",
+        f"### {_TABLE_1_TITLE if compared else _SORTED_TITLE}",
         f"Each row: the {columns_factor.label} settings at one {rows_factor.label} level, sorted by "
         f"mean `{stats.metric}` at step {stats.step:,} (in brackets), worst to best. Settings sharing "
         "a letter do not differ significantly (Tukey HSD among the settings of that row; the "
@@ -616,7 +628,7 @@ def _overbars(tokens: list[Token]) -> list[Token]:
     for index, token in enumerate(tokens):
         if token.type == "inline" and tokens[index - 1].type == "heading_open":
             heading = token.content
-        elif token.type == "tr_open" and heading == _TABLE_1_TITLE and tokens[index - 1].type != "thead_open":
+        elif token.type == "tr_open" and heading in (_TABLE_1_TITLE, _SORTED_TITLE) and tokens[index - 1].type != "thead_open":
             cells = []
             for cell in tokens[index + 1 :]:
                 if cell.type == "tr_close":
