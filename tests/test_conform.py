@@ -17,7 +17,7 @@ from conftest import assert_one_error_line, beaconforage, loopback_multicast_mis
 
 pytestmark = pytest.mark.core
 
-SECTIONS = ["2", "3", "3.3", "3.4", "3.5", "3.6", "3.7", "3.8", "3.7, 3.9", "3.9", "5", "9"]
+SECTIONS = ["2", "3", "3.3", "3.4", "3.5", "3.6", "3.7", "3.8", "3.7, 3.9", "3.9", "3.10", "5", "9"]
 
 
 def verdicts(stdout: str) -> dict[str, str]:
@@ -45,7 +45,7 @@ def test_our_host_conforms_with_multicast() -> None:
         result = beaconforage("mote", "conform", f"coap://127.0.0.1:{port}", "--group", f"224.0.1.187:{port + 1}")
     assert result.returncode == 0, result.stdout + result.stderr
     assert verdicts(result.stdout) == dict.fromkeys([*SECTIONS, "4"], "PASS"), result.stdout
-    assert result.stdout.rstrip().endswith("13 sections: 13 passed, 0 failed")
+    assert result.stdout.rstrip().endswith("14 sections: 14 passed, 0 failed")
 
 
 def test_our_keyed_host_conforms_with_open_and_closed_reads(tmp_path: Path) -> None:
@@ -120,7 +120,18 @@ def test_a_mote_that_applies_duplicates_again_fails_section_5() -> None:
     assert result.returncode == 1, result.stdout + result.stderr
     assert verdicts(result.stdout) == {section: "FAIL" if section == "5" else "PASS" for section in SECTIONS}, result.stdout
     assert "the first answer again, byte for byte, to its duplicate" in result.stdout
-    assert result.stdout.rstrip().endswith("12 sections: 11 passed, 1 failed")
+    assert result.stdout.rstrip().endswith("13 sections: 12 passed, 1 failed")
+
+
+def test_a_mote_that_says_changed_for_an_offer_that_beat_nothing_fails_section_3_10() -> None:
+    def valid_as_changed(data: bytes) -> bytes:
+        return data[:1] + b"\x44" + data[2:] if len(data) > 1 and data[1] == 0x43 else data  # 2.03 -> 2.04
+
+    with serving(1) as port, relay(port, lambda data: data, valid_as_changed) as front:
+        result = beaconforage("mote", "conform", f"coap://127.0.0.1:{front}")
+    assert result.returncode == 1
+    assert verdicts(result.stdout) == {s: "FAIL" if s == "3.10" else "PASS" for s in SECTIONS}, result.stdout
+    assert "expected 2.03 Valid for POST /b/offer of half the beacon's own values, got 2.04" in result.stdout
 
 
 def test_a_mote_that_answers_a_held_lock_with_5_03_fails_the_lock_sections() -> None:

@@ -30,7 +30,7 @@ from conftest import MOTE_COUNT, STATE_KEYS
 
 pytestmark = pytest.mark.core
 
-RESOURCES = {"/b", "/b/ph", "/b/lock", "/b/status", "/b/touch"}  # section 3.3
+RESOURCES = {"/b", "/b/ph", "/b/lock", "/b/status", "/b/touch", "/b/offer"}  # section 3.3
 
 
 class Client:

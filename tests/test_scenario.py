@@ -355,6 +355,7 @@ def test_to_core_is_complete() -> None:
                 "controller",
                 "probabilities",
                 "world",
+                "exchange",
                 "events",
             ]
         ),
@@ -574,3 +575,25 @@ def test_exchange_is_off_and_reaches_as_far_as_robots_see_unless_given() -> None
     assert defaults.exchange.period == 0 and defaults.exchange.range == defaults.beacons.range
     assert load_scenario(DEFAULTS, {"beacons.range": "15"}).exchange.range == 15.0
     assert load_scenario(DEFAULTS, {"beacons.range": "15", "exchange.range": "30"}).exchange.range == 30.0
+
+
+TWO_FOODS = "[[food]]\nx = 90.0\ny = 90.0\n[[food]]\nx = 50.0\ny = 90.0\n"
+
+
+def test_food_moves_are_checked_where_the_foods_are_by_then(tmp_path: Path) -> None:
+    def move(step: int, food: int, x: float, y: float) -> str:
+        return f'[[events]]\nkind = "food_move"\nstep = {step}\nfood = {food}\nx = {x}\ny = {y}\n'
+
+    # Food 1 goes to (20, 50) first; food 0 may not follow it there later...
+    onto = write(tmp_path, TWO_FOODS + move(200, 0, 20.0, 50.0) + move(100, 1, 20.0, 50.0))
+    assert error_of(onto).startswith(f"{onto}: events[0] = (20, 50): disk overlaps food[1]'s"), error_of(onto)
+    # ...but may take the place food 1 has left.
+    left = load_scenario(write(tmp_path, TWO_FOODS + move(100, 1, 20.0, 50.0) + move(200, 0, 50.0, 90.0)))
+    assert [event.x for event in left.events] == [20.0, 50.0]
+
+
+def test_the_one_nest_is_item_0_of_the_nests(tmp_path: Path) -> None:
+    assert load_scenario(DEFAULTS, {"nest.0.x": "20.0"}).nests[0].x == 20.0
+    assert error_of(DEFAULTS, {"nest.1.x": "20.0"}) == (
+        "--set nest.1.x=20.0: nest.1: nest is one table: item 1 is not there (several are [[nest]] tables)"
+    )

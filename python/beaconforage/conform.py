@@ -429,6 +429,12 @@ class Suite:
         for what, body in [("no ferrying", {3: 1.0}), ("a wandering", {3: 1.0, 4: 1.0, 5: 1.0}), ("a negative foraging", {3: -1.0, 4: 0.0})]:
             self.code(self.exchange(_code("POST"), "b/offer", body), "4.00 Bad Request", f"POST /b/offer with {what}")
         self.code(self.exchange(_code("GET"), "b/offer"), "4.05 Method Not Allowed", "GET /b/offer")
+        self.send(self.datagram(_code("PUT"), "b/status", {2: 0}))
+        retired, etag = self.state()
+        reply = self.exchange(_code("POST"), "b/offer", {3: retired[3] + 1.0, 4: retired[4] + 1.0})
+        self.code(reply, "2.03 Valid", "POST /b/offer to an inactive beacon (out of the network)")
+        self.check(reply.etag == etag, "nothing changed by an offer to an inactive beacon", reply.etag and reply.etag.hex())
+        self.send(self.datagram(_code("PUT"), "b/status", {2: 1}))
 
     def touch(self) -> None:
         _, etag = self.state()

@@ -535,28 +535,35 @@ class Scenario(_Table):
                     _format_value(event.width),
                     f"wider than field.width = {width:g}",
                 )
-            if isinstance(event, FoodMove):
-                self._check_food_move(index, event)
             if event.step > self.steps:
                 raise _constraint(
                     f"events[{index}].step",
                     _format_value(event.step),
                     f"after the last step ({self.steps})",
                 )
+        self._check_food_moves()
         return self
 
-    def _check_food_move(self, index: int, event: FoodMove) -> None:
-        """The food moves to a place in the field where it could have stood from the start."""
-        key = f"events[{index}]"
-        if event.food >= len(self.food):
-            raise _constraint(f"{key}.food", _format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
-        _check_inside(f"{key}.x", event.x, self.field.width, "field.width")
-        _check_inside(f"{key}.y", event.y, self.field.height, "field.height")
-        moved = self.food[event.food].model_copy(update={"x": event.x, "y": event.y})
-        for other_key, other in self.landmarks():
-            if other is not self.food[event.food]:
-                _check_apart(key, moved, other_key, other)
-        _check_clear_of_walls(self, key, moved, moved.radius)
+    def _check_food_moves(self) -> None:
+        """Each food source moves to a place in the field where it could stand then: in the
+        order the simulator moves them (by step, then as listed), each clear of the walls and
+        of the other landmarks where they are by then."""
+        landmarks = self.landmarks()
+        nests = len(self.nest)
+        moves = sorted((event.step, index, event) for index, event in enumerate(self.events) if isinstance(event, FoodMove))
+        for _, index, event in moves:
+            key = f"events[{index}]"
+            if event.food >= len(self.food):
+                raise _constraint(f"{key}.food", _format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
+            _check_inside(f"{key}.x", event.x, self.field.width, "field.width")
+            _check_inside(f"{key}.y", event.y, self.field.height, "field.height")
+            moving = nests + event.food
+            moved = landmarks[moving][1].model_copy(update={"x": event.x, "y": event.y})
+            for other, (other_key, landmark) in enumerate(landmarks):
+                if other != moving:
+                    _check_apart(key, moved, other_key, landmark)
+            _check_clear_of_walls(self, key, moved, moved.radius)
+            landmarks[moving] = (landmarks[moving][0], moved)
 
     @model_validator(mode="after")
     def _check_memory(self) -> Self:
@@ -612,7 +619,7 @@ def memory_estimate(scenario: Scenario) -> dict[str, float]:
     cells = lambda size: math.ceil(width / size) * math.ceil(height / size)  # noqa: E731
     return {
         "robots": robots.count * _BYTES_PER_ROBOT,
-        "beacons": (scenario.beacons.total + 2) * _BYTES_PER_BEACON,
+        "beacons": (scenario.beacons.total + len(scenario.landmarks())) * _BYTES_PER_BEACON,
         "the robot grid": cells(reach) * _BYTES_PER_GRID_CELL,
         "the beacon grid": cells(scenario.beacons.range) * _BYTES_PER_GRID_CELL,
         "the start places": width * height / (spacing * spacing * math.sqrt(3) / 2) * _BYTES_PER_START_PLACE,
@@ -857,6 +864,11 @@ def _parse_value(text: str) -> Any:
 
 
 def _apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, source: str) -> None:
+    if path[0] in _LANDMARK_PATHS and len(path) > 2 and path[1].isdigit() and not isinstance(data.get(path[0]), list):
+        # One landmark, written as a table (or left out): it is item 0, and the only one.
+        if path[1] != "0":
+            raise ScenarioError(source, f"{path[0]} is one table: item {path[1]} is not there (several are [[{path[0]}]] tables)", ".".join(path[:2]))
+        path = (path[0], *path[2:])
     table: Any = data
     for depth, part in enumerate(path[:-1]):
         dotted = ".".join(path[: depth + 1])

@@ -69,7 +69,8 @@ pub enum NetworkError {
 pub struct NetworkStats {
     /// The radio's figures (datagrams sent, lost, duplicated, delivered).
     pub radio: RadioStats,
-    /// All robots' links, summed (exchanges, retransmissions, no replies, leases).
+    /// All robots' links, summed (exchanges, retransmissions, no replies, leases); the
+    /// motes' broadcasts are in the radio's figures, not here.
     pub links: LinkStats,
 }
 
@@ -216,7 +217,8 @@ impl RemoteBeacons for BeaconsOnNetwork {
     }
 
     fn offer(&self, beacon: BeaconId, offer: Pheromones) -> bool {
-        // An offer lost on the radio changed nothing, as a mote that never heard it.
+        // An offer unanswered on the radio counts as no change (with faults the mote may
+        // have taken it and its answer been lost: `exchange_updates` then counts short).
         self.broadcasts.offer(beacon, offer).unwrap_or(false)
     }
 }

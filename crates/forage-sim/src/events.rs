@@ -3,7 +3,7 @@
 
 use forage_core::{BeaconId, BeaconKind, Vec2};
 
-use crate::motion::is_free;
+use crate::motion::{can_stand, is_free};
 use crate::scenario::EventSpec;
 use crate::world::{Place, World};
 
@@ -21,8 +21,8 @@ pub fn apply_events(world: &mut World, events: &[EventSpec]) {
 
 /// D54: the food source `food` is carried to `to`. Its beacon goes with it, memory and
 /// all, so the pheromones that led to it now lead to where it was, until the robots
-/// learn the new way; each robot it now covers is pushed straight out to the nearest
-/// free place.
+/// learn the new way. Each robot it now covers is pushed straight out to the nearest
+/// free place, and so is each beacon lying there (a robot could reach it no more).
 pub fn move_food(world: &mut World, food: u32, to: Vec2) {
     let id = world.beacons.foods[food as usize];
     let beacon = &mut world.beacons.list[id.0 as usize];
@@ -33,18 +33,28 @@ pub fn move_food(world: &mut World, food: u32, to: Vec2) {
         if !world.robots[i].released || position.distance(to) >= clearance {
             continue;
         }
-        let outwards = (position - to).normalized_or(Vec2::new(1.0, 0.0));
-        if let Some(spot) = free_spot_around(world, i, to, clearance, outwards) {
+        if let Some(spot) = spot_around(world, to, clearance, position, |world, spot| is_free(world, spot, Some(i))) {
             world.robot_grid.relocate(i as u32, spot);
             world.robots[i].position = spot;
         }
     }
+    for beacon in 0..world.beacons.list.len() {
+        let b = &world.beacons.list[beacon];
+        if b.kind != BeaconKind::Regular || b.place != Place::Field || b.position.distance(to) >= clearance {
+            continue;
+        }
+        if let Some(spot) = spot_around(world, to, clearance, b.position, can_stand) {
+            world.beacons.grid.relocate(beacon as u32, spot);
+            world.beacons.list[beacon].position = spot;
+        }
+    }
 }
 
-/// The free place nearest the disk of `clearance` around `centre` in the direction
-/// `outwards`: round the disk's rim (alternating either side), then a robot's diameter
-/// further out, and so on.
-fn free_spot_around(world: &World, robot: usize, centre: Vec2, clearance: f64, outwards: Vec2) -> Option<Vec2> {
+/// The place nearest the disk of `clearance` around `centre`, on the side of `from`, that
+/// `takes`: round the disk's rim (alternating either side), then a robot's diameter further
+/// out, and so on.
+fn spot_around(world: &World, centre: Vec2, clearance: f64, from: Vec2, takes: impl Fn(&World, Vec2) -> bool) -> Option<Vec2> {
+    let outwards = (from - centre).normalized_or(Vec2::new(1.0, 0.0));
     let spacing = 2.2 * world.constants.robot_radius;
     let reach = libm::hypot(world.constants.width, world.constants.height);
     (0..=(reach / spacing).ceil() as u32).find_map(|ring| {
@@ -54,7 +64,7 @@ fn free_spot_around(world: &World, robot: usize, centre: Vec2, clearance: f64, o
             let turns = if k % 2 == 0 { k / 2 } else { -(k + 1) / 2 };
             let angle = core::f64::consts::TAU * turns as f64 / around as f64;
             let spot = centre + outwards.turned(Vec2::from_angle(angle)) * distance;
-            is_free(world, spot, Some(robot)).then_some(spot)
+            takes(world, spot).then_some(spot)
         })
     })
 }

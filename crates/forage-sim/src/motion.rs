@@ -320,24 +320,33 @@ pub(crate) fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, rea
     (t <= 1.0).then(|| (t.max(0.0), normal_at(from + d * t)))
 }
 
-/// Is `point` a free place for a robot: inside the field, clear of the landmarks, the walls
-/// and every robot in the field but `except`?
+/// Is `point` a free place for a robot: where one can stand, and clear of every robot in
+/// the field but `except`?
 pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
-    let constants = &world.constants;
-    let r = constants.robot_radius;
-    let inside = point.x >= r && point.x <= constants.width - r && point.y >= r && point.y <= constants.height - r;
-    if !inside {
+    if !can_stand(world, point) {
         return false;
     }
-    let clear_of_landmarks = world.beacons.landmarks().all(|landmark| {
-        let b = world.beacons.get(landmark);
-        point.distance(b.position) >= b.radius + r + SKIN
-    });
-    let mut clear = clear_of_landmarks && world.walls.clear(point, r);
+    let r = world.constants.robot_radius;
+    let mut clear = true;
     world.robot_grid.for_each_near(point, 2.0 * r, |j, other| {
         if Some(j as usize) != except && other.distance(point) < 2.0 * r + SKIN {
             clear = false;
         }
     });
     clear
+}
+
+/// Can a robot stand at `point`: inside the field, clear of the landmarks and the walls?
+/// (Also where a beacon can lie for robots to reach it.)
+pub fn can_stand(world: &World, point: Vec2) -> bool {
+    let constants = &world.constants;
+    let r = constants.robot_radius;
+    let inside = point.x >= r && point.x <= constants.width - r && point.y >= r && point.y <= constants.height - r;
+    let clear_of_landmarks = || {
+        world.beacons.landmarks().all(|landmark| {
+            let b = world.beacons.get(landmark);
+            point.distance(b.position) >= b.radius + r + SKIN
+        })
+    };
+    inside && clear_of_landmarks() && world.walls.clear(point, r)
 }

@@ -18,9 +18,9 @@ pub struct Layout {
     pub robot_radius: f64,
     pub beacon_range: f64,
     pub interaction_distance: f64,
-    /// (x, y, radius) of each nest and each food source at the start: beacons 0, 1, ...
-    /// in this order. A food source may move (`food_move`): views draw the landmarks
-    /// where the snapshot's beacons are, with these radii.
+    /// (x, y, radius) of each nest and each food source, where they stand when the layout
+    /// is taken: beacons 0, 1, ... in this order. A food source may move (`food_move`):
+    /// views draw the landmarks where each snapshot's beacons are, with these radii.
     pub nests: Vec<(f64, f64, f64)>,
     pub foods: Vec<(f64, f64, f64)>,
     /// The walls inside the field, as segments (x1, y1, x2, y2), and the closed ones

@@ -358,6 +358,27 @@ mod rules {
         world
     }
 
+    /// D54: a food source moved onto a robot and a beacon pushes both out to its rim; a
+    /// robot elsewhere stays where it is.
+    #[test]
+    fn a_food_moved_onto_a_robot_and_a_beacon_pushes_both_to_its_rim() {
+        let mut world = world_with(&scenario(), &[(50.5, 50.0), (20.0, 20.0)]);
+        crate::events::move_food(&mut world, 0, Vec2::new(50.0, 50.0));
+        let food = world.beacons.get(world.beacons.foods[0]);
+        assert_eq!(food.position, Vec2::new(50.0, 50.0));
+        let rim = food.radius + world.constants.robot_radius;
+        let spacing = 2.2 * world.constants.robot_radius;
+        for (what, at) in [("robot", world.robots[0].position), ("beacon", world.beacons.get(BEACON).position)] {
+            let distance = at.distance(food.position);
+            assert!(distance >= rim && distance <= rim + spacing, "the {what} at {at:?}, {distance} from the food's centre");
+        }
+        assert!(crate::motion::is_free(&world, world.robots[0].position, Some(0)));
+        let mut found = false;
+        world.beacons.grid.for_each_near(world.beacons.get(BEACON).position, 0.1, |id, _| found |= id == BEACON.0);
+        assert!(found, "the beacon grid knows where the beacon went");
+        assert_eq!(world.robots[1].position, Vec2::new(20.0, 20.0));
+    }
+
     fn steps(world: &mut World, count: usize) {
         for _ in 0..count {
             world.step += 1;

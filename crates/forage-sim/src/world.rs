@@ -257,6 +257,14 @@ impl World {
         if scenario.nests.0.is_empty() || scenario.foods.0.is_empty() {
             return Err(SetupError("a scenario needs a nest and a food source".into()));
         }
+        for event in &scenario.events {
+            if let crate::scenario::EventSpec::FoodMove { food, x, y, .. } = *event {
+                let inside = (0.0..=scenario.field.width).contains(&x) && (0.0..=scenario.field.height).contains(&y);
+                if food as usize >= scenario.foods.0.len() || !inside {
+                    return Err(SetupError(format!("events: food_move of food {food} to ({x}, {y}): no such food source, or outside the field")));
+                }
+            }
+        }
         let kinds = scenario.nests.iter().map(|spec| (BeaconKind::Nest, spec));
         for (kind, spec) in kinds.chain(scenario.foods.iter().map(|spec| (BeaconKind::Food, spec))) {
             let id = BeaconId(beacons.list.len() as u32);
