@@ -51,8 +51,8 @@ pub fn move_food(world: &mut World, food: u32, to: Vec2) {
 }
 
 /// The place nearest the disk of `clearance` around `centre`, on the side of `from`, that
-/// `takes`: round the disk's rim (alternating either side), then a robot's diameter further
-/// out, and so on.
+/// `takes` and that no wall parts from `from`: round the disk's rim (alternating either
+/// side), then a robot's diameter further out, and so on.
 fn spot_around(world: &World, centre: Vec2, clearance: f64, from: Vec2, takes: impl Fn(&World, Vec2) -> bool) -> Option<Vec2> {
     let outwards = (from - centre).normalized_or(Vec2::new(1.0, 0.0));
     let spacing = 2.2 * world.constants.robot_radius;
@@ -64,7 +64,7 @@ fn spot_around(world: &World, centre: Vec2, clearance: f64, from: Vec2, takes: i
             let turns = if k % 2 == 0 { k / 2 } else { -(k + 1) / 2 };
             let angle = core::f64::consts::TAU * turns as f64 / around as f64;
             let spot = centre + outwards.turned(Vec2::from_angle(angle)) * distance;
-            takes(world, spot).then_some(spot)
+            (takes(world, spot) && !world.walls.between(from, spot)).then_some(spot)
         })
     })
 }

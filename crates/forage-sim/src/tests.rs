@@ -379,6 +379,28 @@ mod rules {
         assert_eq!(world.robots[1].position, Vec2::new(20.0, 20.0));
     }
 
+    /// D54 with a thin wall beside the new place and the rim taken by robots all round: the
+    /// robot is pushed out on its own side of the wall, never through it.
+    #[test]
+    fn a_robot_pushed_by_a_moving_food_stays_on_its_side_of_a_wall() {
+        let mut walled = scenario();
+        walled.robots.count = 13;
+        walled.field.walls = vec![crate::scenario::WallSpec { points: vec![(52.3, 40.0), (52.3, 60.0)], closed: false }];
+        // The rim's first ring of places (2.11 out, every 30 degrees), each taken.
+        let ring = (0..12).map(|j| {
+            let angle = f64::from(j) * std::f64::consts::TAU / 12.0;
+            (50.0 + 2.11 * angle.cos(), 50.0 + 2.11 * angle.sin())
+        });
+        let robots: Vec<(f64, f64)> = std::iter::once((51.0, 50.0)).chain(ring).collect();
+        let mut world = world_with(&walled, &robots);
+        let before = world.robots[0].position;
+        crate::events::move_food(&mut world, 0, Vec2::new(50.0, 50.0));
+        let after = world.robots[0].position;
+        let rim = world.beacons.get(world.beacons.foods[0]).radius + world.constants.robot_radius;
+        assert!(after.distance(Vec2::new(50.0, 50.0)) >= rim && after.x < 53.0, "pushed to {after:?}");
+        assert!(!world.walls.between(before, after) && crate::motion::is_free(&world, after, Some(0)));
+    }
+
     fn steps(world: &mut World, count: usize) {
         for _ in 0..count {
             world.step += 1;

@@ -123,7 +123,12 @@ impl Walls {
     /// Can something at `from` see something at `to`: no wall in between, or walls that
     /// do not block sight?
     pub fn sight(&self, from: Vec2, to: Vec2) -> bool {
-        !self.block_sight || !self.segments.iter().any(|segment| segment.crosses(from, to))
+        !self.block_sight || !self.between(from, to)
+    }
+
+    /// Does a wall stand between `from` and `to`?
+    pub fn between(&self, from: Vec2, to: Vec2) -> bool {
+        self.segments.iter().any(|segment| segment.crosses(from, to))
     }
 }
 
@@ -178,5 +183,6 @@ mod tests {
         assert!(walls.sight(Vec2::new(2.0, 2.0), Vec2::new(8.0, 2.0)));
         let seen_through = Walls { block_sight: false, ..walls };
         assert!(seen_through.sight(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0)));
+        assert!(seen_through.between(Vec2::new(2.0, 5.0), Vec2::new(8.0, 5.0)), "a wall stands there all the same");
     }
 }
