@@ -12,26 +12,37 @@ RUST_SOURCES := Cargo.toml $(wildcard Cargo.lock) $(shell find crates -name "*.r
 # rustup installs cargo there; a non-login shell may not have it on PATH.
 export PATH := $(HOME)/.cargo/bin:$(PATH)
 
+# Debian packages some tests need, a group per make target below; `make debian` installs
+# every missing one with one apt-get (each `apt-get update` costs seconds on a fresh machine).
 # The browser tests drive Debian's Chromium through Playwright (never `playwright install`,
 # whose browser downloads are not available everywhere).
-CHROMIUM := /usr/bin/chromium
+BROWSER_PACKAGES := chromium
 # The foreign-client tests of the beacon protocol use libcoap's coap-client; Debian's
 # libcoap3-bin installs it as coap-client-notls (and -gnutls, -openssl), not coap-client.
-COAP_CLIENT := /usr/bin/coap-client-notls
+COAP_PACKAGES := libcoap3-bin
 # The Slurm tests start a one-node cluster of Debian's slurm-wlm, with munge for its
 # authentication, and stop it after them (tests/test_slurm.py).
-SLURMD := /usr/sbin/slurmd
+SLURM_PACKAGES := slurm-wlm munge
 # The motor board's firmware is built with Debian's gcc-avr and avr-libc and tested in
 # simavr (libsimavr-dev) by crates/forage-robot/tests/firmware_in_simavr.rs.
-AVR_GCC := /usr/bin/avr-gcc
-SIMAVR_HEADER := /usr/include/simavr/sim_avr.h
+AVR_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev
 # The robot's camera finds the beacons' AprilTags with Debian's libapriltag
-# (crates/forage-robot/src/camera.rs, through the shim in crates/forage-robot/native).
-APRILTAG_HEADER := /usr/include/apriltag/apriltag.h
-# Its V4L2 capture (the v4l crate) has bindings that bindgen generates, with libclang.
-LIBCLANG_DEV := /usr/share/doc/libclang-dev/copyright
+# (crates/forage-robot/src/camera.rs, through the shim in crates/forage-robot/native); its
+# V4L2 capture (the v4l crate) has bindings that bindgen generates, with libclang.
+APRILTAG_PACKAGES := libapriltag-dev libclang-dev
 
-.PHONY: .venv build demo test clean chromium coap-client slurm firmware apriltag robot lock
+# Install the Debian packages among $(1) that are not installed yet, if any.
+define apt_install
+	@missing=""; for package in $(1); do \
+	  dpkg-query -W -f='$${db:Status-Status}' $$package 2>/dev/null | grep -qx installed || missing="$$missing $$package"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "apt-get install$$missing"; \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $$missing; \
+	fi
+endef
+
+.PHONY: .venv build demo test clean debian chromium coap-client slurm avr firmware apriltag robot lock
 
 .venv: $(VENV)/.installed
 
@@ -61,40 +72,26 @@ $(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
 demo: build
 	$(VENV)/bin/beaconforage run scenarios/validation.toml --robots 8 --seed 1
 
-chromium: $(CHROMIUM)
+debian:
+	$(call apt_install,$(BROWSER_PACKAGES) $(COAP_PACKAGES) $(SLURM_PACKAGES) $(AVR_PACKAGES) $(APRILTAG_PACKAGES))
 
-$(CHROMIUM):
-	apt-get update -q
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
+chromium:
+	$(call apt_install,$(BROWSER_PACKAGES))
 
-coap-client: $(COAP_CLIENT)
+coap-client:
+	$(call apt_install,$(COAP_PACKAGES))
 
-$(COAP_CLIENT):
-	apt-get update -q
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libcoap3-bin
+slurm:
+	$(call apt_install,$(SLURM_PACKAGES))
 
-slurm: $(SLURMD)
+avr:
+	$(call apt_install,$(AVR_PACKAGES))
 
-$(SLURMD):
-	apt-get update -q
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q slurm-wlm munge
-
-firmware: $(AVR_GCC) $(SIMAVR_HEADER)
+firmware: avr
 	$(MAKE) -C firmware
 
-$(AVR_GCC) $(SIMAVR_HEADER):
-	apt-get update -q
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc-avr avr-libc binutils-avr simavr libsimavr-dev
-
-apriltag: $(APRILTAG_HEADER) $(LIBCLANG_DEV)
-
-$(APRILTAG_HEADER):
-	apt-get update -q
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libapriltag-dev
-
-$(LIBCLANG_DEV):
-	apt-get update -q
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q libclang-dev
+apriltag:
+	$(call apt_install,$(APRILTAG_PACKAGES))
 
 # The robot runtime, `forage-robot`, that `beaconforage robot` runs (docs/robot.md).
 robot: apriltag
@@ -102,7 +99,7 @@ robot: apriltag
 
 # BEACONFORAGE_REQUIRE_CORE: tests that need the extension (or Chromium, or coap-client) fail
 # instead of skipping.
-test: build chromium coap-client slurm firmware robot
+test: debian build firmware robot
 	cargo clippy --release --workspace --all-targets --features forage-mote/host -- -D warnings
 	cargo test --release -p forage-core -p forage-sim -p forage-mote -p forage-hil -p forage-robot --features forage-mote/host
 	$(VENV)/bin/ruff check python tests

@@ -42,8 +42,10 @@ def test_the_wheel_installs_and_runs_outside_the_checkout(tmp_path: Path) -> Non
     (wheel,) = (tmp_path / "dist").glob("beaconforage-*.whl")
     venv = tmp_path / "fresh"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    # --no-compile: byte-compiling every dependency took half of this test, and a user's
+    # first import compiles what it needs all the same.
     installed = subprocess.run(
-        [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "-c", str(LOCK), str(wheel)],
+        [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--no-compile", "-c", str(LOCK), str(wheel)],
         capture_output=True, text=True, timeout=900, check=False,
     )
     assert installed.returncode == 0, installed.stderr

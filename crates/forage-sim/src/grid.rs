@@ -27,6 +27,9 @@ pub struct Grid {
     cell_size: f64,
     columns: usize,
     rows: usize,
+    /// The last column and row, as floats: what a coordinate is clamped to.
+    last_column: f64,
+    last_row: f64,
     cells: Vec<SmallVec<[u32; 4]>>,
     /// One bit per cell, set while the cell holds an item; `words_per_row` words a row.
     occupied: Vec<u64>,
@@ -47,6 +50,8 @@ impl Grid {
             cell_size,
             columns,
             rows,
+            last_column: (columns - 1) as f64,
+            last_row: (rows - 1) as f64,
             cells: vec![SmallVec::new(); columns * rows],
             occupied: vec![0; words_per_row * rows],
             words_per_row,
@@ -55,17 +60,17 @@ impl Grid {
         }
     }
 
-    /// The column (or row) of `value`: `value / cell_size` floored, clamped to the grid.
-    fn coordinate(&self, value: f64, count: usize) -> usize {
-        // Truncation is floor for positive values, and needs no libm call; the clamp (the
-        // grid is far smaller) lets the conversion be a signed one, a single instruction.
-        let cell = value / self.cell_size;
-        if cell <= 0.0 { 0 } else { (cell.min(1e15) as i64 as usize).min(count - 1) }
+    /// The column (or row) of `value`: `value / cell_size` floored, within 0..=`last`.
+    fn coordinate(&self, value: f64, last: f64) -> usize {
+        // Truncation is floor for the clamped, non-negative quotient and needs no libm
+        // call; clamped as a float, the conversion is a signed one, a single instruction (an
+        // unsigned float conversion is a dozen).
+        (value / self.cell_size).max(0.0).min(last) as i64 as usize
     }
 
     /// The cell holding `position` (positions outside the field clamp to the border).
     pub fn cell_of(&self, position: Vec2) -> usize {
-        self.coordinate(position.y, self.rows) * self.columns + self.coordinate(position.x, self.columns)
+        self.coordinate(position.y, self.last_row) * self.columns + self.coordinate(position.x, self.last_column)
     }
 
     fn occupancy_bit(&self, cell: usize) -> (usize, u64) {
@@ -119,17 +124,40 @@ impl Grid {
         }
     }
 
+    /// The items of the cells that `bits` marks, cells `first_cell` on (one word of a row),
+    /// lowest column first. Inlined: as a call of its own it cost a tenth of a run.
+    #[inline(always)]
+    fn visit_cells(&self, mut bits: u64, first_cell: usize, visit: &mut impl FnMut(u32, Vec2)) {
+        while bits != 0 {
+            let cell = first_cell + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            for &item in &self.cells[cell] {
+                visit(item, self.positions[item as usize]);
+            }
+        }
+    }
+
     /// Call `visit` with every item in a cell overlapping the disk (`center`, `radius`),
     /// and its position: a superset of the items within `radius`, in a fixed order.
     pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2)) {
-        let (x0, x1) = (self.coordinate(center.x - radius, self.columns), self.coordinate(center.x + radius, self.columns));
-        let (y0, y1) = (self.coordinate(center.y - radius, self.rows), self.coordinate(center.y + radius, self.rows));
+        let (x0, x1) = (self.coordinate(center.x - radius, self.last_column), self.coordinate(center.x + radius, self.last_column));
+        let (y0, y1) = (self.coordinate(center.y - radius, self.last_row), self.coordinate(center.y + radius, self.last_row));
         // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
         // all of the last up to x1.
         let (first_word, last_word) = (x0 / 64, x1 / 64);
         let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
         // Row by row, with the indices stepped rather than multiplied.
         let (mut row_words, mut row_cells) = (y0 * self.words_per_row, y0 * self.columns);
+        if first_word == last_word {
+            // The usual query, a few columns within one word: one mask for every row.
+            let (mask, word_cells) = (from_x0 & to_x1, first_word * 64);
+            for _ in y0..y1 + 1 {
+                self.visit_cells(self.occupied[row_words + first_word] & mask, row_cells + word_cells, &mut visit);
+                row_words += self.words_per_row;
+                row_cells += self.columns;
+            }
+            return;
+        }
         for _ in y0..y1 + 1 {
             for w in first_word..last_word + 1 {
                 let mut bits = self.occupied[row_words + w];
@@ -139,14 +167,7 @@ impl Grid {
                 if w == last_word {
                     bits &= to_x1;
                 }
-                // The occupied cells, lowest column first.
-                while bits != 0 {
-                    let cell = row_cells + w * 64 + bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    for &item in &self.cells[cell] {
-                        visit(item, self.positions[item as usize]);
-                    }
-                }
+                self.visit_cells(bits, row_cells + w * 64, &mut visit);
             }
             row_words += self.words_per_row;
             row_cells += self.columns;
@@ -172,7 +193,7 @@ mod tests {
             let k: f64 = rng.random_range(0.0..1000.0f64).floor();
             let value = k * cell_size + rng.random_range(-1e-12..1e-12) * cell_size;
             let expected = if value / cell_size <= 0.0 { 0 } else { ((value / cell_size) as usize).min(grid.columns - 1) };
-            assert_eq!(grid.coordinate(value, grid.columns), expected, "value {value}, cell size {cell_size}");
+            assert_eq!(grid.coordinate(value, grid.last_column), expected, "value {value}, cell size {cell_size}");
         }
     }
 
@@ -270,8 +291,8 @@ mod tests {
             let center = Vec2::new(center.0, center.1);
             let mut visited = Vec::new();
             grid.for_each_near(center, radius, |i, at| visited.push((i, at)));
-            let (x0, x1) = (grid.coordinate(center.x - radius, grid.columns), grid.coordinate(center.x + radius, grid.columns));
-            let (y0, y1) = (grid.coordinate(center.y - radius, grid.rows), grid.coordinate(center.y + radius, grid.rows));
+            let (x0, x1) = (grid.coordinate(center.x - radius, grid.last_column), grid.coordinate(center.x + radius, grid.last_column));
+            let (y0, y1) = (grid.coordinate(center.y - radius, grid.last_row), grid.coordinate(center.y + radius, grid.last_row));
             let expected: Vec<(u32, Vec2)> = (y0..=y1)
                 .flat_map(|row| (x0..=x1).map(move |column| row * grid.columns + column))
                 .flat_map(|cell| lists[cell].iter().map(|&i| (i, positions[i as usize])))

@@ -108,9 +108,13 @@ fn turn_towards(world: &mut World, i: usize, direction: Vec2) -> bool {
 /// Returns `None` while turning, else what the move ran into.
 fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<Option<Contact>> {
     let (position, heading) = (world.robots[i].position, world.robots[i].heading);
+    // The goal's distance, once: `normalized_or` and `distance` would each take this root.
+    let to_goal = goal - position;
+    let distance = to_goal.length();
     let direction = match route.detour {
         Some(detour) => detour.direction,
-        None => (goal - position).normalized_or(heading),
+        None if distance > 0.0 => to_goal / distance,
+        None => heading,
     };
     if !turn_towards(world, i, direction) {
         return None;
@@ -122,7 +126,7 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
             detour.distance_left -= length;
             length
         }
-        None => speed.min(position.distance(goal)),
+        None => speed.min(distance),
     };
     let contact = move_robot(world, i, direction * length, true);
     // A sidestep ends when done, or at once when it runs into something.
@@ -159,9 +163,12 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
     if world.arrived_at(i, travel.target, contact.is_some()) {
         return Some(Travel::Arrived);
     }
-    let moved = world.robots[i].position.distance(from);
-    if gives_up_after_bump(world, i, &mut travel.route, contact, moved, true) {
-        return Some(Travel::GaveUp);
+    // How far the move got matters only after a contact (a wall holding it back).
+    if contact.is_some() {
+        let moved = world.robots[i].position.distance(from);
+        if gives_up_after_bump(world, i, &mut travel.route, contact, moved, true) {
+            return Some(Travel::GaveUp);
+        }
     }
     None
 }

@@ -8,7 +8,7 @@
 
 use forage_core::{BeaconId, Sighting, Status, Travel};
 
-use crate::program::Program;
+use crate::program::{Program, TravelState};
 use crate::port::Reply;
 use crate::world::{Place, World};
 
@@ -143,6 +143,13 @@ pub fn check_sight(world: &mut World) {
         if !world.robots[i].released {
             continue;
         }
+        // Most steps of a travel only count down to the next check: done in place.
+        if let Program::Travel(TravelState { waiting: None, until_sight_check, .. }) = &mut world.robots[i].program {
+            if *until_sight_check > 1 {
+                *until_sight_check -= 1;
+                continue;
+            }
+        }
         let next = match world.robots[i].program {
             Program::Travel(mut travel) => {
                 let outcome = match travel.waiting {
@@ -160,10 +167,6 @@ pub fn check_sight(world: &mut World) {
                             }
                             lost => Some(lost.failure()),
                         }
-                    }
-                    None if travel.until_sight_check > 1 => {
-                        travel.until_sight_check -= 1;
-                        None
                     }
                     None => {
                         travel.until_sight_check = constants.sight_check_interval;

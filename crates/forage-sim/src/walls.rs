@@ -72,7 +72,16 @@ impl Walls {
     /// The first contact of a disk of radius `radius` whose centre moves from `from` by
     /// `d` (of length `length`) with any wall: the fraction of `d` and the unit normal of
     /// the wall's surface there, pointing at the disk. Moving away never touches.
+    #[inline]
     pub fn contact(&self, from: Vec2, d: Vec2, length: f64, radius: f64) -> Option<(f64, Vec2)> {
+        // Every moving step asks: a field without walls answers before any set-up.
+        if self.segments.is_empty() {
+            return None;
+        }
+        self.first_contact(from, d, length, radius)
+    }
+
+    fn first_contact(&self, from: Vec2, d: Vec2, length: f64, radius: f64) -> Option<(f64, Vec2)> {
         let mut best: Option<(f64, Vec2)> = None;
         let reach = radius + SKIN;
         for segment in &self.segments {
