@@ -26,7 +26,6 @@ const ABSENT: u32 = u32::MAX;
 pub struct Grid {
     cell_size: f64,
     columns: usize,
-    rows: usize,
     /// The last column and row, as floats: what a coordinate is clamped to.
     last_column: f64,
     last_row: f64,
@@ -49,7 +48,6 @@ impl Grid {
         Grid {
             cell_size,
             columns,
-            rows,
             last_column: (columns - 1) as f64,
             last_row: (rows - 1) as f64,
             cells: vec![SmallVec::new(); columns * rows],
@@ -247,7 +245,7 @@ mod tests {
             cell_size in 0.3f64..25.0,
         ) {
             let mut grid = Grid::new(100.0, 60.0, cell_size);
-            let mut lists: Vec<Vec<u32>> = vec![Vec::new(); grid.columns * grid.rows];
+            let mut lists: Vec<Vec<u32>> = vec![Vec::new(); grid.cells.len()];
             let mut inside = vec![true; points.len()];
             let remove_from = |lists: &mut Vec<Vec<u32>>, cell: usize, item: u32| {
                 let slot = lists[cell].iter().position(|&i| i == item).unwrap();
