@@ -101,9 +101,31 @@ def test_a_port_in_use_is_one_error_line() -> None:
     assert f"127.0.0.1:{port}" in process.stderr and "in use" in process.stderr
 
 
-def test_a_malformed_address_is_one_error_line() -> None:
-    process = beaconforage("mote", "serve", "--bind", "localhost:x", "--seconds", "1")
-    assert_one_error_line(process)
+@pytest.mark.parametrize(
+    ("options", "expected"),
+    [
+        (["--bind", "localhost:x"], "--bind localhost:x: not an address like 127.0.0.1:5683"),
+        (["--bind", "[127.0.0.1]:5683"], "--bind [127.0.0.1]:5683: not an address like 127.0.0.1:5683"),
+        (["--bind", "127.0.0.1:70000"], "--bind 127.0.0.1:70000: not an address like 127.0.0.1:5683"),
+        (["--group", "224.0.1.187:5683", "--no-group"], "--group and --no-group exclude each other"),
+        (["--group", "[ff02::fd]:5683"], "--group [ff02::fd]:5683: not an IPv4 address like 224.0.1.187:5683"),
+        (["--group", "224.0.1.187:x"], "--group 224.0.1.187:x: not an address like 224.0.1.187:5683"),
+    ],
+    ids=["host-name", "v4-in-brackets", "port-too-big", "group-and-no-group", "v6-group", "group-port"],
+)
+def test_a_malformed_address_is_one_error_line(options: list[str], expected: str) -> None:
+    process = beaconforage("mote", "serve", *options, "--seconds", "1")
+    assert_one_error_line(process, f"error: {expected}")
+
+
+def test_a_bare_address_serves_on_the_coap_port_and_ipv6_joins_no_group() -> None:
+    # The CoAP port itself may be taken on a busy machine: an error naming it is an answer too.
+    process = beaconforage("mote", "serve", "--bind", "::1", "--seconds", "0")
+    if process.returncode == 0:
+        assert process.stdout.splitlines()[:2] == ["beacon 0 at coap://[::1]:5683/b", "no multicast group: reach the motes by unicast"]
+    else:
+        assert_one_error_line(process)
+        assert "[::1]:5683" in process.stderr, process.stderr
 
 
 def test_coap_client_writes_pheromones_against_the_version_it_read(motes: int, tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ returns the measurements as a DataFrame.
 """
 
 from collections.abc import Callable
+from ipaddress import IPv4Address, IPv6Address
 from os import PathLike
 from typing import Any, Final
 
@@ -31,6 +32,9 @@ counters (`deploy_tries` ... `panics_gave_up`), each counting the row's window;
 docs/results-format.md describes every one.
 """
 
+ALL_COAP_NODES: Final[str]
+"""CoAP's IPv4 multicast group for discovery, "224.0.1.187:5683" (RFC 7252 section 12.8)."""
+
 EXCHANGE_LIFETIME_MS: Final[int]
 """RFC 7252's EXCHANGE_LIFETIME in milliseconds: the longest a datagram may be delayed."""
 
@@ -51,15 +55,17 @@ class Simulation:
     def __init__(self, scenario: dict[str, Any], seed: int, network: dict[str, Any] | None = None) -> None:
         """Set the world up from a complete scenario dict (`Scenario.to_core()`).
 
-        With `network` (`Network.to_core()`: `loss`, `duplication`, `max_delay_ms`,
-        `double_send`, `key`: the swarm key's 32 bytes or None) the beacons' memory lives in motes on UDP sockets of this machine
+        With `network` (`Network.to_core()`, forage-hil's `NetworkOptions`: `faults`, a
+        dict of `loss`, `duplication` and `max_delay_ms`; `double_send`; `key`, the swarm
+        key's 32 bytes or None) the beacons' memory lives in motes on UDP sockets of this machine
         and every robot's controller reaches them with its own CoAP client, through a
         radio with those faults (hardware in the loop, crates/forage-hil). The motes stop
         when the Simulation is dropped.
 
         Raises:
             ValueError: One line, if the scenario cannot be set up (e.g. the robots do
-                not fit in the field, or asks for `p_unreliable` on the network).
+                not fit in the field, or asks for `p_unreliable` on the network), or the
+                network's faults are out of range.
             OSError: If the motes' sockets cannot be had.
         """
 
@@ -70,10 +76,10 @@ class Simulation:
         `exchange_updates` (broadcasts heard that changed the hearer's pheromones). With
         the beacons on the network the robots' calls go there (`network_stats`)."""
 
-    def network_stats(self) -> dict[str, int] | None:
-        """With the beacons on the network: `motes`, the robots' `exchanges`, `datagrams`,
-        `no_replies`, lease `renewals` and `leases_lost`, and the radio's `radio_sent`,
-        `radio_lost` and `radio_duplicated`; None for an in-process run."""
+    def network_stats(self) -> dict[str, Any] | None:
+        """With the beacons on the network: `motes`, how many; `links`, the robots' links
+        summed (`exchanges`, `datagrams`, `no_replies`, lease `renewals` and `leases_lost`);
+        and `radio`, the radio's (`sent`, `lost`, `duplicated`). None for an in-process run."""
 
     def advance(self, steps: int) -> None:
         """Run up to `steps` more steps, never past the scenario's `steps`.
@@ -142,23 +148,22 @@ def fork_refusal(in_force: dict[str, Any], fork: dict[str, Any], at: int) -> str
 
 def serve_motes(
     count: int,
-    bind: str,
+    bind: tuple[IPv4Address | IPv6Address, int],
     ready: Callable[[list[str], str | None, int | None], object],
     seconds: float | None = None,
     tick_ms: int | None = None,
     key: bytes | None = None,
     open_reads: bool = True,
-    group: str | None = None,
-    join_group: bool = True,
+    group: tuple[IPv4Address, int] | None = None,
     state: str | PathLike[str] | None = None,
 ) -> None:
     """Serve `count` virtual beacon motes (docs/protocol.md) on consecutive UDP ports
-    from `bind` ("HOST:PORT", or "HOST" for port 5683; port 0 gives each a free port).
+    from `bind` (an address and its port; port 0 gives each a free port).
 
     Beacon i listens on port PORT + i: the landmarks first (0 the nest, 1 the food), the rest regular, all
-    deployed with zero pheromones. With `join_group` the motes also answer discovery on
-    the IPv4 multicast `group` ("ADDR:PORT", or "ADDR" for port 5683; None: 224.0.1.187:5683,
-    or no group when `bind` is IPv6), joined on the interface of `bind`'s address. With a
+    deployed with zero pheromones. With a `group` (an IPv4 multicast address and its
+    port; `ALL_COAP_NODES` is CoAP's) the motes also answer discovery on it, joined on the
+    interface of `bind`'s address; with None, unicast only. With a
     `state` file, its epoch goes up by one before serving and the fencing tokens are
     `epoch << 32 | counter`; without one they start at 1. `ready` is called with the
     addresses ("HOST:PORT", in beacon id order), the group's ("ADDR:PORT", or None) and
@@ -166,7 +171,7 @@ def serve_motes(
     pass (None: until interrupted), without holding the GIL; a signal's exception
     (KeyboardInterrupt) stops the motes and is raised. A port in use, an address not of
     this machine, a group that cannot be joined or a state file that cannot be read or
-    holds no epoch raises OSError naming it; a malformed `bind` or `group`, ValueError.
+    holds no epoch raises OSError naming it; an IPv6 `group`, ValueError.
     `tick_ms` is the beacon tick (default 1125 ms).
 
     `key` (32 bytes) is the swarm key of docs/protocol.md section 9: every mote then
@@ -179,18 +184,18 @@ def run_campaign(
     robots: int,
     beacons: int,
     rounds: int,
-    loss: float,
-    duplication: float,
-    max_delay_ms: int,
+    faults: dict[str, Any],
     double_send: bool,
     seed: int,
-) -> dict[str, int | bool]:
+) -> dict[str, Any]:
     """A fault campaign (crates/forage-mote/src/campaign.rs): `robots` CoAP clients contend
-    for `beacons` motes over a simulated radio with these faults until `rounds` locks were
-    granted, half the rounds locked writes and half the paper's unlocked updates. Returns
-    its figures (`locks_granted`, `double_holders`, `false_holders`, `writes_applied_twice`,
-    `acknowledged_writes_lost`, `beacons_miscounted`, datagram and exchange counts, ...)
-    and `holds`: no promise broken. Runs without the GIL.
+    for `beacons` motes over a simulated radio with these `faults` (`Faults.model_dump()`:
+    `loss`, `duplication`, `max_delay_ms`) until `rounds` locks were granted, half the
+    rounds locked writes and half the paper's unlocked updates. Returns its report
+    (`CampaignReport`: `locks_granted`, `double_holders`, `false_holders`,
+    `writes_applied_twice`, `acknowledged_writes_lost`, `beacons_miscounted`,
+    `longest_step_ms`, `virtual_ms`, ..., `radio` and `links` as in
+    `Simulation.network_stats`) and `holds`: no promise broken. Runs without the GIL.
 
     Raises:
         ValueError: A probability out of range, or no robot or beacon.

@@ -44,6 +44,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from ipaddress import IPv4Address, IPv6Address
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, NoReturn
 
@@ -205,7 +206,7 @@ def run_command(
         if len({path.resolve() for path in outputs.values()}) < len(outputs):
             raise ValueError(f"{' and '.join(f'{o} {p}' for o, p in outputs.items())}: two of them are the same file")
         key = read_key_file(key_file, "--key-file") if key_file is not None else None
-        network = Network(loss, duplication, delay, double_send, key)
+        network = _network(loss, duplication, delay, double_send, key)
         if not beacons_on_network and network != Network():
             raise ValueError("--loss, --duplication, --delay, --double-send and --key-file need --beacons-on-network")
         if out is not None:
@@ -857,8 +858,10 @@ def mote_serve_command(
         if closed_reads and key_file is None:
             raise ValueError("--closed-reads needs --key-file: without a key every request is served")
         key = read_key_file(key_file, "--key-file") if key_file is not None else None
+        address = _socket_address("--bind", bind, "127.0.0.1:5683")
+        joined = _mote_group(group, no_group, address[0])
         try:
-            serve_motes(count, bind, ready, seconds, tick_ms, key, not closed_reads, group=group, join_group=not no_group, state=state)
+            serve_motes(count, address, ready, seconds, tick_ms, key, not closed_reads, group=joined, state=state)
         except KeyboardInterrupt:
             typer.echo("motes stopped", err=True)
 
@@ -936,6 +939,55 @@ def _group_address(text: str) -> tuple[str, int]:
     return address.strip("[]"), int(port)
 
 
+_NETWORK_OPTIONS = {("faults", "loss"): "--loss", ("faults", "duplication"): "--duplication", ("faults", "max_delay_ms"): "--delay"}
+"""The command-line option of each field of `Network` given on the command line."""
+
+
+def _network(loss: float, duplication: float, delay: int, double_send: bool = False, key: bytes | None = None) -> Network:
+    """The network options of a command's flags; a value refused names its flag."""
+    from pydantic import ValidationError
+
+    faults = {"loss": loss, "duplication": duplication, "max_delay_ms": delay}
+    try:
+        return Network.model_validate({"faults": faults, "double_send": double_send, "key": key})
+    except ValidationError as error:
+        first = error.errors()[0]
+        option = _NETWORK_OPTIONS.get(tuple(first["loc"]))  # a key's length: read_key_file checked it
+        raise ValueError(f"{option} {first['input']}: {first['msg']}" if option else first["msg"]) from None
+
+
+def _socket_address(option: str, text: str, example: str) -> tuple[IPv4Address | IPv6Address, int]:
+    """An address and port given as `HOST:PORT`, `[IPV6]:PORT` or a bare address (port 5683)."""
+    from ipaddress import ip_address
+
+    from beaconforage.addresses import COAP_PORT, socket_address
+
+    try:
+        if "%" not in text:  # a scope id, which Rust's addresses do not take
+            return ip_address(text), COAP_PORT
+    except ValueError:
+        pass
+    address = socket_address(text)
+    if address is None:
+        raise ValueError(f"{option} {text}: not an address like {example}")
+    return address
+
+
+def _mote_group(group: str | None, no_group: bool, bind: IPv4Address | IPv6Address) -> tuple[IPv4Address, int] | None:
+    """The multicast group of `mote serve`: --group's, none with --no-group, else the
+    all-CoAP-nodes group for an IPv4 --bind and none for IPv6."""
+    from beaconforage._core import ALL_COAP_NODES
+
+    if no_group and group is not None:
+        raise ValueError("--group and --no-group exclude each other")
+    if no_group or (group is None and bind.version == 6):
+        return None
+    address, port = _socket_address("--group", group or ALL_COAP_NODES, "224.0.1.187:5683")
+    if not isinstance(address, IPv4Address):
+        raise ValueError(f"--group {group}: not an IPv4 address like 224.0.1.187:5683")
+    return address, port
+
+
 _CAMPAIGN_CHECKS = {
     "double_holders": "two robots believing they hold one lock",
     "false_holders": "a robot believing it holds a lock the beacon gave elsewhere",
@@ -966,24 +1018,25 @@ def mote_campaign_command(
 
     with _user_errors():
         _check_seed(seed)
-        Network(loss, duplication, delay)  # the same checks and messages as `run`
+        faults = _network(loss, duplication, delay).faults  # the same checks and messages as `run`
         started = time.perf_counter()
-        figures = run_campaign(robots, beacons, rounds, loss, duplication, delay, double_send, seed)
+        figures = run_campaign(robots, beacons, rounds, faults.model_dump(), double_send, seed)
         wall_time = time.perf_counter() - started
     typer.echo(
         f"{figures['locks_granted']:,} locks granted of {figures['lock_requests']:,} requests "
         f"({figures['locks_refused']:,} refused: held), {robots} robots on {beacons} beacons, "
         f"{wall_time:.2f} s ({figures['virtual_ms'] / 1000:,.0f} s of radio time)"
     )
+    radio, links = figures["radio"], figures["links"]
     typer.echo(
-        f"radio: {figures['datagrams_sent']:,} datagrams, {figures['datagrams_lost']:,} lost, "
-        f"{figures['datagrams_duplicated']:,} duplicated; {figures['exchanges']:,} exchanges, "
-        f"{figures['no_replies']:,} unanswered, longest robot step {figures['longest_step_ms']:,} ms"
+        f"radio: {radio['sent']:,} datagrams, {radio['lost']:,} lost, "
+        f"{radio['duplicated']:,} duplicated; {links['exchanges']:,} exchanges, "
+        f"{links['no_replies']:,} unanswered, longest robot step {figures['longest_step_ms']:,} ms"
     )
     typer.echo(
         f"writes: {figures['writes_acknowledged']:,} acknowledged, {figures['writes_applied']:,} applied, "
-        f"{figures['writes_refused']:,} refused as stale; leases: {figures['lease_renewals']:,} renewed, "
-        f"{figures['leases_lost']:,} lost"
+        f"{figures['writes_refused']:,} refused as stale; leases: {links['renewals']:,} renewed, "
+        f"{links['leases_lost']:,} lost"
     )
     for key, what in _CAMPAIGN_CHECKS.items():
         typer.echo(f"{figures[key]:>8,}  {what}")

@@ -16,7 +16,6 @@ Example:
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import os
 import shutil
@@ -29,6 +28,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
+from beaconforage.addresses import socket_address
 from beaconforage.files import read_key_file
 from beaconforage.scenario import ControllerSpec, ProbabilitySpec, ScenarioError, _format_value, _translate, read_toml
 
@@ -266,28 +266,15 @@ class RobotConfig(_Table):
 
 def _socket_address(text: str, what: str) -> str:
     """`text` if it is `a.b.c.d:port` or `[v6]:port`, as Rust's SocketAddr reads them."""
-    if _address_family(text) is None:
+    if socket_address(text) is None:
         raise PydanticCustomError("address", f"not an IP:PORT {what} address (like 192.168.1.20:5683 or [fd00::20]:5683)")
     return text
 
 
 def _address_family(text: str) -> int | None:
-    """4 or 6 for a socket address of that IP version, None for anything else (a scope id,
-    a host name, a port that is not a number of 0-65535 in digits)."""
-    host, colon, port = text.rpartition(":")
-    if not colon or not port.isascii() or not port.isdigit() or int(port) > _U16:
-        return None
-    bracketed = host.startswith("[") and host.endswith("]")
-    host = host[1:-1] if bracketed else host
-    try:
-        address = ipaddress.ip_address(host)
-    except ValueError:
-        return None
-    if address.version == 6 and (not bracketed or "%" in host):
-        return None
-    if address.version == 4 and bracketed:
-        return None
-    return address.version
+    """4 or 6 for a socket address of that IP version, None for anything else."""
+    address = socket_address(text)
+    return None if address is None else address[0].version
 
 
 def load_robot(path: str | Path) -> RobotConfig:

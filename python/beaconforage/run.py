@@ -21,6 +21,9 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pydantic import BaseModel, ConfigDict, field_validator
+from pydantic_core import PydanticCustomError
+
 from beaconforage.checkpoint import Checkpointer, Checkpoints, Mark, Phase, check_fork
 from beaconforage.errors import CheckpointError
 from beaconforage.files import csv_bytes, format_by_extension, parquet_bytes, write_atomically
@@ -32,7 +35,7 @@ if TYPE_CHECKING:
 
     from beaconforage.record import Recorder
 
-__all__ = ["OUTPUT_FORMATS", "PHEROMONES", "Network", "RunResult", "Simulation", "output_format", "run"]
+__all__ = ["OUTPUT_FORMATS", "PHEROMONES", "Faults", "Network", "RunResult", "Simulation", "output_format", "run"]
 
 PHEROMONES = ("foraging", "ferrying", "wandering")
 """The pheromones a beacon holds (SPEC section 3)."""
@@ -43,46 +46,79 @@ OUTPUT_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet"}
 """Measurement file formats by file extension."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Network:
-    """Beacons on the network (hardware in the loop): each beacon's memory in a mote on a
-    UDP socket of this machine, each robot's controller talking CoAP to them through a
-    radio with these seeded faults (docs/protocol.md, crates/forage-hil).
+class Faults(BaseModel):
+    """The radio's faults between robots and motes (forage-mote's `radio::Faults`), drawn
+    from the run's seed.
 
     Attributes:
         loss: Probability that a datagram is lost, from 0 up to (not including) 1.
         duplication: Probability that a datagram that got through arrives twice.
         max_delay_ms: Longest delay of a datagram (uniform from 0), so datagrams overtake
             each other; on the radio's own clock, which costs the simulation no steps.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+    loss: float = 0.0
+    duplication: float = 0.0
+    max_delay_ms: int = 0
+
+    @field_validator("loss")
+    @classmethod
+    def _loss(cls, loss: float) -> float:
+        if not 0.0 <= loss < 1.0:
+            raise PydanticCustomError("probability", "a probability from 0 up to (not including) 1")
+        return loss
+
+    @field_validator("duplication")
+    @classmethod
+    def _duplication(cls, duplication: float) -> float:
+        if not 0.0 <= duplication <= 1.0:
+            raise PydanticCustomError("probability", "a probability from 0 to 1")
+        return duplication
+
+    @field_validator("max_delay_ms")
+    @classmethod
+    def _max_delay_ms(cls, max_delay_ms: int) -> int:
+        from beaconforage._core import EXCHANGE_LIFETIME_MS
+
+        if not 0 <= max_delay_ms <= EXCHANGE_LIFETIME_MS:
+            # Later copies would pass the motes' duplicate tables as new requests.
+            raise PydanticCustomError(
+                "delay", "milliseconds from 0 to the exchange lifetime, {lifetime}", {"lifetime": EXCHANGE_LIFETIME_MS}
+            )
+        return max_delay_ms
+
+
+class Network(BaseModel):
+    """Beacons on the network (hardware in the loop): each beacon's memory in a mote on a
+    UDP socket of this machine, each robot's controller talking CoAP to them through a
+    radio with seeded faults (docs/protocol.md, crates/forage-hil, whose `NetworkOptions`
+    this is).
+
+    Attributes:
+        faults: The radio's faults.
         double_send: Send every datagram twice, as the paper's robots do.
         key: The swarm key (32 bytes; docs/protocol.md section 9): the motes check tags
             and every robot signs its requests.
     """
 
-    loss: float = 0.0
-    duplication: float = 0.0
-    max_delay_ms: int = 0
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+    faults: Faults = Faults()
     double_send: bool = False
     key: bytes | None = None
 
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.loss < 1.0:
-            raise ValueError(f"--loss {self.loss}: a probability from 0 up to (not including) 1")
-        if not 0.0 <= self.duplication <= 1.0:
-            raise ValueError(f"--duplication {self.duplication}: a probability from 0 to 1")
-        from beaconforage._core import EXCHANGE_LIFETIME_MS
+    @field_validator("key")
+    @classmethod
+    def _key(cls, key: bytes | None) -> bytes | None:
+        if key is not None and len(key) != 32:
+            raise PydanticCustomError("key", "a swarm key is 32 bytes, not {length}", {"length": len(key)})
+        return key
 
-        if not 0 <= self.max_delay_ms <= EXCHANGE_LIFETIME_MS:
-            # Later copies would pass the motes' duplicate tables as new requests.
-            raise ValueError(
-                f"--delay {self.max_delay_ms}: milliseconds from 0 to the exchange lifetime, {EXCHANGE_LIFETIME_MS}"
-            )
-        if self.key is not None and len(self.key) != 32:
-            raise ValueError(f"a swarm key is 32 bytes, not {len(self.key)}")
-
-    def to_core(self) -> dict[str, float | int | bool | bytes | None]:
+    def to_core(self) -> dict[str, Any]:
         """The dict `beaconforage._core.Simulation` takes."""
-        return dataclasses.asdict(self)
+        return self.model_dump()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +147,7 @@ class RunResult:
     steps: int
     wall_time: float
     setup_time: float = 0.0
-    network: dict[str, int] | None = None
+    network: dict[str, Any] | None = None
     radio: dict[str, int] = dataclasses.field(default_factory=dict)
 
     @classmethod
@@ -150,10 +186,11 @@ class RunResult:
         )
         if self.network is not None:
             n = self.network
+            links = n["links"]
             line += (
-                f"; {n['motes']} motes on UDP; {n['exchanges']} exchanges, {n['no_replies']} unanswered; "
-                f"{n['datagrams']} datagrams sent, {n['radio_lost']} lost by the radio; "
-                f"{n['leases_lost']} leases lost"
+                f"; {n['motes']} motes on UDP; {links['exchanges']} exchanges, {links['no_replies']} unanswered; "
+                f"{links['datagrams']} datagrams sent, {n['radio']['lost']} lost by the radio; "
+                f"{links['leases_lost']} leases lost"
             )
         return line
 

@@ -30,8 +30,10 @@ use forage_sim::world::RemoteBeacons;
 use forage_sim::{Scenario, SetupError, Simulation, World};
 use rand::Rng;
 
-/// How the beacons are put on the network.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// How the beacons are put on the network. Deserialized as it is from the Python
+/// binding's `Network` (what is not given is the default's).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct NetworkOptions {
     /// Faults of the radio between robots and motes.
     pub faults: Faults,
@@ -65,7 +67,7 @@ pub enum NetworkError {
 }
 
 /// What went over the network in a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct NetworkStats {
     /// The radio's figures (datagrams sent, lost, duplicated, delivered).
     pub radio: RadioStats,

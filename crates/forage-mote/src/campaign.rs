@@ -61,7 +61,7 @@ impl Default for CampaignConfig {
 }
 
 /// What a campaign saw.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct CampaignReport {
     /// Lock requests made (rounds started).
     pub lock_requests: u64,

@@ -77,7 +77,7 @@ impl Default for ClientConfig {
 }
 
 /// What a link has done so far.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LinkStats {
     /// Requests made (one per exchange).
     pub exchanges: u64,

@@ -27,7 +27,8 @@ use crate::Mote;
 use crate::timing::EXCHANGE_LIFETIME_MS;
 
 /// The faults the radio injects.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Faults {
     /// Probability that a datagram is lost, in [0, 1).
     pub loss: f64,
@@ -97,7 +98,7 @@ pub enum BeaconClock {
 }
 
 /// What went over the radio.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RadioStats {
     /// Datagrams handed to the radio.
     pub sent: u64,

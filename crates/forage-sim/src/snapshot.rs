@@ -29,63 +29,64 @@ pub struct Layout {
     pub solid_walls: Vec<Vec<(f64, f64)>>,
     /// Names of [`Snapshot::activity`]'s values, in order.
     pub activity: Vec<&'static str>,
-    /// Names of [`RobotView::program`]'s codes ([`PROGRAMS`]).
+    /// Names of [`RobotColumns::program`]'s codes ([`PROGRAMS`]).
     pub programs: &'static [&'static str],
-    /// Names of [`BeaconView::place`]'s codes ([`PLACES`]).
+    /// Names of [`BeaconColumns::place`]'s codes ([`PLACES`]).
     pub places: &'static [&'static str],
 }
 
-/// A robot as a view sees it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RobotView {
-    pub x: f64,
-    pub y: f64,
+/// The robots as a view sees them, a column per field, a row per robot (a view draws
+/// columns; serialized as they are, the Python binding's `snapshot`).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct RobotColumns {
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
     /// Radians from the x axis.
-    pub heading: f64,
-    pub released: bool,
-    pub ferrying: bool,
-    pub food: bool,
-    pub beacons_carried: u32,
+    pub heading: Vec<f64>,
+    pub released: Vec<bool>,
+    pub ferrying: Vec<bool>,
+    pub food: Vec<bool>,
+    pub beacons_carried: Vec<u32>,
     /// Current, previous and next beacon ids, -1 for none.
-    pub c: i64,
-    pub p: i64,
-    pub n: i64,
+    pub c: Vec<i64>,
+    pub p: Vec<i64>,
+    pub n: Vec<i64>,
     /// What the body is doing: see [`PROGRAMS`].
-    pub program: u8,
+    pub program: Vec<u8>,
 }
 
-/// Names of [`RobotView::program`] values, in order.
+/// Names of [`RobotColumns::program`] values, in order.
 pub const PROGRAMS: [&str; 6] = ["starting", "surveying", "travelling", "walking", "spiralling", "deciding"];
 
-/// Names of [`BeaconView::place`] values, in order.
+/// Names of [`BeaconColumns::place`] values, in order.
 pub const PLACES: [&str; 4] = ["field", "carried", "dispenser", "removed"];
 
-/// A beacon as a view sees it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BeaconView {
-    pub id: u32,
+/// The beacons as a view sees them, a column per field, a row per beacon.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct BeaconColumns {
+    pub id: Vec<u32>,
     /// 0 nest, 1 food, 2 regular.
-    pub kind: u8,
-    pub x: f64,
-    pub y: f64,
+    pub kind: Vec<u8>,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
     /// See [`PLACES`].
-    pub place: u8,
-    pub deployed: bool,
+    pub place: Vec<u8>,
+    pub deployed: Vec<bool>,
     /// Lock holder (robot index), -1 for none.
-    pub lock: i64,
-    pub disused: bool,
-    pub foraging: f64,
-    pub ferrying: f64,
-    pub wandering: f64,
+    pub lock: Vec<i64>,
+    pub disused: Vec<bool>,
+    pub foraging: Vec<f64>,
+    pub ferrying: Vec<f64>,
+    pub wandering: Vec<f64>,
 }
 
 /// The world at one step.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Snapshot {
     pub step: u64,
     pub pellets_delivered: u64,
-    pub robots: Vec<RobotView>,
-    pub beacons: Vec<BeaconView>,
+    pub robots: RobotColumns,
+    pub beacons: BeaconColumns,
     /// What the robots did so far: the time use, then the controllers' counters summed
     /// over robots (the measurement series' window columns, counted from step 0).
     pub activity: Vec<u64>,
@@ -121,65 +122,55 @@ impl World {
 
     /// Everything a view draws, now.
     pub fn snapshot(&self) -> Snapshot {
-        let robots = self
-            .robots
-            .iter()
-            .map(|r| RobotView {
-                x: r.position.x,
-                y: r.position.y,
-                heading: r.heading.angle(),
-                released: r.released,
-                ferrying: r.telemetry.mode == Mode::Ferrying,
-                food: r.food,
-                beacons_carried: r.beacons_carried,
-                c: id_or_none(r.telemetry.c),
-                p: id_or_none(r.telemetry.p),
-                n: id_or_none(r.telemetry.n),
-                program: match r.program {
-                    Program::Idle => 0,
-                    Program::Look { .. } => 1,
-                    Program::Travel(_) => 2,
-                    Program::Walk { .. } => 3,
-                    Program::Spiral(_) => 4,
-                    Program::Looked | Program::Finished(_) => 5,
-                },
-            })
-            .collect();
-        let beacons = self
-            .beacons
-            .list
-            .iter()
-            .enumerate()
-            .map(|(id, b)| {
-                let reading = self.beacons.memory(BeaconId(id as u32)).read(self.step, &self.constants.beacon);
-                let (x, y) = match b.place {
-                    Place::Carried(robot) => (self.robots[robot as usize].position.x, self.robots[robot as usize].position.y),
-                    _ => (b.position.x, b.position.y),
-                };
-                BeaconView {
-                    id: id as u32,
-                    kind: match b.kind {
-                        BeaconKind::Nest => 0,
-                        BeaconKind::Food => 1,
-                        BeaconKind::Regular => 2,
-                    },
-                    x,
-                    y,
-                    place: match b.place {
-                        Place::Field => 0,
-                        Place::Carried(_) => 1,
-                        Place::Dispenser => 2,
-                        Place::Removed => 3,
-                    },
-                    deployed: reading.status == Status::Deployed,
-                    lock: reading.lock.map_or(-1, |holder| i64::from(holder.0)),
-                    disused: reading.disused,
-                    foraging: reading.pheromones.foraging,
-                    ferrying: reading.pheromones.ferrying,
-                    wandering: reading.pheromones.wandering,
-                }
-            })
-            .collect();
+        let mut robots = RobotColumns::default();
+        for r in &self.robots {
+            robots.x.push(r.position.x);
+            robots.y.push(r.position.y);
+            robots.heading.push(r.heading.angle());
+            robots.released.push(r.released);
+            robots.ferrying.push(r.telemetry.mode == Mode::Ferrying);
+            robots.food.push(r.food);
+            robots.beacons_carried.push(r.beacons_carried);
+            robots.c.push(id_or_none(r.telemetry.c));
+            robots.p.push(id_or_none(r.telemetry.p));
+            robots.n.push(id_or_none(r.telemetry.n));
+            robots.program.push(match r.program {
+                Program::Idle => 0,
+                Program::Look { .. } => 1,
+                Program::Travel(_) => 2,
+                Program::Walk { .. } => 3,
+                Program::Spiral(_) => 4,
+                Program::Looked | Program::Finished(_) => 5,
+            });
+        }
+        let mut beacons = BeaconColumns::default();
+        for (id, b) in self.beacons.list.iter().enumerate() {
+            let reading = self.beacons.memory(BeaconId(id as u32)).read(self.step, &self.constants.beacon);
+            let at = match b.place {
+                Place::Carried(robot) => self.robots[robot as usize].position,
+                _ => b.position,
+            };
+            beacons.id.push(id as u32);
+            beacons.kind.push(match b.kind {
+                BeaconKind::Nest => 0,
+                BeaconKind::Food => 1,
+                BeaconKind::Regular => 2,
+            });
+            beacons.x.push(at.x);
+            beacons.y.push(at.y);
+            beacons.place.push(match b.place {
+                Place::Field => 0,
+                Place::Carried(_) => 1,
+                Place::Dispenser => 2,
+                Place::Removed => 3,
+            });
+            beacons.deployed.push(reading.status == Status::Deployed);
+            beacons.lock.push(reading.lock.map_or(-1, |holder| i64::from(holder.0)));
+            beacons.disused.push(reading.disused);
+            beacons.foraging.push(reading.pheromones.foraging);
+            beacons.ferrying.push(reading.pheromones.ferrying);
+            beacons.wandering.push(reading.pheromones.wandering);
+        }
         let totals = Totals::of(self);
         let activity = [&totals.time_use.values()[..], &totals.counters.values()[..]].concat();
         Snapshot { step: self.step, pellets_delivered: self.pellets_delivered, robots, beacons, activity }

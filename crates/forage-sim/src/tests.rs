@@ -613,15 +613,16 @@ fn taking_snapshots_does_not_change_the_run() {
     while !watched.finished() {
         watched.step();
         let snapshot = watched.world().snapshot();
-        frames += snapshot.robots.iter().filter(|r| r.released).count();
+        frames += snapshot.robots.released.iter().filter(|&&released| released).count();
     }
     unwatched.run_to_end();
     assert!(frames > 0);
     assert_eq!(watched.measurements(), unwatched.measurements(), "watching changed the run");
     let snapshot = watched.world().snapshot();
-    assert_eq!(snapshot.beacons.len(), 28);
-    assert_eq!(snapshot.beacons[0].kind, 0, "beacon 0 is the nest");
-    assert!(snapshot.beacons[2..].iter().all(|b| b.place == 0 && b.deployed), "all 26 placed beacons stay deployed");
+    let beacons = &snapshot.beacons;
+    assert_eq!(beacons.id.len(), 28);
+    assert_eq!(beacons.kind[0], 0, "beacon 0 is the nest");
+    assert!((2..28).all(|b| beacons.place[b] == 0 && beacons.deployed[b]), "all 26 placed beacons stay deployed");
 }
 
 fn landmark(x: f64, y: f64) -> LandmarkSpec {
