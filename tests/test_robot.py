@@ -181,6 +181,7 @@ def test_check_resolves_every_value_and_anchors_paths_at_the_file(tmp_path: Path
     assert resolved["motes"]["key"] == "ab" * 32 and "key_file" not in resolved["motes"]
     assert resolved["telemetry"]["log"] == str(tmp_path / "telemetry.jsonl")
     assert resolved["camera"]["source"] == "rendered" and resolved["controller"]["dispenser"] == [2]
+    assert resolved["controller"]["constants"]["gamma"] == 0.99 and resolved["probabilities"]["p_occlude"] == 0.0
     assert resolved["board"]["simulator"]["board_sim"] == str(FIRMWARE / "board-sim")
     assert resolved["seconds"] == 5 and resolved["iterations"] is None
     assert resolved["probabilities"]["p_follow"] == 0.9  # the scenario's default

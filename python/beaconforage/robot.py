@@ -259,6 +259,12 @@ class RobotConfig(_Table):
         camera["lens"] = {key: camera.pop(key) for key in ("width", "height", "fx", "fy", "cx", "cy", "distortion")}
         key_file = data["motes"].pop("key_file")
         data["motes"]["key"] = None if key_file is None else read_key_file(Path(key_file), "motes.key_file").hex()
+        # The runtime reads the scenario's own [controller] and probabilities (forage-sim's
+        # ControllerSpec and ProbabilitySpec); the world's occlusion and silent motes are
+        # the real world's here, never drawn.
+        controller = data["controller"]
+        data["controller"] = {"constants": controller, "beacon_range": controller.pop("beacon_range"), "dispenser": controller.pop("dispenser")}
+        data["probabilities"] |= {"p_occlude": 0.0, "p_unreliable": 0.0}
         data["seconds"] = seconds
         data["iterations"] = iterations
         return data

@@ -8,7 +8,8 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use forage_core::{AcquireParams, BeaconId, BeaconKind, ControllerParams, DeployParams, ExploreParams};
+use forage_core::{BeaconId, BeaconKind, ControllerParams};
+use forage_sim::scenario::{ControllerSpec, ProbabilitySpec};
 use serde::Deserialize;
 
 use crate::board::Geometry;
@@ -33,7 +34,9 @@ pub struct RobotConfig {
     pub beacons: Vec<BeaconEntry>,
     pub motes: MotesConfig,
     pub controller: ControllerConfig,
-    pub probabilities: Probabilities,
+    /// A scenario's probabilities; the robot draws the controller's and `p_give_up` (the
+    /// simulator's `p_occlude` and `p_unreliable` are 0: the world itself does that here).
+    pub probabilities: ProbabilitySpec,
     pub telemetry: TelemetryConfig,
 }
 
@@ -186,34 +189,15 @@ pub struct MotesConfig {
     pub bind: SocketAddr,
 }
 
-/// The controller's constants, under the scenario's names (`[controller]`, and
-/// `beacons.range` as `beacon_range`, in metres here).
+/// The controller's constants: a scenario's `[controller]`, with `beacons.range` as
+/// `beacon_range` (in metres here) and the beacons the robot starts with.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
+    pub constants: ControllerSpec,
     pub beacon_range: f64,
-    pub reward: f64,
-    pub gamma: f64,
-    pub epsilon: f64,
-    pub explore_countdown: u32,
-    pub deploy_fraction: f64,
-    pub deploy_min_spacing: f64,
     /// Beacons waiting at the nest for this robot to take (put in its gripper there).
     pub dispenser: Vec<u32>,
-}
-
-/// The paper's probabilities that a robot draws: the controller's and `p_give_up`.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Probabilities {
-    pub p_follow: f64,
-    pub p_explore: f64,
-    pub p_acquire: f64,
-    pub p_return: f64,
-    pub p_deploy: f64,
-    pub p_optimize: f64,
-    pub p_remove: f64,
-    pub p_give_up: f64,
 }
 
 /// Where the robot's run is logged.
@@ -227,20 +211,8 @@ pub struct TelemetryConfig {
 impl RobotConfig {
     /// The controller's parameters: the gripper holds one beacon.
     pub fn controller_params(&self) -> ControllerParams {
-        let (c, p) = (&self.controller, &self.probabilities);
-        ControllerParams {
-            reward: c.reward,
-            gamma: c.gamma,
-            epsilon: c.epsilon,
-            beacon_range: c.beacon_range,
-            max_beacons_held: 1,
-            p_follow: p.p_follow,
-            explore: ExploreParams { p_explore: p.p_explore, countdown: c.explore_countdown },
-            acquire: AcquireParams { p_acquire: p.p_acquire, p_return: p.p_return },
-            deploy: DeployParams { p_deploy: p.p_deploy, fraction: c.deploy_fraction, min_spacing: c.deploy_min_spacing },
-            p_optimize: p.p_optimize,
-            p_remove: p.p_remove,
-        }
+        let controller = &self.controller;
+        controller.constants.params(&self.probabilities, controller.beacon_range, 1)
     }
 
     /// Which beacon wears which tag, and the camera's place on the robot.

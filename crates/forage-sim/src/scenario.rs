@@ -5,6 +5,7 @@
 //! has a default, so a missing or misspelt key is an error at the boundary, never a
 //! silent default inside the model.
 
+use forage_core::{AcquireParams, ControllerParams, DeployParams, ExploreParams};
 use serde::{Deserialize, Serialize};
 
 /// One run's full description; with a seed it determines the run completely.
@@ -190,6 +191,28 @@ pub struct ControllerSpec {
     pub deploy_fraction: f64,
     /// A newly seen beacon this close to the deploy spot (fraction of range) fails it (D12).
     pub deploy_min_spacing: f64,
+}
+
+impl ControllerSpec {
+    /// The controller's parameters: these constants with the controller's `probabilities`,
+    /// the beacon range and what a gripper holds. The simulation and the robot runtime
+    /// (crates/forage-robot) both take them from here.
+    pub fn params(&self, probabilities: &ProbabilitySpec, beacon_range: f64, max_beacons_held: u32) -> ControllerParams {
+        let p = probabilities;
+        ControllerParams {
+            reward: self.reward,
+            gamma: self.gamma,
+            epsilon: self.epsilon,
+            beacon_range,
+            max_beacons_held,
+            p_follow: p.p_follow,
+            explore: ExploreParams { p_explore: p.p_explore, countdown: self.explore_countdown },
+            acquire: AcquireParams { p_acquire: p.p_acquire, p_return: p.p_return },
+            deploy: DeployParams { p_deploy: p.p_deploy, fraction: self.deploy_fraction, min_spacing: self.deploy_min_spacing },
+            p_optimize: p.p_optimize,
+            p_remove: p.p_remove,
+        }
+    }
 }
 
 /// Every probability of the paper, controller and simulated realities alike.

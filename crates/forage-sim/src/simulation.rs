@@ -5,9 +5,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Waker};
 
-use forage_core::{
-    rng_stream, AcquireParams, Controller, ControllerParams, DeployParams, ExploreParams, RobotId, Vec2,
-};
+use forage_core::{rng_stream, Controller, ControllerParams, RobotId, Vec2};
 
 use rand_chacha::ChaCha8Rng;
 
@@ -85,7 +83,7 @@ impl Simulation {
     }
 
     fn with_controllers(scenario: &Scenario, seed: u64, world: World, mut start: impl FnMut(RobotSetup) -> Coroutine) -> Simulation {
-        let params = controller_params(scenario);
+        let params = scenario.controller.params(&scenario.probabilities, scenario.beacons.range, scenario.robots.max_beacons_held);
         let drivers = (0..world.robots.len())
             .map(|i| {
                 let exchange = Exchange::shared();
@@ -290,21 +288,3 @@ impl Simulation {
     }
 }
 
-/// The controller's parameters from the scenario.
-pub fn controller_params(scenario: &Scenario) -> ControllerParams {
-    let c = &scenario.controller;
-    let p = &scenario.probabilities;
-    ControllerParams {
-        reward: c.reward,
-        gamma: c.gamma,
-        epsilon: c.epsilon,
-        beacon_range: scenario.beacons.range,
-        max_beacons_held: scenario.robots.max_beacons_held,
-        p_follow: p.p_follow,
-        explore: ExploreParams { p_explore: p.p_explore, countdown: c.explore_countdown },
-        acquire: AcquireParams { p_acquire: p.p_acquire, p_return: p.p_return },
-        deploy: DeployParams { p_deploy: p.p_deploy, fraction: c.deploy_fraction, min_spacing: c.deploy_min_spacing },
-        p_optimize: p.p_optimize,
-        p_remove: p.p_remove,
-    }
-}
