@@ -7,17 +7,14 @@
 use alloc::format;
 use alloc::string::String;
 use alloc::vec::Vec;
-use coap_lite::{CoapOption, MessageClass, MessageType, Packet, RequestType, ResponseType};
+use coap_lite::option_value::OptionValueU32;
+use coap_lite::{CoapOption, ContentFormat, MessageClass, MessageType, Packet, RequestType, ResponseType};
 use core::fmt;
 use forage_core::beacon::{BeaconKind, Pheromones, RobotId, Status, Tick};
 use hmac::{Hmac, KeyInit, Mac};
 use minicbor::{Decode, Encode};
 use sha2::Sha256;
 
-/// Content-Format of every request and response body: `application/cbor`.
-pub const CONTENT_FORMAT_CBOR: u32 = 60;
-/// Content-Format of `/.well-known/core`: `application/link-format`.
-pub const CONTENT_FORMAT_LINK: u32 = 40;
 /// Option number of the swarm-key tag (experimental range, critical: a beacon without a
 /// key refuses a signed request with 4.02 instead of taking it unauthenticated).
 pub const HMAC_OPTION: u16 = 65001;
@@ -30,7 +27,9 @@ pub const MAX_DATAGRAM: usize = 1280;
 pub const TAG_LEN: usize = 8;
 /// The resource type beacons advertise in `/.well-known/core`.
 pub const RESOURCE_TYPE: &str = "forage.beacon";
-/// The link-format description of a beacon's resources.
+/// The link-format description of a beacon's resources (docs/protocol.md section 3.3).
+// Spelled out, not written with coap-lite's `LinkFormatWrite` (which quotes by its own
+// rules): this text is the protocol's, and a filtered discovery copies its links unchanged.
 pub const LINKS: &str = "</b>;rt=\"forage.beacon\";ct=60,</b/ph>;ct=60,</b/lock>;ct=60,</b/status>;ct=60,</b/touch>,</b/offer>;ct=60";
 
 /// The integer keys of the CBOR maps; one table for all payloads.
@@ -320,17 +319,12 @@ fn header(packet: &mut Packet, kind: MessageType, code: MessageClass, message_id
     packet.set_token(token.to_vec());
 }
 
-fn uint_option(value: &[u8]) -> Option<u32> {
-    if value.len() > 4 {
-        return None;
-    }
-    Some(value.iter().fold(0u32, |acc, &byte| acc << 8 | u32::from(byte)))
-}
-
-fn uint_bytes(value: u32) -> Vec<u8> {
-    let bytes = value.to_be_bytes();
-    let skip = bytes.iter().take_while(|&&byte| byte == 0).count();
-    bytes[skip..].to_vec()
+/// The (first) Content-Format of `packet`; None if it has none, or one coap-lite cannot name.
+/// Read as a u32 rather than with `Packet::get_content_format`, which takes at most 2
+/// bytes: a format sent with leading zero bytes (`00 00 00 3c`) is still CBOR here.
+fn content_format(packet: &Packet) -> Option<ContentFormat> {
+    let value = packet.get_first_option_as::<OptionValueU32>(CoapOption::ContentFormat)?.ok()?;
+    ContentFormat::try_from(usize::try_from(value.0).ok()?).ok()
 }
 
 /// A beacon's swarm key and what it guards (docs/protocol.md section 9).
@@ -454,7 +448,7 @@ pub fn encode_request(message: &RequestMessage) -> Vec<u8> {
         packet.add_option(CoapOption::UriPath, segment.as_bytes().to_vec());
     }
     if let Some(body) = body {
-        packet.add_option(CoapOption::ContentFormat, uint_bytes(CONTENT_FORMAT_CBOR));
+        packet.set_content_format(ContentFormat::ApplicationCBOR);
         packet.payload = cbor(&body);
     }
     if let Some(query) = query {
@@ -512,8 +506,7 @@ pub fn decode_request(bytes: &[u8], auth: Option<&Auth>) -> Result<RequestMessag
     };
     let body = || -> Result<Body, DecodeError> {
         if let Some(values) = packet.get_option(CoapOption::ContentFormat) {
-            let format = values.front().and_then(|value| uint_option(value));
-            if values.len() != 1 || format != Some(CONTENT_FORMAT_CBOR) {
+            if values.len() != 1 || content_format(&packet) != Some(ContentFormat::ApplicationCBOR) {
                 return Err(reject(ResponseType::UnsupportedContentFormat, "payload must be application/cbor (60)"));
             }
         }
@@ -592,7 +585,7 @@ pub fn encode_response(reply_to: &ReplyTo, own_message_id: u16, response: &Respo
         Kind::NonConfirmable => (MessageType::NonConfirmable, own_message_id),
     };
     let (code, tag, format, payload) = match response {
-        Response::Links(links) => (ResponseType::Content, None, Some(CONTENT_FORMAT_LINK), links.as_bytes().to_vec()),
+        Response::Links(links) => (ResponseType::Content, None, Some(ContentFormat::ApplicationLinkFormat), links.as_bytes().to_vec()),
         Response::State(view) => {
             let body = Body {
                 id: Some(view.id),
@@ -609,19 +602,19 @@ pub fn encode_response(reply_to: &ReplyTo, own_message_id: u16, response: &Respo
                 fence: None,
                 tick_ms: Some(view.tick_ms),
             };
-            (ResponseType::Content, Some(view.version), Some(CONTENT_FORMAT_CBOR), cbor(&body))
+            (ResponseType::Content, Some(view.version), Some(ContentFormat::ApplicationCBOR), cbor(&body))
         }
         Response::Changed { version } => (ResponseType::Changed, Some(*version), None, Vec::new()),
         Response::Valid { version } => (ResponseType::Valid, Some(*version), None, Vec::new()),
         Response::Granted { new, fence, lease, version } => {
             let code = if *new { ResponseType::Created } else { ResponseType::Changed };
             let body = Body { fence: Some(*fence), lease: Some(*lease), ..Body::default() };
-            (code, Some(*version), Some(CONTENT_FORMAT_CBOR), cbor(&body))
+            (code, Some(*version), Some(ContentFormat::ApplicationCBOR), cbor(&body))
         }
         Response::Released => (ResponseType::Deleted, None, None, Vec::new()),
         Response::Held { holder, lease_left } => {
             let body = Body { holder: holder.map(|holder| holder.0), lease: Some(*lease_left), ..Body::default() };
-            (ResponseType::Conflict, None, Some(CONTENT_FORMAT_CBOR), cbor(&body))
+            (ResponseType::Conflict, None, Some(ContentFormat::ApplicationCBOR), cbor(&body))
         }
         Response::PreconditionFailed { version } => (ResponseType::PreconditionFailed, Some(*version), None, Vec::new()),
         Response::Error { code, diagnostic } => (*code, None, None, diagnostic.as_bytes().to_vec()),
@@ -631,7 +624,7 @@ pub fn encode_response(reply_to: &ReplyTo, own_message_id: u16, response: &Respo
         packet.add_option(CoapOption::ETag, etag(version));
     }
     if let Some(format) = format {
-        packet.add_option(CoapOption::ContentFormat, uint_bytes(format));
+        packet.set_content_format(format);
     }
     packet.payload = payload;
     packet.to_bytes().expect("a response is far below the size limit")
@@ -674,9 +667,9 @@ pub fn decode_response(bytes: &[u8]) -> Result<ResponseMessage, ResponseError> {
         None => None,
         Some(value) => Some(u64::from_be_bytes(value.as_slice().try_into().map_err(|_| Malformed)?)),
     };
-    let format = packet.get_first_option(CoapOption::ContentFormat).and_then(|value| uint_option(value));
+    let format = content_format(&packet);
     let body = || -> Result<Body, ResponseError> {
-        if format != Some(CONTENT_FORMAT_CBOR) {
+        if format != Some(ContentFormat::ApplicationCBOR) {
             return Err(Malformed);
         }
         let mut decoder = minicbor::Decoder::new(&packet.payload);
@@ -687,7 +680,7 @@ pub fn decode_response(bytes: &[u8]) -> Result<ResponseMessage, ResponseError> {
         Ok(body)
     };
     let response = match code {
-        ResponseType::Content if format == Some(CONTENT_FORMAT_LINK) => {
+        ResponseType::Content if format == Some(ContentFormat::ApplicationLinkFormat) => {
             Response::Links(String::from_utf8(packet.payload.clone()).map_err(|_| Malformed)?)
         }
         ResponseType::Content => {
@@ -914,7 +907,7 @@ mod tests {
         packet.add_option(CoapOption::Unknown(HMAC_OPTION), vec![0; 8]);
         assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::BadOption, "without a key, the tag is an unknown critical option");
         let mut packet = Packet::from_bytes(&raw(RequestType::Post, &["b", "lock"], &[0xa0])).unwrap();
-        packet.add_option(CoapOption::ContentFormat, uint_bytes(50));
+        packet.set_content_format(ContentFormat::ApplicationJSON);
         assert_eq!(rejected(&packet.to_bytes().unwrap()), ResponseType::UnsupportedContentFormat);
     }
 

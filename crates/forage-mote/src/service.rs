@@ -10,6 +10,7 @@ use core::net::SocketAddr;
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Tick};
 
+use coap_lite::link_format::{LinkFormatParser, LINK_ATTR_RESOURCE_TYPE};
 use coap_lite::ResponseType;
 
 use crate::codec::{self, Auth, DecodeError, Kind, ReplyTo, Request, RequestMessage, Response, StateView, LINKS};
@@ -151,7 +152,8 @@ impl Mote {
         match *request {
             Request::Discover { ref resource_type } => Response::Links(match resource_type {
                 None => LINKS.into(),
-                // RFC 6690 section 4.1: a filtered discovery lists only the links that match.
+                // RFC 6690 section 4.1: a filtered discovery lists only the links that match,
+                // as LINKS spells them (no value in it holds a ',' to split at).
                 Some(filter) => LINKS.split(',').filter(|link| has_resource_type(link, filter)).collect::<Vec<_>>().join(","),
             }),
             Request::Read => Response::State(self.view(now)),
@@ -229,11 +231,12 @@ fn refused(refusal: Refusal) -> Response {
 /// RFC 6690 section 4.1: a link matches an `rt` filter when one of its `rt` values equals
 /// it, or starts with it when the filter ends in `*`.
 fn has_resource_type(link: &str, filter: &str) -> bool {
-    let mut types = link.split(';').filter_map(|attribute| attribute.strip_prefix("rt=")).flat_map(|value| value.trim_matches('"').split(' '));
-    types.any(|rt| match filter.strip_suffix('*') {
+    let matches = |rt: &str| match filter.strip_suffix('*') {
         Some(prefix) => rt.starts_with(prefix),
         None => rt == filter,
-    })
+    };
+    let mut attributes = LinkFormatParser::new(link).flatten().flat_map(|(_, attributes)| attributes);
+    attributes.any(|(key, value)| key == LINK_ATTR_RESOURCE_TYPE && value.to_cow().split(' ').any(matches))
 }
 
 #[cfg(test)]
