@@ -45,7 +45,7 @@ fn move_every_robot_ahead(bencher: Bencher) {
     let world = warm_world();
     bencher.counter(ItemsCount::new(world.robots.len())).with_inputs(|| world.clone()).bench_local_refs(|world| {
         for i in 0..world.robots.len() {
-            let step = world.robots[i].heading * world.constants.forward_speed;
+            let step = world.robots[i].heading * world.constants.robots.forward_speed;
             move_robot(world, i, step, true);
         }
     });

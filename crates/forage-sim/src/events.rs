@@ -27,7 +27,7 @@ pub fn move_food(world: &mut World, food: u32, to: Vec2) {
     let id = world.beacons.foods[food as usize];
     let beacon = &mut world.beacons.list[id.0 as usize];
     beacon.position = to;
-    let clearance = beacon.radius + world.constants.robot_radius;
+    let clearance = beacon.radius + world.constants.robots.radius;
     for i in 0..world.robots.len() {
         let position = world.robots[i].position;
         if !world.robots[i].released || position.distance(to) >= clearance {
@@ -55,8 +55,8 @@ pub fn move_food(world: &mut World, food: u32, to: Vec2) {
 /// side), then a robot's diameter further out, and so on.
 fn spot_around(world: &World, centre: Vec2, clearance: f64, from: Vec2, takes: impl Fn(&World, Vec2) -> bool) -> Option<Vec2> {
     let outwards = (from - centre).normalized_or(Vec2::new(1.0, 0.0));
-    let spacing = 2.2 * world.constants.robot_radius;
-    let reach = libm::hypot(world.constants.width, world.constants.height);
+    let spacing = 2.2 * world.constants.robots.radius;
+    let reach = libm::hypot(world.constants.field.width, world.constants.field.height);
     (0..=(reach / spacing).ceil() as u32).find_map(|ring| {
         let distance = clearance + spacing * (0.05 + f64::from(ring));
         let around = (core::f64::consts::TAU * distance / spacing).floor().max(1.0) as i64;
@@ -76,7 +76,7 @@ pub fn remove_strip(world: &mut World, width: f64) {
     if width == 0.0 {
         return; // the control treatment of Figure 7: nothing removed
     }
-    let center = world.constants.width / 2.0;
+    let center = world.constants.field.width / 2.0;
     let half = width / 2.0;
     for id in 0..world.beacons.list.len() {
         let b = &world.beacons.list[id];
@@ -87,7 +87,7 @@ pub fn remove_strip(world: &mut World, width: f64) {
             }
         }
     }
-    let r = world.constants.robot_radius;
+    let r = world.constants.robots.radius;
     for i in 0..world.robots.len() {
         let position = world.robots[i].position;
         if !world.robots[i].released || (position.x - center).abs() >= half + r {
@@ -104,9 +104,9 @@ pub fn remove_strip(world: &mut World, width: f64) {
 /// The free place nearest `start` on the outer side of the strip border: first along the
 /// border (alternating up and down), then one robot diameter further out, and so on.
 fn free_spot_outside(world: &World, robot: usize, start: Vec2, side: f64) -> Option<Vec2> {
-    let spacing = 2.2 * world.constants.robot_radius;
-    let rows = (world.constants.height / spacing).ceil() as i64;
-    let columns = (world.constants.width / spacing).ceil() as i64;
+    let spacing = 2.2 * world.constants.robots.radius;
+    let rows = (world.constants.field.height / spacing).ceil() as i64;
+    let columns = (world.constants.field.width / spacing).ceil() as i64;
     (0..=columns).find_map(|column| {
         let x = start.x + side * column as f64 * spacing;
         (0..=2 * rows).find_map(|k| {

@@ -31,7 +31,7 @@ pub fn exchange_pheromones(world: &mut World) {
         }
         let (from, reach) = (sender.position, spec.range + sender.radius);
         let held = world.beacons.memory(BeaconId(id as u32)).pheromones_at(now, &world.constants.beacon);
-        let offer = held.offered(world.constants.gamma, world.constants.epsilon);
+        let offer = held.offered(world.constants.controller.gamma, world.constants.controller.epsilon);
         world.beacons.list[id].broadcasts += 1;
         world.radio.mote_broadcasts += 1;
         hearers.clear();

@@ -75,7 +75,7 @@ pub fn advance_programs(world: &mut World) {
 /// edge (where a robot interacts with it).
 fn book_place(world: &mut World, i: usize) {
     let position = world.robots[i].position;
-    let reach = world.constants.interaction_distance + 1e-6;
+    let reach = world.constants.beacons.interaction_distance + 1e-6;
     let at = |landmarks: &[BeaconId]| {
         landmarks.iter().any(|&landmark| {
             let b = world.beacons.get(landmark);
@@ -119,7 +119,7 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
     if !turn_towards(world, i, direction) {
         return None;
     }
-    let speed = world.constants.forward_speed;
+    let speed = world.constants.robots.forward_speed;
     let length = match &mut route.detour {
         Some(detour) => {
             let length = speed.min(detour.distance_left);
@@ -142,15 +142,15 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
 /// where `may_give_up`, or sidestep to the left for one detour distance, then head for the
 /// goal again (D25). Pressing on into a robot that does not move is a bump each time.
 fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>, moved: f64, may_give_up: bool) -> bool {
-    let held_by_wall = |c: Contact| c.wall && moved < 0.5 * world.constants.forward_speed;
+    let held_by_wall = |c: Contact| c.wall && moved < 0.5 * world.constants.robots.forward_speed;
     if contact.is_none_or(|c| c.robot.is_none() && !held_by_wall(c)) {
         return false;
     }
-    if may_give_up && world.rand(world.constants.p_give_up) {
+    if may_give_up && world.rand(world.constants.probabilities.p_give_up) {
         return true;
     }
     let direction = world.robots[i].heading.perpendicular();
-    route.detour = Some(Detour { direction, distance_left: world.constants.detour_distance });
+    route.detour = Some(Detour { direction, distance_left: world.constants.world.detour_distance });
     false
 }
 
@@ -185,17 +185,17 @@ fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route, st
     }
     *steps += 1;
     let Some(contact) = drive(world, i, route, target) else {
-        return (*steps >= world.constants.walk_max_steps).then_some(Walk::TooLong);
+        return (*steps >= world.constants.world.walk_max_steps).then_some(Walk::TooLong);
     };
     match contact {
         Some(Contact { robot: None, .. }) => return Some(Walk::Wall),
         Some(Contact { robot: Some(other), .. })
-            if world.robots[other].position.distance(target) < 2.0 * world.constants.robot_radius =>
+            if world.robots[other].position.distance(target) < 2.0 * world.constants.robots.radius =>
         {
             return Some(Walk::RobotOnSpot);
         }
         // Walls and landmarks ended the walk above: only robots are left to go around.
-        _ if gives_up_after_bump(world, i, route, contact, f64::INFINITY, world.constants.walk_gives_up) => {
+        _ if gives_up_after_bump(world, i, route, contact, f64::INFINITY, world.constants.world.walk_gives_up) => {
             return Some(Walk::GaveUp);
         }
         _ => {}
@@ -203,15 +203,15 @@ fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route, st
     if world.robots[i].position.distance(target) <= SKIN {
         Some(Walk::Arrived)
     } else {
-        (*steps >= world.constants.walk_max_steps).then_some(Walk::TooLong)
+        (*steps >= world.constants.world.walk_max_steps).then_some(Walk::TooLong)
     }
 }
 
 fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
     let constants = &world.constants;
-    let radius = 2.0 * constants.robot_radius * spiral.turned / TAU;
-    let turn = constants.rotation_speed.min(constants.forward_speed / radius.max(f64::MIN_POSITIVE));
-    let speed = constants.forward_speed;
+    let radius = 2.0 * constants.robots.radius * spiral.turned / TAU;
+    let turn = constants.robots.rotation_speed.min(constants.robots.forward_speed / radius.max(f64::MIN_POSITIVE));
+    let speed = constants.robots.forward_speed;
     spiral.turned += turn;
     spiral.steps += 1;
     let robot = &mut world.robots[i];
@@ -249,7 +249,7 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
         return (0.0, None);
     }
     let constants = &world.constants;
-    let r = constants.robot_radius;
+    let r = constants.robots.radius;
     let mut best = (1.0, None);
     let mut consider = |t: f64, normal: Vec2, robot: Option<usize>, wall: bool| {
         if t < best.0 {
@@ -260,9 +260,9 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     // two moves away is skipped: its fraction would be at least 2, whatever the rounding.
     let walls = [
         (displacement.x < 0.0, from.x - r, -displacement.x, Vec2::new(1.0, 0.0)),
-        (displacement.x > 0.0, constants.width - r - from.x, displacement.x, Vec2::new(-1.0, 0.0)),
+        (displacement.x > 0.0, constants.field.width - r - from.x, displacement.x, Vec2::new(-1.0, 0.0)),
         (displacement.y < 0.0, from.y - r, -displacement.y, Vec2::new(0.0, 1.0)),
-        (displacement.y > 0.0, constants.height - r - from.y, displacement.y, Vec2::new(0.0, -1.0)),
+        (displacement.y > 0.0, constants.field.height - r - from.y, displacement.y, Vec2::new(0.0, -1.0)),
     ];
     for (moving_towards, room, speed, normal) in walls {
         if moving_towards && room <= 2.0 * (length + SKIN) {
@@ -333,7 +333,7 @@ pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
     if !can_stand(world, point) {
         return false;
     }
-    let r = world.constants.robot_radius;
+    let r = world.constants.robots.radius;
     let mut clear = true;
     world.robot_grid.for_each_near(point, 2.0 * r, |j, other| {
         if Some(j as usize) != except && other.distance(point) < 2.0 * r + SKIN {
@@ -347,8 +347,8 @@ pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
 /// (Also where a beacon can lie for robots to reach it.)
 pub fn can_stand(world: &World, point: Vec2) -> bool {
     let constants = &world.constants;
-    let r = constants.robot_radius;
-    let inside = point.x >= r && point.x <= constants.width - r && point.y >= r && point.y <= constants.height - r;
+    let r = constants.robots.radius;
+    let inside = point.x >= r && point.x <= constants.field.width - r && point.y >= r && point.y <= constants.field.height - r;
     let clear_of_landmarks = || {
         world.beacons.landmarks().all(|landmark| {
             let b = world.beacons.get(landmark);

@@ -232,7 +232,7 @@ pub struct ProbabilitySpec {
 }
 
 /// How the simulated bodies behave where the paper leaves it to the simulator.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WorldSpec {
     /// Steps between sight checks of a travel target (D21).

@@ -34,13 +34,13 @@ impl World {
     /// radius of its edge) hides it from `observer` with probability P_occlude; with
     /// `occlusion_per_robot` off, one draw hides it when any robot is next to it.
     pub fn occluded(&mut self, observer: usize, beacon: BeaconId) -> bool {
-        let p = self.constants.p_occlude;
+        let p = self.constants.probabilities.p_occlude;
         if p == 0.0 {
             return false;
         }
         let b = self.beacons.get(beacon);
-        let (center, reach) = (b.position, b.radius + self.constants.interaction_distance + self.constants.robot_radius);
-        let per_robot = self.constants.occlusion_per_robot;
+        let (center, reach) = (b.position, b.radius + self.constants.beacons.interaction_distance + self.constants.robots.radius);
+        let per_robot = self.constants.world.occlusion_per_robot;
         let World { robot_grid, rng, .. } = self;
         let (mut hidden, mut next_to) = (false, false);
         robot_grid.for_each_near(center, reach, |j, other| {
@@ -58,7 +58,7 @@ impl World {
     /// sensors notice (D43).
     pub fn robot_alongside(&self, robot: usize) -> bool {
         let position = self.robots[robot].position;
-        let reach = 2.0 * self.constants.robot_radius + self.constants.interaction_distance;
+        let reach = 2.0 * self.constants.robots.radius + self.constants.beacons.interaction_distance;
         let mut found = false;
         self.robot_grid.for_each_near(position, reach, |j, other| {
             found |= j as usize != robot && other.distance(position) <= reach;
@@ -71,13 +71,13 @@ impl World {
     fn in_range(&self, robot: usize, beacon: BeaconId) -> bool {
         let b = self.beacons.get(beacon);
         b.place == Place::Field
-            && self.gap_to(robot, beacon) <= self.constants.beacon_range
+            && self.gap_to(robot, beacon) <= self.constants.beacons.range
             && self.walls.sight(self.robots[robot].position, b.position)
     }
 
     /// In sight as a look sees it: in range, not occluded, and answering.
     pub fn target_in_sight(&mut self, robot: usize, beacon: BeaconId) -> bool {
-        self.in_range(robot, beacon) && !self.occluded(robot, beacon) && !self.rand(self.constants.p_unreliable)
+        self.in_range(robot, beacon) && !self.occluded(robot, beacon) && !self.rand(self.constants.probabilities.p_unreliable)
     }
 
     /// D21: a travelling robot's check of its target: still in the field within range,
@@ -85,7 +85,7 @@ impl World {
     fn travel_sight(&mut self, robot: usize, beacon: BeaconId) -> Sight {
         if !self.in_range(robot, beacon) {
             Sight::Gone
-        } else if self.constants.occlusion_in_travel && !self.target_in_sight(robot, beacon) {
+        } else if self.constants.world.occlusion_in_travel && !self.target_in_sight(robot, beacon) {
             Sight::Hidden
         } else {
             Sight::Seen
@@ -99,7 +99,7 @@ impl World {
         let mut found = std::mem::take(&mut self.scratch);
         found.clear();
         found.extend(self.beacons.landmarks().filter(|&l| self.in_range(robot, l)));
-        let (position, range) = (self.robots[robot].position, self.constants.beacon_range);
+        let (position, range) = (self.robots[robot].position, self.constants.beacons.range);
         let (beacons, walls) = (&self.beacons, &self.walls);
         beacons.grid.for_each_near(position, range, |id, at| {
             let wanted = !deployed_only || beacons.status(BeaconId(id)) == Status::Deployed;
@@ -138,7 +138,8 @@ impl World {
 
 /// Stage: sight checks of travelling robots (D21) and the search of panicking ones (D13).
 pub fn check_sight(world: &mut World) {
-    let constants = world.constants.clone();
+    // Copied out (plain numbers): the loop below changes the world.
+    let (spec, interval) = (world.constants.world, world.constants.sight_check_interval);
     for i in 0..world.robots.len() {
         if !world.robots[i].released {
             continue;
@@ -162,23 +163,23 @@ pub fn check_sight(world: &mut World) {
                         match world.travel_sight(i, travel.target) {
                             Sight::Seen => {
                                 travel.waiting = None;
-                                travel.until_sight_check = constants.sight_check_interval;
+                                travel.until_sight_check = interval;
                                 None
                             }
                             lost => Some(lost.failure()),
                         }
                     }
                     None => {
-                        travel.until_sight_check = constants.sight_check_interval;
+                        travel.until_sight_check = interval;
                         match world.travel_sight(i, travel.target) {
                             Sight::Seen => None,
                             // D43 (the paper, over SPEC's first D21): where robots can hide the
                             // target on the way, sight lost with a robot sensed next to this one
                             // means going around it and on.
-                            _ if constants.occlusion_in_travel && world.robot_alongside(i) => None,
-                            lost if constants.lost_sight_wait == 0 => Some(lost.failure()),
+                            _ if spec.occlusion_in_travel && world.robot_alongside(i) => None,
+                            lost if spec.lost_sight_wait == 0 => Some(lost.failure()),
                             _ => {
-                                travel.waiting = Some(constants.lost_sight_wait);
+                                travel.waiting = Some(spec.lost_sight_wait);
                                 None
                             }
                         }
@@ -192,7 +193,7 @@ pub fn check_sight(world: &mut World) {
             Program::Spiral(spiral) => {
                 if world.sees_network(i, spiral.ignore) {
                     Program::Finished(Reply::Flag(true))
-                } else if spiral.steps >= constants.panic_max_steps {
+                } else if spiral.steps >= spec.panic_max_steps {
                     Program::Finished(Reply::Flag(false))
                 } else {
                     continue;

@@ -105,11 +105,11 @@ impl World {
             (b.position.x, b.position.y, b.radius)
         };
         Layout {
-            width: c.width,
-            height: c.height,
-            robot_radius: c.robot_radius,
-            beacon_range: c.beacon_range,
-            interaction_distance: c.interaction_distance,
+            width: c.field.width,
+            height: c.field.height,
+            robot_radius: c.robots.radius,
+            beacon_range: c.beacons.range,
+            interaction_distance: c.beacons.interaction_distance,
             nests: self.beacons.nests.iter().map(|&id| disk(id)).collect(),
             foods: self.beacons.foods.iter().map(|&id| disk(id)).collect(),
             walls: self.walls.segments.iter().map(|s| (s.a.x, s.a.y, s.b.x, s.b.y)).collect(),

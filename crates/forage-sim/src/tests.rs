@@ -12,12 +12,12 @@ use forage_core::{BeaconId, Vec2};
 /// Every invariant that must hold between any two steps.
 fn check_invariants(world: &World, total_beacons: usize) {
     let c = &world.constants;
-    let r = c.robot_radius;
+    let r = c.robots.radius;
     let released: Vec<usize> = (0..world.robots.len()).filter(|&i| world.robots[i].released).collect();
     for &i in &released {
         let p = world.robots[i].position;
         assert!(
-            p.x >= r - 1e-9 && p.x <= c.width - r + 1e-9 && p.y >= r - 1e-9 && p.y <= c.height - r + 1e-9,
+            p.x >= r - 1e-9 && p.x <= c.field.width - r + 1e-9 && p.y >= r - 1e-9 && p.y <= c.field.height - r + 1e-9,
             "step {}: robot {i} at {p:?} leaves the field",
             world.step
         );
@@ -154,7 +154,7 @@ fn an_amended_run_changes_only_what_a_fork_may_change() {
     fork.steps = 5000;
     fork.events.push(EventSpec::StripRemoval { step: 600, width: 10.0 });
     sim.amend(&fork).unwrap();
-    assert_eq!(sim.world().constants.p_occlude, 0.5);
+    assert_eq!(sim.world().constants.probabilities.p_occlude, 0.5);
     assert_eq!(sim.total_steps(), 5000);
     assert_ne!(sim.state_digest(), before, "the digest covers the constants");
     sim.advance(200);
@@ -366,8 +366,8 @@ mod rules {
         crate::events::move_food(&mut world, 0, Vec2::new(50.0, 50.0));
         let food = world.beacons.get(world.beacons.foods[0]);
         assert_eq!(food.position, Vec2::new(50.0, 50.0));
-        let rim = food.radius + world.constants.robot_radius;
-        let spacing = 2.2 * world.constants.robot_radius;
+        let rim = food.radius + world.constants.robots.radius;
+        let spacing = 2.2 * world.constants.robots.radius;
         for (what, at) in [("robot", world.robots[0].position), ("beacon", world.beacons.get(BEACON).position)] {
             let distance = at.distance(food.position);
             assert!(distance >= rim && distance <= rim + spacing, "the {what} at {at:?}, {distance} from the food's centre");
@@ -396,7 +396,7 @@ mod rules {
         let before = world.robots[0].position;
         crate::events::move_food(&mut world, 0, Vec2::new(50.0, 50.0));
         let after = world.robots[0].position;
-        let rim = world.beacons.get(world.beacons.foods[0]).radius + world.constants.robot_radius;
+        let rim = world.beacons.get(world.beacons.foods[0]).radius + world.constants.robots.radius;
         assert!(after.distance(Vec2::new(50.0, 50.0)) >= rim && after.x < 53.0, "pushed to {after:?}");
         assert!(!world.walls.between(before, after) && crate::motion::is_free(&world, after, Some(0)));
     }
@@ -654,7 +654,7 @@ fn walls_keep_robots_out_and_hide_the_beacons_behind_them() {
             assert!(world.walls.sight(at, world.beacons.get(sighting.beacon).position), "a beacon seen through a wall");
         }
         seen += sightings.len();
-        let range = world.constants.beacon_range;
+        let range = world.constants.beacons.range;
         let field = world.beacons.list.iter().filter(|b| b.place == Place::Field && b.position.distance(at) <= range);
         hidden += field.filter(|b| !world.walls.sight(at, b.position)).count();
     }
@@ -747,7 +747,7 @@ fn exchange_runs_value_iteration_down_a_line_of_beacons() {
     assert!(values.iter().all(|&v| v > 0.0), "the reward reached every beacon: {values:?}");
     assert!(values.windows(2).all(|pair| pair[1] < pair[0]), "falling away from the food: {values:?}");
     // Hop k takes gamma of hop k - 1 once both have been heard, and both decay alike since.
-    let gamma = world.constants.gamma;
+    let gamma = world.constants.controller.gamma;
     for pair in values.windows(2) {
         assert!((pair[1] / pair[0] - gamma).abs() < 1e-9, "{values:?}");
     }

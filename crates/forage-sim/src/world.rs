@@ -12,7 +12,7 @@ use crate::grid::Grid;
 use crate::time_use::TimeUse;
 use crate::program::{Program, Route, SpiralState, TravelState};
 use crate::port::{Reply, Request, Telemetry};
-use crate::scenario::{ExchangeSpec, PlacedStatus, Release, Scenario};
+use crate::scenario::{BeaconSpec, ControllerSpec, ExchangeSpec, FieldSpec, PlacedStatus, ProbabilitySpec, Release, RobotSpec, Scenario, WorldSpec};
 use crate::walls::Walls;
 
 /// Where a beacon is.
@@ -161,34 +161,22 @@ pub struct Robot {
     pub telemetry: Telemetry,
 }
 
-/// Everything fixed for a run, in the units the world computes in.
+/// Everything fixed for a run: the scenario's own tables that the world reads, and the
+/// few values derived from them.
 #[derive(Clone, Debug)]
 pub struct Constants {
-    pub width: f64,
-    pub height: f64,
-    pub robot_radius: f64,
-    pub forward_speed: f64,
-    pub rotation_speed: f64,
-    pub max_beacons_held: u32,
-    pub beacon_range: f64,
-    pub interaction_distance: f64,
-    pub beacon: BeaconConfig,
-    pub p_give_up: f64,
-    pub p_occlude: f64,
-    pub p_unreliable: f64,
-    pub sight_check_interval: u64,
-    pub lost_sight_wait: u64,
-    pub panic_max_steps: u64,
-    pub detour_distance: f64,
-    pub arrive_on_beacon: bool,
-    pub occlusion_in_travel: bool,
-    pub occlusion_per_robot: bool,
-    pub walk_gives_up: bool,
-    pub walk_max_steps: u64,
+    pub field: FieldSpec,
+    pub robots: RobotSpec,
+    pub beacons: BeaconSpec,
+    pub probabilities: ProbabilitySpec,
+    pub world: WorldSpec,
     pub exchange: ExchangeSpec,
     /// Equation 1's discount and the pheromone floor, for mote-to-mote exchange.
-    pub gamma: f64,
-    pub epsilon: f64,
+    pub controller: ControllerSpec,
+    /// The beacons' decay and disuse, as beacon memory takes them.
+    pub beacon: BeaconConfig,
+    /// Steps between a travel's sight checks: `world.sight_check_interval`, at least 1.
+    pub sight_check_interval: u64,
     /// Steps of a full-turn survey (D3).
     pub look_steps: u32,
     /// One step's turn at rotation speed, and one step of a survey's turn (cos, sin).
@@ -243,7 +231,7 @@ impl World {
     /// The world at step 0 of `scenario` with `seed`.
     pub fn new(scenario: &Scenario, seed: u64) -> Result<World, SetupError> {
         let constants = constants_of(scenario);
-        let (width, height) = (constants.width, constants.height);
+        let (width, height) = (constants.field.width, constants.field.height);
         let landmarks = scenario.nests.0.len() + scenario.foods.0.len();
         let mut beacons = Beacons {
             list: Vec::with_capacity(landmarks + scenario.beacons.total as usize),
@@ -251,7 +239,7 @@ impl World {
             foods: Vec::new(),
             dispenser: Vec::new(),
             // A survey asks for beacons within range: cells of one range make it 3 x 3 cells.
-            grid: Grid::new(width, height, constants.beacon_range),
+            grid: Grid::new(width, height, constants.beacons.range),
             remote: None,
         };
         if scenario.nests.0.is_empty() || scenario.foods.0.is_empty() {
@@ -324,7 +312,7 @@ impl World {
         let count = scenario.robots.count as usize;
         let room = start_places.len();
         if room == 0 || (scenario.robots.release == Release::Together && room < count) {
-            let r = constants.robot_radius;
+            let r = constants.robots.radius;
             return Err(SetupError(format!(
                 "robots.count = {count}: robots of radius {r} released together do not fit in the field at once (room for {room})"
             )));
@@ -352,7 +340,7 @@ impl World {
         // step): its box is two cells wide, so it touches 3 x 3 cells. Other cells would
         // visit robots in another order, which the sweeps' exact ties depend on (the
         // fingerprints would move). Occlusion queries, ten times rarer, touch up to 6 x 6.
-        let reach = 2.0 * constants.robot_radius + constants.forward_speed;
+        let reach = 2.0 * constants.robots.radius + constants.robots.forward_speed;
         Ok(World {
             step: 0,
             robot_grid: Grid::new(width, height, reach),
@@ -385,7 +373,7 @@ impl World {
     /// Is the robot within interaction distance of the beacon (D20)?
     pub fn within_reach(&self, robot: usize, beacon: BeaconId) -> bool {
         // Slack for rounding: a robot stopped by a landmark touches it from SKIN away.
-        self.gap_to(robot, beacon) <= self.constants.interaction_distance + 1e-6
+        self.gap_to(robot, beacon) <= self.constants.beacons.interaction_distance + 1e-6
     }
 
     /// Is the robot within interaction distance of one of `landmarks` (a nest, a food)?
@@ -399,7 +387,7 @@ impl World {
     /// stops the approach. Surveys see from where the robot stands, so stopping short
     /// would shrink the graph's range.
     pub fn arrived_at(&self, robot: usize, beacon: BeaconId, stopped: bool) -> bool {
-        if self.beacons.get(beacon).kind != BeaconKind::Regular || !self.constants.arrive_on_beacon {
+        if self.beacons.get(beacon).kind != BeaconKind::Regular || !self.constants.world.arrive_on_beacon {
             return self.within_reach(robot, beacon);
         }
         self.gap_to(robot, beacon) <= 1e-6 || (stopped && self.within_reach(robot, beacon))
@@ -433,7 +421,7 @@ impl World {
                 let can = b.kind == BeaconKind::Regular
                     && b.place == Place::Field
                     && self.within_reach(robot, beacon)
-                    && self.robots[robot].beacons_carried < self.constants.max_beacons_held;
+                    && self.robots[robot].beacons_carried < self.constants.robots.max_beacons_held;
                 if can {
                     self.beacons.take_from_field(beacon, Place::Carried(id));
                     self.robots[robot].beacons_carried += 1;
@@ -449,7 +437,7 @@ impl World {
             }
             Request::TakeFromDispenser => {
                 let can = self.within_reach_of_any(robot, &self.beacons.nests)
-                    && self.robots[robot].beacons_carried < self.constants.max_beacons_held;
+                    && self.robots[robot].beacons_carried < self.constants.robots.max_beacons_held;
                 let taken = if can { self.beacons.dispenser.pop() } else { None };
                 if let Some(beacon) = taken {
                     self.beacons.get_mut(beacon).place = Place::Carried(id);
@@ -500,7 +488,7 @@ impl World {
                 debug_assert!(self.beacons.remote.is_none(), "a simulated radio read while the memory is remote");
                 // P_unreliable: the beacon does not answer. Only reads are unreliable here,
                 // so an update fails exactly when its read of c does (D27).
-                let unreliable = self.constants.p_unreliable;
+                let unreliable = self.constants.probabilities.p_unreliable;
                 if self.beacons.get(beacon).place == Place::Removed || self.rand(unreliable) {
                     Reply::Reading(Err(forage_core::LinkError::NoReply))
                 } else {
@@ -553,34 +541,17 @@ pub enum Answer {
 
 pub(crate) fn constants_of(scenario: &Scenario) -> Constants {
     let robots = &scenario.robots;
-    let p = &scenario.probabilities;
-    let world = &scenario.world;
     let look_steps = (core::f64::consts::TAU / robots.rotation_speed).ceil().max(1.0) as u32;
     Constants {
-        width: scenario.field.width,
-        height: scenario.field.height,
-        robot_radius: robots.radius,
-        forward_speed: robots.forward_speed,
-        rotation_speed: robots.rotation_speed,
-        max_beacons_held: robots.max_beacons_held,
-        beacon_range: scenario.beacons.range,
-        interaction_distance: scenario.beacons.interaction_distance,
-        beacon: BeaconConfig { decay: scenario.beacons.decay, disuse_period: scenario.beacons.disuse_period },
-        p_give_up: p.p_give_up,
-        p_occlude: p.p_occlude,
-        p_unreliable: p.p_unreliable,
-        sight_check_interval: world.sight_check_interval.max(1),
-        lost_sight_wait: world.lost_sight_wait,
-        panic_max_steps: world.panic_max_steps,
-        detour_distance: world.detour_distance,
-        arrive_on_beacon: world.arrive_on_beacon,
-        occlusion_in_travel: world.occlusion_in_travel,
-        occlusion_per_robot: world.occlusion_per_robot,
-        walk_gives_up: world.walk_gives_up,
-        walk_max_steps: world.walk_max_steps,
+        field: scenario.field.clone(),
+        robots: robots.clone(),
+        beacons: scenario.beacons.clone(),
+        probabilities: scenario.probabilities.clone(),
+        world: scenario.world,
         exchange: scenario.exchange,
-        gamma: scenario.controller.gamma,
-        epsilon: scenario.controller.epsilon,
+        controller: scenario.controller.clone(),
+        beacon: BeaconConfig { decay: scenario.beacons.decay, disuse_period: scenario.beacons.disuse_period },
+        sight_check_interval: scenario.world.sight_check_interval.max(1),
         look_steps,
         rotation_turn: Vec2::from_angle(robots.rotation_speed.min(core::f64::consts::PI)),
         look_turn: Vec2::from_angle(core::f64::consts::TAU / f64::from(look_steps)),
@@ -605,8 +576,8 @@ fn start_places(scenario: &Scenario, constants: &Constants, walls: &Walls) -> Ve
 
 /// The `wanted` places of D29's lattice nearest `nest`.
 fn places_around(nest: Vec2, wanted: usize, scenario: &Scenario, constants: &Constants, walls: &Walls) -> Vec<Vec2> {
-    let spacing = 2.0 * constants.robot_radius * scenario.robots.start_spacing;
-    let reach = libm::hypot(constants.width, constants.height);
+    let spacing = 2.0 * constants.robots.radius * scenario.robots.start_spacing;
+    let reach = libm::hypot(constants.field.width, constants.field.height);
     // The nearest `wanted` places lie within the smallest radius that holds that many:
     // start from the radius of a disk of them and double it until it does (or covers the
     // field), rather than lay the lattice over the whole field.
@@ -624,12 +595,12 @@ fn places_around(nest: Vec2, wanted: usize, scenario: &Scenario, constants: &Con
 /// diagonal on), nearest first: by distance, then lattice row and column, which count from
 /// the nest and so do not depend on the radius.
 fn lattice_places(nest: Vec2, scenario: &Scenario, constants: &Constants, walls: &Walls, radius: f64) -> Vec<Vec2> {
-    let r = constants.robot_radius;
+    let r = constants.robots.radius;
     let spacing = 2.0 * r * scenario.robots.start_spacing;
     let landmarks: Vec<(Vec2, f64)> =
         scenario.nests.iter().chain(scenario.foods.iter()).map(|l| (Vec2::new(l.x, l.y), l.radius)).collect();
     let row_height = spacing * 3f64.sqrt() / 2.0;
-    let reach = libm::hypot(constants.width, constants.height);
+    let reach = libm::hypot(constants.field.width, constants.field.height);
     let (radius, everywhere) = (radius.min(reach), radius >= reach);
     let (columns, rows) = ((radius / spacing).ceil() as i64, (radius / row_height).ceil() as i64);
     let mut candidates = Vec::new();
@@ -637,7 +608,7 @@ fn lattice_places(nest: Vec2, scenario: &Scenario, constants: &Constants, walls:
         let shift = if row.rem_euclid(2) == 1 { spacing / 2.0 } else { 0.0 };
         for column in -columns..=columns {
             let at = nest + Vec2::new(column as f64 * spacing + shift, row as f64 * row_height);
-            let inside = at.x >= r && at.x <= constants.width - r && at.y >= r && at.y <= constants.height - r;
+            let inside = at.x >= r && at.x <= constants.field.width - r && at.y >= r && at.y <= constants.field.height - r;
             let clear = landmarks.iter().all(|&(center, radius)| at.distance(center) >= radius + r * 1.05);
             let distance = at.distance(nest);
             if inside && clear && (everywhere || distance <= radius) && walls.clear(at, r * 1.05) {
