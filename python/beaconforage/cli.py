@@ -76,6 +76,20 @@ app = typer.Typer(
 )
 
 
+# Options that several commands take, written once.
+ForceOption = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file (never an input).")]
+SeedOption = Annotated[int, typer.Option("--seed", help="Random seed (0 to 2**64 - 1).")]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        metavar="KEY=VALUE",
+        help="Override any key (dotted, or a bare name like p_occlude); repeatable.",
+        show_default=False,
+    ),
+]
+
+
 @app.command("run")
 def run_command(
     scenario: Annotated[
@@ -95,15 +109,7 @@ def run_command(
     steps: Annotated[
         int | None, typer.Option("--steps", help="Override steps.", show_default=False)
     ] = None,
-    settings: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            metavar="KEY=VALUE",
-            help="Override any key (dotted, or a bare name like p_occlude); repeatable.",
-            show_default=False,
-        ),
-    ] = None,
+    settings: SetOption = None,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -332,9 +338,6 @@ def _check_directory(path: Path) -> None:
         raise ValueError(f"{path}: directory {path.parent} does not exist")
 
 
-ForceOption = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file (never an input).")]
-
-
 def _check_output(option: str, path: Path, inputs: Sequence[Path], force: bool) -> None:
     """An output may replace an existing file only with --force, and never an input."""
     if not path.exists():
@@ -360,17 +363,6 @@ def _check_seed(seed: int) -> None:
     if not 0 <= seed <= 2**64 - 1:
         raise ValueError(f"--seed {seed}: out of range (0 to 2**64 - 1)")
 
-
-SeedOption = Annotated[int, typer.Option("--seed", help="Random seed (0 to 2**64 - 1).")]
-SetOption = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--set",
-        metavar="KEY=VALUE",
-        help="Override any key (dotted, or a bare name like p_occlude); repeatable.",
-        show_default=False,
-    ),
-]
 
 
 @app.command("view")
