@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -245,6 +247,23 @@ def test_defaults_file_is_the_model_defaults() -> None:
     result = load_scenario(DEFAULTS).to_core()
     expected = Scenario().to_core()
     assert result == expected
+
+
+def test_defaults_file_writes_every_key_of_the_model() -> None:
+    # A new parameter must be written (and so explained) in defaults.toml: derived keys as
+    # comments under their table, `# key = value  # why`; events, none by default, end it.
+    text = DEFAULTS.read_text()
+    tables, events = text.split("\n# No events", 1)
+    written = tomllib.loads(re.sub(r"(?m)^# (\w+ = .*#)", r"\1", tables))
+
+    def keys(table: dict[str, object], prefix: str = "") -> set[str]:
+        found: set[str] = set()
+        for key, value in table.items():
+            found |= keys(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key}
+        return found
+
+    assert keys(Scenario().model_dump()) == keys(written) | {"events"}
+    assert "# [[events]]" in events
 
 
 def test_defaults_resolve_derived_values() -> None:
