@@ -44,7 +44,7 @@ fn check_sight_stage(bencher: Bencher) {
 fn move_every_robot_ahead(bencher: Bencher) {
     let world = warm_world();
     bencher.counter(ItemsCount::new(world.robots.len())).with_inputs(|| world.clone()).bench_local_refs(|world| {
-        for i in 0..world.robots.len() {
+        for i in world.robots.ids() {
             let step = world.robots[i].heading * world.constants.robots.forward_speed;
             move_robot(world, i, step, true);
         }

@@ -1,7 +1,7 @@
 //! Scheduled events: the strip removal of SPEC section 5 (Figure 7), and a food source
 //! that moves (beyond the paper).
 
-use forage_core::{BeaconId, BeaconKind, Vec2};
+use forage_core::{BeaconId, BeaconKind, RobotId, Vec2};
 
 use crate::motion::{can_stand, is_free};
 use crate::scenario::EventSpec;
@@ -28,13 +28,13 @@ pub fn move_food(world: &mut World, food: u32, to: Vec2) {
     let beacon = &mut world.beacons.list[id.0 as usize];
     beacon.position = to;
     let clearance = beacon.radius + world.constants.robots.radius;
-    for i in 0..world.robots.len() {
+    for i in world.robots.ids() {
         let position = world.robots[i].position;
         if !world.robots[i].released || position.distance(to) >= clearance {
             continue;
         }
         if let Some(spot) = spot_around(world, to, clearance, position, |world, spot| is_free(world, spot, Some(i))) {
-            world.robot_grid.relocate(i as u32, spot);
+            world.robot_grid.relocate(i.0, spot);
             world.robots[i].position = spot;
         }
     }
@@ -88,14 +88,14 @@ pub fn remove_strip(world: &mut World, width: f64) {
         }
     }
     let r = world.constants.robots.radius;
-    for i in 0..world.robots.len() {
+    for i in world.robots.ids() {
         let position = world.robots[i].position;
         if !world.robots[i].released || (position.x - center).abs() >= half + r {
             continue;
         }
         let side = if position.x < center { -1.0 } else { 1.0 };
         if let Some(spot) = free_spot_outside(world, i, Vec2::new(center + side * (half + r), position.y), side) {
-            world.robot_grid.relocate(i as u32, spot);
+            world.robot_grid.relocate(i.0, spot);
             world.robots[i].position = spot;
         }
     }
@@ -103,7 +103,7 @@ pub fn remove_strip(world: &mut World, width: f64) {
 
 /// The free place nearest `start` on the outer side of the strip border: first along the
 /// border (alternating up and down), then one robot diameter further out, and so on.
-fn free_spot_outside(world: &World, robot: usize, start: Vec2, side: f64) -> Option<Vec2> {
+fn free_spot_outside(world: &World, robot: RobotId, start: Vec2, side: f64) -> Option<Vec2> {
     let spacing = 2.2 * world.constants.robots.radius;
     let rows = (world.constants.field.height / spacing).ceil() as i64;
     let columns = (world.constants.field.width / spacing).ceil() as i64;

@@ -6,7 +6,7 @@
 
 use core::f64::consts::TAU;
 
-use forage_core::{BeaconId, Travel, Vec2, Walk};
+use forage_core::{BeaconId, RobotId, Travel, Vec2, Walk};
 
 use crate::port::Reply;
 use crate::program::{Detour, Program, Route, SpiralState, TravelState};
@@ -21,7 +21,7 @@ pub struct Contact {
     /// Unit normal of the obstacle's surface, pointing at the robot.
     pub normal: Vec2,
     /// The robot run into (a bump), or `None` for a wall or landmark.
-    pub robot: Option<usize>,
+    pub robot: Option<RobotId>,
     /// A wall inside the field (`field.walls`), not the border or a landmark.
     pub wall: bool,
 }
@@ -29,7 +29,7 @@ pub struct Contact {
 /// Stage: every released robot's motor program advances one step, and the step is
 /// booked in the world's time use.
 pub fn advance_programs(world: &mut World) {
-    for i in 0..world.robots.len() {
+    for i in world.robots.ids() {
         if !world.robots[i].released {
             world.time_use.time_in_nest += 1;
             continue;
@@ -73,7 +73,7 @@ pub fn advance_programs(world: &mut World) {
 
 /// Time use: a step spent at the nest or at the food, within interaction distance of its
 /// edge (where a robot interacts with it).
-fn book_place(world: &mut World, i: usize) {
+fn book_place(world: &mut World, i: RobotId) {
     let position = world.robots[i].position;
     let reach = world.constants.beacons.interaction_distance + 1e-6;
     let at = |landmarks: &[BeaconId]| {
@@ -90,7 +90,7 @@ fn book_place(world: &mut World, i: usize) {
 
 /// Turn towards `direction` (a unit vector) at rotation speed; true once facing it.
 /// Headings are unit vectors, so driving straight needs no trigonometry.
-fn turn_towards(world: &mut World, i: usize, direction: Vec2) -> bool {
+fn turn_towards(world: &mut World, i: RobotId, direction: Vec2) -> bool {
     let constants = &world.constants;
     let robot = &mut world.robots[i];
     if robot.heading.dot(direction) >= constants.rotation_turn.x {
@@ -106,7 +106,7 @@ fn turn_towards(world: &mut World, i: usize, direction: Vec2) -> bool {
 
 /// One step along `route` towards `goal`: turn, or drive (sliding along what it touches).
 /// Returns `None` while turning, else what the move ran into.
-fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<Option<Contact>> {
+fn drive(world: &mut World, i: RobotId, route: &mut Route, goal: Vec2) -> Option<Option<Contact>> {
     let (position, heading) = (world.robots[i].position, world.robots[i].heading);
     // The goal's distance, once: `normalized_or` and `distance` would each take this root.
     let to_goal = goal - position;
@@ -141,7 +141,7 @@ fn drive(world: &mut World, i: usize, route: &mut Route, goal: Vec2) -> Option<O
 /// the field held back to less than half a step (D53): give up with P_give_up (true)
 /// where `may_give_up`, or sidestep to the left for one detour distance, then head for the
 /// goal again (D25). Pressing on into a robot that does not move is a bump each time.
-fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: Option<Contact>, moved: f64, may_give_up: bool) -> bool {
+fn gives_up_after_bump(world: &mut World, i: RobotId, route: &mut Route, contact: Option<Contact>, moved: f64, may_give_up: bool) -> bool {
     let held_by_wall = |c: Contact| c.wall && moved < 0.5 * world.constants.robots.forward_speed;
     if contact.is_none_or(|c| c.robot.is_none() && !held_by_wall(c)) {
         return false;
@@ -154,7 +154,7 @@ fn gives_up_after_bump(world: &mut World, i: usize, route: &mut Route, contact: 
     false
 }
 
-fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Option<Travel> {
+fn advance_travel(world: &mut World, i: RobotId, travel: &mut TravelState) -> Option<Travel> {
     if travel.waiting.is_some() {
         return None; // standing still, looking for the target (sensing stage)
     }
@@ -179,7 +179,7 @@ fn advance_travel(world: &mut World, i: usize, travel: &mut TravelState) -> Opti
 /// there. Robots met on the way are gone around as in GoTo (D25), without P_give_up, which
 /// the paper defines for GoTo; `walk_gives_up` restores D30's first reading, which gave up
 /// there too. A walk not there after `walk_max_steps` ends (D51).
-fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route, steps: &mut u64) -> Option<Walk> {
+fn advance_walk(world: &mut World, i: RobotId, target: Vec2, route: &mut Route, steps: &mut u64) -> Option<Walk> {
     if world.robots[i].position.distance(target) <= SKIN {
         return Some(Walk::Arrived);
     }
@@ -207,7 +207,7 @@ fn advance_walk(world: &mut World, i: usize, target: Vec2, route: &mut Route, st
     }
 }
 
-fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
+fn advance_spiral(world: &mut World, i: RobotId, spiral: &mut SpiralState) {
     let constants = &world.constants;
     let radius = 2.0 * constants.robots.radius * spiral.turned / TAU;
     let turn = constants.robots.rotation_speed.min(constants.robots.forward_speed / radius.max(f64::MIN_POSITIVE));
@@ -222,7 +222,7 @@ fn advance_spiral(world: &mut World, i: usize, spiral: &mut SpiralState) {
 
 /// Move robot `i` by `displacement`, stopping at the first contact; with `slide`, the rest
 /// of the move continues along the obstacle's surface. Returns the first contact.
-pub fn move_robot(world: &mut World, i: usize, displacement: Vec2, slide: bool) -> Option<Contact> {
+pub fn move_robot(world: &mut World, i: RobotId, displacement: Vec2, slide: bool) -> Option<Contact> {
     let from = world.robots[i].position;
     let (t, contact) = sweep(world, i, from, displacement);
     let mut to = from + displacement * t;
@@ -235,7 +235,7 @@ pub fn move_robot(world: &mut World, i: usize, displacement: Vec2, slide: bool) 
             to = to + along * t2;
         }
     }
-    world.robot_grid.relocate(i as u32, to);
+    world.robot_grid.relocate(i.0, to);
     world.robots[i].position = to;
     world.time_use.time_bumping += u64::from(contact.is_some_and(|c| c.robot.is_some()));
     contact
@@ -243,7 +243,7 @@ pub fn move_robot(world: &mut World, i: usize, displacement: Vec2, slide: bool) 
 
 /// The fraction of `displacement` robot `i` can move from `from` before touching
 /// anything, and what it would touch.
-fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Option<Contact>) {
+fn sweep(world: &World, i: RobotId, from: Vec2, displacement: Vec2) -> (f64, Option<Contact>) {
     let length = displacement.length();
     if length == 0.0 {
         return (0.0, None);
@@ -251,7 +251,7 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
     let constants = &world.constants;
     let r = constants.robots.radius;
     let mut best = (1.0, None);
-    let mut consider = |t: f64, normal: Vec2, robot: Option<usize>, wall: bool| {
+    let mut consider = |t: f64, normal: Vec2, robot: Option<RobotId>, wall: bool| {
         if t < best.0 {
             best = (t, Some(Contact { normal, robot, wall }));
         }
@@ -279,9 +279,9 @@ fn sweep(world: &World, i: usize, from: Vec2, displacement: Vec2) -> (f64, Optio
         consider(t, normal, None, true);
     }
     world.robot_grid.for_each_near(from, 2.0 * r + length, |j, other| {
-        if j as usize != i {
+        if RobotId(j) != i {
             if let Some((t, normal)) = circle_contact(from, displacement, length, other, 2.0 * r) {
-                consider(t, normal, Some(j as usize), false);
+                consider(t, normal, Some(RobotId(j)), false);
             }
         }
     });
@@ -329,14 +329,14 @@ pub(crate) fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, rea
 
 /// Is `point` a free place for a robot: where one can stand, and clear of every robot in
 /// the field but `except`?
-pub fn is_free(world: &World, point: Vec2, except: Option<usize>) -> bool {
+pub fn is_free(world: &World, point: Vec2, except: Option<RobotId>) -> bool {
     if !can_stand(world, point) {
         return false;
     }
     let r = world.constants.robots.radius;
     let mut clear = true;
     world.robot_grid.for_each_near(point, 2.0 * r, |j, other| {
-        if Some(j as usize) != except && other.distance(point) < 2.0 * r + SKIN {
+        if Some(RobotId(j)) != except && other.distance(point) < 2.0 * r + SKIN {
             clear = false;
         }
     });

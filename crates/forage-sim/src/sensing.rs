@@ -6,7 +6,7 @@
 //! its way to a target only checks that the target is still there, unless
 //! `world.occlusion_in_travel` (D21's first reading) draws them again on the way.
 
-use forage_core::{BeaconId, Sighting, Status, Travel};
+use forage_core::{BeaconId, RobotId, Sighting, Status, Travel};
 
 use crate::program::{Program, TravelState};
 use crate::port::Reply;
@@ -33,7 +33,7 @@ impl World {
     /// D14: each other robot next to the beacon (within interaction distance + robot
     /// radius of its edge) hides it from `observer` with probability P_occlude; with
     /// `occlusion_per_robot` off, one draw hides it when any robot is next to it.
-    pub fn occluded(&mut self, observer: usize, beacon: BeaconId) -> bool {
+    pub fn occluded(&mut self, observer: RobotId, beacon: BeaconId) -> bool {
         let p = self.constants.probabilities.p_occlude;
         if p == 0.0 {
             return false;
@@ -44,7 +44,7 @@ impl World {
         let World { robot_grid, rng, .. } = self;
         let (mut hidden, mut next_to) = (false, false);
         robot_grid.for_each_near(center, reach, |j, other| {
-            if !hidden && j as usize != observer && other.distance(center) <= reach {
+            if !hidden && RobotId(j) != observer && other.distance(center) <= reach {
                 next_to = true;
                 if per_robot {
                     hidden = forage_core::rand_with(rng, p);
@@ -56,19 +56,19 @@ impl World {
 
     /// Another robot within interaction distance of this one's edge: an obstacle its
     /// sensors notice (D43).
-    pub fn robot_alongside(&self, robot: usize) -> bool {
+    pub fn robot_alongside(&self, robot: RobotId) -> bool {
         let position = self.robots[robot].position;
         let reach = 2.0 * self.constants.robots.radius + self.constants.beacons.interaction_distance;
         let mut found = false;
         self.robot_grid.for_each_near(position, reach, |j, other| {
-            found |= j as usize != robot && other.distance(position) <= reach;
+            found |= RobotId(j) != robot && other.distance(position) <= reach;
         });
         found
     }
 
     /// Is the beacon lying in the field within range of the robot (from its edge), and
     /// not behind a wall that blocks sight (D53)?
-    fn in_range(&self, robot: usize, beacon: BeaconId) -> bool {
+    fn in_range(&self, robot: RobotId, beacon: BeaconId) -> bool {
         let b = self.beacons.get(beacon);
         b.place == Place::Field
             && self.gap_to(robot, beacon) <= self.constants.beacons.range
@@ -76,13 +76,13 @@ impl World {
     }
 
     /// In sight as a look sees it: in range, not occluded, and answering.
-    pub fn target_in_sight(&mut self, robot: usize, beacon: BeaconId) -> bool {
+    pub fn target_in_sight(&mut self, robot: RobotId, beacon: BeaconId) -> bool {
         self.in_range(robot, beacon) && !self.occluded(robot, beacon) && !self.rand(self.constants.probabilities.p_unreliable)
     }
 
     /// D21: a travelling robot's check of its target: still in the field within range,
     /// and, in D21's first reading only, not occluded and answering.
-    fn travel_sight(&mut self, robot: usize, beacon: BeaconId) -> Sight {
+    fn travel_sight(&mut self, robot: RobotId, beacon: BeaconId) -> Sight {
         if !self.in_range(robot, beacon) {
             Sight::Gone
         } else if self.constants.world.occlusion_in_travel && !self.target_in_sight(robot, beacon) {
@@ -95,7 +95,7 @@ impl World {
     /// Beacons lying in the field within range of the robot, landmarks included, in id
     /// order; only deployed ones with `deployed_only`. Fills (and hands back) the world's
     /// scratch buffer, so surveys allocate nothing once warmed up.
-    fn beacons_in_range(&mut self, robot: usize, deployed_only: bool) -> Vec<BeaconId> {
+    fn beacons_in_range(&mut self, robot: RobotId, deployed_only: bool) -> Vec<BeaconId> {
         let mut found = std::mem::take(&mut self.scratch);
         found.clear();
         found.extend(self.beacons.landmarks().filter(|&l| self.in_range(robot, l)));
@@ -113,7 +113,7 @@ impl World {
 
     /// The end of a survey (D3, D32): every beacon in range and not occluded, in id order, as
     /// offsets in the robot's frame.
-    pub fn look_around(&mut self, robot: usize, sightings: &mut Vec<Sighting>) {
+    pub fn look_around(&mut self, robot: RobotId, sightings: &mut Vec<Sighting>) {
         sightings.clear();
         let (position, heading) = (self.robots[robot].position, self.robots[robot].heading);
         let candidates = self.beacons_in_range(robot, false);
@@ -128,7 +128,7 @@ impl World {
 
     /// During a panic spiral (D38, checked every step): a deployed beacon other than
     /// `ignore` in sight?
-    fn sees_network(&mut self, robot: usize, ignore: Option<BeaconId>) -> bool {
+    fn sees_network(&mut self, robot: RobotId, ignore: Option<BeaconId>) -> bool {
         let candidates = self.beacons_in_range(robot, true);
         let found = candidates.iter().any(|&beacon| Some(beacon) != ignore && self.target_in_sight(robot, beacon));
         self.scratch = candidates;
@@ -140,7 +140,7 @@ impl World {
 pub fn check_sight(world: &mut World) {
     // Copied out (plain numbers): the loop below changes the world.
     let (spec, interval) = (world.constants.world, world.constants.sight_check_interval);
-    for i in 0..world.robots.len() {
+    for i in world.robots.ids() {
         if !world.robots[i].released {
             continue;
         }

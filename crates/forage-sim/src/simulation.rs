@@ -214,7 +214,7 @@ impl Simulation {
         // Nothing moves during this stage, so a start place found taken stays taken for
         // the robots after: each search goes on from where the last one stopped.
         let mut next_place = 0;
-        for i in 0..self.world.robots.len() {
+        for i in self.world.robots.ids() {
             let robot = &self.world.robots[i];
             if robot.released || robot.release_step >= now {
                 continue;
@@ -233,18 +233,18 @@ impl Simulation {
             robot.heading = (place - nest).normalized_or(Vec2::new(1.0, 0.0)); // D40: away from the nest
             robot.released = true;
             robot.leg_started = now;
-            self.world.robot_grid.insert(i as u32, place);
+            self.world.robot_grid.insert(i.0, place);
         }
     }
 
     fn run_controllers(&mut self) {
         let mut context = Context::from_waker(Waker::noop());
-        for i in 0..self.world.robots.len() {
+        for i in self.world.robots.ids() {
             let robot = &mut self.world.robots[i];
             if !robot.released {
                 continue;
             }
-            let driver = &mut self.drivers[i];
+            let driver = &mut self.drivers[i.0 as usize];
             match robot.program {
                 Program::Idle => {}
                 Program::Finished(reply) => open(&driver.exchange).reply = Some(reply),
@@ -274,7 +274,7 @@ impl Simulation {
                     }
                 }
             }
-            assert!(started, "robot {i}'s controller made {MAX_CALLS_PER_STEP} calls in one step without moving");
+            assert!(started, "robot {}'s controller made {MAX_CALLS_PER_STEP} calls in one step without moving", i.0);
         }
     }
 

@@ -123,7 +123,7 @@ impl World {
     /// Everything a view draws, now.
     pub fn snapshot(&self) -> Snapshot {
         let mut robots = RobotColumns::default();
-        for r in &self.robots {
+        for r in self.robots.iter() {
             robots.x.push(r.position.x);
             robots.y.push(r.position.y);
             robots.heading.push(r.heading.angle());
@@ -147,7 +147,7 @@ impl World {
         for (id, b) in self.beacons.list.iter().enumerate() {
             let reading = self.beacons.memory(BeaconId(id as u32)).read(self.step, &self.constants.beacon);
             let at = match b.place {
-                Place::Carried(robot) => self.robots[robot as usize].position,
+                Place::Carried(robot) => self.robots[robot].position,
                 _ => b.position,
             };
             beacons.id.push(id as u32);

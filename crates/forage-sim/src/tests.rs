@@ -7,32 +7,32 @@ use crate::scenario::*;
 use crate::world::Place;
 use crate::fixtures::{defaults, validation};
 use crate::{Simulation, World};
-use forage_core::{BeaconId, Vec2};
+use forage_core::{BeaconId, RobotId, Vec2};
 
 /// Every invariant that must hold between any two steps.
 fn check_invariants(world: &World, total_beacons: usize) {
     let c = &world.constants;
     let r = c.robots.radius;
-    let released: Vec<usize> = (0..world.robots.len()).filter(|&i| world.robots[i].released).collect();
+    let released: Vec<RobotId> = world.robots.ids().filter(|&i| world.robots[i].released).collect();
     for &i in &released {
         let p = world.robots[i].position;
         assert!(
             p.x >= r - 1e-9 && p.x <= c.field.width - r + 1e-9 && p.y >= r - 1e-9 && p.y <= c.field.height - r + 1e-9,
-            "step {}: robot {i} at {p:?} leaves the field",
+            "step {}: robot {i:?} at {p:?} leaves the field",
             world.step
         );
         for &j in &released {
             if j > i {
                 let d = p.distance(world.robots[j].position);
-                assert!(d >= 2.0 * r - 1e-9, "step {}: robots {i} and {j} overlap ({d} < {})", world.step, 2.0 * r);
+                assert!(d >= 2.0 * r - 1e-9, "step {}: robots {i:?} and {j:?} overlap ({d} < {})", world.step, 2.0 * r);
             }
         }
         for landmark in world.beacons.landmarks() {
             let landmark = world.beacons.get(landmark);
             let d = p.distance(landmark.position);
-            assert!(d >= landmark.radius + r - 1e-9, "step {}: robot {i} inside a landmark", world.step);
+            assert!(d >= landmark.radius + r - 1e-9, "step {}: robot {i:?} inside a landmark", world.step);
         }
-        assert!(world.walls.clear(p, r - 1e-9), "step {}: robot {i} at {p:?} in a wall", world.step);
+        assert!(world.walls.clear(p, r - 1e-9), "step {}: robot {i:?} at {p:?} in a wall", world.step);
     }
     let regular = &world.beacons.list[world.beacons.landmarks().count()..];
     assert_eq!(regular.len(), total_beacons, "beacons appeared or vanished");
@@ -209,7 +209,7 @@ fn every_robot_starts_at_the_nest_and_first_walks_to_it() {
     let mut sim = Simulation::new(&scenario, 9).unwrap();
     sim.advance(200);
     let nest = sim.world().beacons.get(sim.world().beacons.nests[0]).position;
-    for robot in &sim.world().robots {
+    for robot in sim.world().robots.iter() {
         assert!(robot.position.distance(nest) < 25.0, "robot wandered off at once: {:?}", robot.position);
         assert!(robot.telemetry.loop_iterations >= 1, "robot never completed a loop iteration");
         assert!(!matches!(robot.program, Program::Idle), "robot never started");
@@ -326,7 +326,7 @@ fn stepping_a_warm_world_allocates_almost_nothing() {
 // ---- Focused tests of the world's rules, on a hand-placed world -------------------------
 
 mod rules {
-    use forage_core::{BeaconId, LinkError, Travel, Vec2, Walk};
+    use forage_core::{BeaconId, LinkError, RobotId, Travel, Vec2, Walk};
 
     use super::defaults;
     use crate::motion::advance_programs;
@@ -349,11 +349,11 @@ mod rules {
 
     fn world_with(scenario: &Scenario, robots: &[(f64, f64)]) -> World {
         let mut world = World::new(scenario, 1).unwrap();
-        for (i, &(x, y)) in robots.iter().enumerate() {
+        for (i, &(x, y)) in world.robots.ids().zip(robots) {
             let robot = &mut world.robots[i];
             robot.position = Vec2::new(x, y);
             robot.released = true;
-            world.robot_grid.insert(i as u32, Vec2::new(x, y));
+            world.robot_grid.insert(i.0, Vec2::new(x, y));
         }
         world
     }
@@ -368,15 +368,15 @@ mod rules {
         assert_eq!(food.position, Vec2::new(50.0, 50.0));
         let rim = food.radius + world.constants.robots.radius;
         let spacing = 2.2 * world.constants.robots.radius;
-        for (what, at) in [("robot", world.robots[0].position), ("beacon", world.beacons.get(BEACON).position)] {
+        for (what, at) in [("robot", world.robots[RobotId(0)].position), ("beacon", world.beacons.get(BEACON).position)] {
             let distance = at.distance(food.position);
             assert!(distance >= rim && distance <= rim + spacing, "the {what} at {at:?}, {distance} from the food's centre");
         }
-        assert!(crate::motion::is_free(&world, world.robots[0].position, Some(0)));
+        assert!(crate::motion::is_free(&world, world.robots[RobotId(0)].position, Some(RobotId(0))));
         let mut found = false;
         world.beacons.grid.for_each_near(world.beacons.get(BEACON).position, 0.1, |id, _| found |= id == BEACON.0);
         assert!(found, "the beacon grid knows where the beacon went");
-        assert_eq!(world.robots[1].position, Vec2::new(20.0, 20.0));
+        assert_eq!(world.robots[RobotId(1)].position, Vec2::new(20.0, 20.0));
     }
 
     /// D54 with a thin wall beside the new place and the rim taken by robots all round: the
@@ -393,12 +393,12 @@ mod rules {
         });
         let robots: Vec<(f64, f64)> = std::iter::once((51.0, 50.0)).chain(ring).collect();
         let mut world = world_with(&walled, &robots);
-        let before = world.robots[0].position;
+        let before = world.robots[RobotId(0)].position;
         crate::events::move_food(&mut world, 0, Vec2::new(50.0, 50.0));
-        let after = world.robots[0].position;
+        let after = world.robots[RobotId(0)].position;
         let rim = world.beacons.get(world.beacons.foods[0]).radius + world.constants.robots.radius;
         assert!(after.distance(Vec2::new(50.0, 50.0)) >= rim && after.x < 53.0, "pushed to {after:?}");
-        assert!(!world.walls.between(before, after) && crate::motion::is_free(&world, after, Some(0)));
+        assert!(!world.walls.between(before, after) && crate::motion::is_free(&world, after, Some(RobotId(0))));
     }
 
     fn steps(world: &mut World, count: usize) {
@@ -409,7 +409,7 @@ mod rules {
         }
     }
 
-    fn start(world: &mut World, robot: usize, request: Request) {
+    fn start(world: &mut World, robot: RobotId, request: Request) {
         match world.handle(robot, request) {
             Answer::Started(program) => world.robots[robot].program = program,
             Answer::Reply(reply) => panic!("{request:?} finished at once with {reply:?}"),
@@ -422,24 +422,24 @@ mod rules {
         hidden.probabilities.p_occlude = 1.0;
         let mut world = world_with(&hidden, &[(40.0, 50.0), (51.0, 50.0)]);
         let mut seen = Vec::new();
-        world.look_around(0, &mut seen);
+        world.look_around(RobotId(0), &mut seen);
         assert!(!seen.iter().any(|s| s.beacon == BEACON), "a robot beside the beacon hides it at P_occlude = 1");
-        world.look_around(1, &mut seen);
+        world.look_around(RobotId(1), &mut seen);
         assert!(seen.iter().any(|s| s.beacon == BEACON), "a robot does not occlude a beacon from itself");
 
         let mut clear = scenario();
         clear.probabilities.p_occlude = 1.0;
         let mut far = world_with(&clear, &[(40.0, 50.0), (60.0, 50.0)]);
-        far.look_around(0, &mut seen);
+        far.look_around(RobotId(0), &mut seen);
         assert!(seen.iter().any(|s| s.beacon == BEACON), "a robot 10 units away is not next to the beacon");
     }
 
     #[test]
     fn sightings_are_in_the_robot_frame() {
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (90.0, 10.0)]);
-        world.robots[0].heading = Vec2::new(0.0, 1.0); // facing +y: the beacon is to the right
+        world.robots[RobotId(0)].heading = Vec2::new(0.0, 1.0); // facing +y: the beacon is to the right
         let mut seen = Vec::new();
-        world.look_around(0, &mut seen);
+        world.look_around(RobotId(0), &mut seen);
         let offset = seen.iter().find(|s| s.beacon == BEACON).unwrap().offset;
         assert!((offset - Vec2::new(0.0, -10.0)).length() < 1e-12, "offset {offset:?}");
     }
@@ -449,21 +449,21 @@ mod rules {
         let mut silent = scenario();
         silent.probabilities.p_unreliable = 1.0;
         let mut world = world_with(&silent, &[(40.0, 50.0), (90.0, 10.0)]);
-        let reply = world.handle(0, Request::Read(BEACON));
+        let reply = world.handle(RobotId(0), Request::Read(BEACON));
         assert_eq!(reply, Answer::Reply(Reply::Reading(Err(LinkError::NoReply))));
         let mut reliable = world_with(&scenario(), &[(40.0, 50.0), (90.0, 10.0)]);
-        assert!(matches!(reliable.handle(0, Request::Read(BEACON)), Answer::Reply(Reply::Reading(Ok(_)))));
+        assert!(matches!(reliable.handle(RobotId(0), Request::Read(BEACON)), Answer::Reply(Reply::Reading(Ok(_)))));
     }
 
     #[test]
     fn a_target_gone_is_waited_for_then_given_up() {
         let mut world = world_with(&scenario(), &[(30.0, 50.0), (90.0, 10.0)]);
-        start(&mut world, 0, Request::TravelTo(BEACON));
+        start(&mut world, RobotId(0), Request::TravelTo(BEACON));
         world.beacons.take_from_field(BEACON, Place::Removed);
         steps(&mut world, 19);
-        assert!(matches!(world.robots[0].program, Program::Travel(TravelState { waiting: Some(_), .. })));
+        assert!(matches!(world.robots[RobotId(0)].program, Program::Travel(TravelState { waiting: Some(_), .. })));
         steps(&mut world, 1); // sight check at 10, then a wait of 10
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::TargetGone)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Travel(Travel::TargetGone)));
     }
 
     /// A trip to the beacon at (50, 50) from (30, 50) with robot 1 parked next to the
@@ -473,7 +473,7 @@ mod rules {
         s.probabilities.p_occlude = 1.0;
         s.world.occlusion_in_travel = occlusion_in_travel;
         let mut world = world_with(&s, &[(30.0, 50.0), (50.0, 52.0)]);
-        start(&mut world, 0, Request::TravelTo(BEACON));
+        start(&mut world, RobotId(0), Request::TravelTo(BEACON));
         steps(&mut world, 30);
         world
     }
@@ -482,13 +482,13 @@ mod rules {
     fn occlusion_is_not_drawn_again_on_the_way_to_a_target() {
         // D21 revised: the robot saw its target when it chose it; hiding robots do not stop it.
         let world = trip_past_an_occluder(false);
-        assert!(matches!(world.robots[0].program, Program::Travel(TravelState { waiting: None, .. })), "{:?}", world.robots[0].program);
+        assert!(matches!(world.robots[RobotId(0)].program, Program::Travel(TravelState { waiting: None, .. })), "{:?}", world.robots[RobotId(0)].program);
     }
 
     #[test]
     fn occlusion_in_travel_restores_the_first_reading_of_d21() {
         let world = trip_past_an_occluder(true);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::LostSight)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Travel(Travel::LostSight)));
     }
 
     /// How often the beacon is hidden from robot 0 in 2,000 looks, with four robots next
@@ -500,7 +500,7 @@ mod rules {
         s.world.occlusion_per_robot = per_robot;
         let mut world = world_with(&s, &[(40.0, 50.0), (51.5, 50.0), (48.5, 50.0), (50.0, 51.5), (50.0, 48.5)]);
         let looks = 2_000;
-        let hidden = (0..looks).filter(|_| world.occluded(0, BEACON)).count();
+        let hidden = (0..looks).filter(|_| world.occluded(RobotId(0), BEACON)).count();
         hidden as f64 / looks as f64
     }
 
@@ -517,9 +517,9 @@ mod rules {
         let mut quitter = scenario();
         quitter.probabilities.p_give_up = 1.0;
         let mut world = world_with(&quitter, &[(45.0, 50.0), (46.2, 50.0)]);
-        start(&mut world, 0, Request::TravelTo(BEACON));
+        start(&mut world, RobotId(0), Request::TravelTo(BEACON));
         steps(&mut world, 3);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::GaveUp)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Travel(Travel::GaveUp)));
     }
 
     #[test]
@@ -527,29 +527,29 @@ mod rules {
         let mut stubborn = scenario();
         stubborn.probabilities.p_give_up = 0.0;
         let mut world = world_with(&stubborn, &[(45.0, 50.0), (47.0, 50.0)]);
-        start(&mut world, 0, Request::TravelTo(BEACON));
+        start(&mut world, RobotId(0), Request::TravelTo(BEACON));
         steps(&mut world, 200);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Travel(Travel::Arrived)));
-        assert!(world.robots[0].position.distance(Vec2::new(50.0, 50.0)) <= 2.0 + 1e-6);
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Travel(Travel::Arrived)));
+        assert!(world.robots[RobotId(0)].position.distance(Vec2::new(50.0, 50.0)) <= 2.0 + 1e-6);
     }
 
     #[test]
     fn a_walk_is_blocked_by_a_wall_or_a_robot_at_the_spot() {
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
-        start(&mut world, 0, Request::WalkTo(Vec2::new(-45.0, 0.0))); // through the left wall
+        start(&mut world, RobotId(0), Request::WalkTo(Vec2::new(-45.0, 0.0))); // through the left wall
         steps(&mut world, 400);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Wall)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Walk(Walk::Wall)));
 
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
-        start(&mut world, 0, Request::WalkTo(Vec2::new(20.0, 0.0))); // onto robot 1
+        start(&mut world, RobotId(0), Request::WalkTo(Vec2::new(20.0, 0.0))); // onto robot 1
         steps(&mut world, 200);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::RobotOnSpot)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Walk(Walk::RobotOnSpot)));
 
         let mut world = world_with(&scenario(), &[(40.0, 50.0), (60.0, 50.0)]);
-        start(&mut world, 0, Request::WalkTo(Vec2::new(0.0, 15.0))); // 15 to the left: clear
+        start(&mut world, RobotId(0), Request::WalkTo(Vec2::new(0.0, 15.0))); // 15 to the left: clear
         steps(&mut world, 200);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Arrived)));
-        assert!((world.robots[0].position - Vec2::new(40.0, 65.0)).length() < 1e-9);
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Walk(Walk::Arrived)));
+        assert!((world.robots[RobotId(0)].position - Vec2::new(40.0, 65.0)).length() < 1e-9);
     }
 
     /// A walk 15 units ahead with robot 1 standing half-way, at P_give_up = 1.
@@ -559,7 +559,7 @@ mod rules {
         s.world.walk_gives_up = walk_gives_up;
         s.world.walk_max_steps = walk_max_steps;
         let mut world = world_with(&s, &[(40.0, 50.0), (47.5, 50.0)]);
-        start(&mut world, 0, Request::WalkTo(Vec2::new(15.0, 0.0)));
+        start(&mut world, RobotId(0), Request::WalkTo(Vec2::new(15.0, 0.0)));
         steps(&mut world, 300);
         world
     }
@@ -568,37 +568,37 @@ mod rules {
     fn a_walk_goes_around_a_robot_on_the_way_and_never_gives_up() {
         // D30 revised: P_give_up is GoTo's; only an obstacle at the spot blocks a deploy.
         let world = walk_through(false, 1000);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::Arrived)));
-        assert!((world.robots[0].position - Vec2::new(55.0, 50.0)).length() < 1e-9);
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Walk(Walk::Arrived)));
+        assert!((world.robots[RobotId(0)].position - Vec2::new(55.0, 50.0)).length() < 1e-9);
     }
 
     #[test]
     fn walk_gives_up_restores_the_first_reading_of_d30() {
         let world = walk_through(true, 1000);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::GaveUp)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Walk(Walk::GaveUp)));
     }
 
     #[test]
     fn a_walk_ends_after_its_longest_time() {
         let world = walk_through(false, 20); // 15 units at 0.2 a step take 75 steps
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Walk(Walk::TooLong)));
-        assert!((world.robots[0].position - Vec2::new(44.0, 50.0)).length() < 1e-9, "stopped after 20 steps");
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Walk(Walk::TooLong)));
+        assert!((world.robots[RobotId(0)].position - Vec2::new(44.0, 50.0)).length() < 1e-9, "stopped after 20 steps");
     }
 
     #[test]
     fn a_panic_spiral_stops_at_the_first_deployed_beacon_or_gives_up() {
         let mut world = world_with(&scenario(), &[(50.0, 26.0), (90.0, 10.0)]); // 24 from the beacon
-        world.robots[0].program = Program::Spiral(SpiralState::new(None));
+        world.robots[RobotId(0)].program = Program::Spiral(SpiralState::new(None));
         steps(&mut world, 1000);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Flag(true)));
-        assert!(world.robots[0].position.distance(Vec2::new(50.0, 50.0)) <= 20.0, "stopped within range of the beacon");
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Flag(true)));
+        assert!(world.robots[RobotId(0)].position.distance(Vec2::new(50.0, 50.0)) <= 20.0, "stopped within range of the beacon");
 
         let mut nothing = scenario();
         nothing.world.panic_max_steps = 50;
         let mut world = world_with(&nothing, &[(50.0, 22.0), (90.0, 10.0)]);
-        world.robots[0].program = Program::Spiral(SpiralState::new(None));
+        world.robots[RobotId(0)].program = Program::Spiral(SpiralState::new(None));
         steps(&mut world, 50);
-        assert_eq!(world.robots[0].program, Program::Finished(Reply::Flag(false)));
+        assert_eq!(world.robots[RobotId(0)].program, Program::Finished(Reply::Flag(false)));
     }
 }
 
@@ -645,7 +645,7 @@ fn walls_keep_robots_out_and_hide_the_beacons_behind_them() {
     }
     let mut world = sim.world().clone();
     let (mut seen, mut hidden) = (0, 0);
-    let released: Vec<usize> = (0..world.robots.len()).filter(|&i| world.robots[i].released).collect();
+    let released: Vec<RobotId> = world.robots.ids().filter(|&i| world.robots[i].released).collect();
     for robot in released {
         let at = world.robots[robot].position;
         let mut sightings = Vec::new();
@@ -672,14 +672,14 @@ fn several_nests_and_food_sources_each_serve() {
     scenario.foods = Landmarks(vec![landmark(10.0, 90.0), landmark(90.0, 90.0)]);
     let mut sim = Simulation::new(&scenario, 5).unwrap();
     let (mut delivered, mut picked) = ([0u32; 2], [0u32; 2]);
-    let nearest = |world: &World, robot: usize, ids: &[forage_core::BeaconId]| {
+    let nearest = |world: &World, robot: RobotId, ids: &[forage_core::BeaconId]| {
         ids.iter().position(|&id| world.within_reach(robot, id)).expect("a pellet changes hands at a landmark")
     };
     while !sim.finished() {
         let carrying: Vec<bool> = sim.world().robots.iter().map(|r| r.food).collect();
         sim.step();
         let world = sim.world();
-        for (robot, (&had, now)) in carrying.iter().zip(&world.robots).enumerate() {
+        for ((robot, &had), now) in world.robots.ids().zip(&carrying).zip(world.robots.iter()) {
             match (had, now.food) {
                 (true, false) => delivered[nearest(world, robot, &world.beacons.nests)] += 1,
                 (false, true) => picked[nearest(world, robot, &world.beacons.foods)] += 1,
@@ -715,7 +715,7 @@ fn a_food_source_that_moves_takes_its_beacon_along_and_is_found_again() {
         let carrying: Vec<bool> = sim.world().robots.iter().map(|r| r.food).collect();
         sim.step();
         let world = sim.world();
-        picked_at_new_place += carrying.iter().zip(&world.robots).filter(|(&had, now)| !had && now.food).count();
+        picked_at_new_place += carrying.iter().zip(world.robots.iter()).filter(|(&had, now)| !had && now.food).count();
     }
     assert!(picked_at_new_place > 0 && sim.world().pellets_delivered > delivered_before, "never found again");
 }

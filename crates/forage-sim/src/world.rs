@@ -22,7 +22,7 @@ pub enum Place {
     Field,
     /// In the gripper of this robot. D34: it keeps its memory and status, but no survey
     /// sees it: it is not in the field.
-    Carried(u32),
+    Carried(RobotId),
     /// Waiting in the nest's dispenser.
     Dispenser,
     /// Gone for good (strip removal).
@@ -141,6 +141,46 @@ impl Beacons {
     }
 }
 
+/// Every robot of the run; ids index it and stay valid for the whole run (robots in the
+/// nest, not yet released, are in it too).
+#[derive(Clone, Debug, Default)]
+pub struct Robots(Vec<Robot>);
+
+impl Robots {
+    /// How many robots the run has.
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    /// Whether the run has no robot (never, once set up).
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// Every robot's id, in id order: the order of every stage.
+    pub fn ids(&self) -> impl Iterator<Item = RobotId> + use<> {
+        (0..self.0.len() as u32).map(RobotId)
+    }
+
+    /// The robots, in id order.
+    pub fn iter(&self) -> impl Iterator<Item = &Robot> {
+        self.0.iter()
+    }
+}
+
+impl core::ops::Index<RobotId> for Robots {
+    type Output = Robot;
+    fn index(&self, id: RobotId) -> &Robot {
+        &self.0[id.0 as usize]
+    }
+}
+
+impl core::ops::IndexMut<RobotId> for Robots {
+    fn index_mut(&mut self, id: RobotId) -> &mut Robot {
+        &mut self.0[id.0 as usize]
+    }
+}
+
 /// One robot's body.
 #[derive(Clone, Debug)]
 pub struct Robot {
@@ -210,7 +250,7 @@ pub struct World {
     pub constants: Constants,
     /// Walls inside the field (none in the paper's).
     pub walls: Walls,
-    pub robots: Vec<Robot>,
+    pub robots: Robots,
     pub beacons: Beacons,
     /// Robots in the field, by position.
     pub robot_grid: Grid,
@@ -323,7 +363,7 @@ impl World {
             Release::Staggered => u64::from(constants.look_steps).div_ceil(2),
         };
         let nest = beacons.get(beacons.nests[0]).position;
-        let robots = (0..count)
+        let robots = Robots((0..count)
             .map(|i| Robot {
                 position: nest,
                 heading: Vec2::new(1.0, 0.0),
@@ -335,7 +375,7 @@ impl World {
                 leg_started: 0,
                 telemetry: Telemetry::START,
             })
-            .collect();
+            .collect());
         // Cells fit the most frequent query, a move's collision sweep (two radii plus a
         // step): its box is two cells wide, so it touches 3 x 3 cells. Other cells would
         // visit robots in another order, which the sweeps' exact ties depend on (the
@@ -365,19 +405,19 @@ impl World {
     }
 
     /// Distance from a robot to a beacon's edge.
-    pub fn gap_to(&self, robot: usize, beacon: BeaconId) -> f64 {
+    pub fn gap_to(&self, robot: RobotId, beacon: BeaconId) -> f64 {
         let b = self.beacons.get(beacon);
         self.robots[robot].position.distance(b.position) - b.radius
     }
 
     /// Is the robot within interaction distance of the beacon (D20)?
-    pub fn within_reach(&self, robot: usize, beacon: BeaconId) -> bool {
+    pub fn within_reach(&self, robot: RobotId, beacon: BeaconId) -> bool {
         // Slack for rounding: a robot stopped by a landmark touches it from SKIN away.
         self.gap_to(robot, beacon) <= self.constants.beacons.interaction_distance + 1e-6
     }
 
     /// Is the robot within interaction distance of one of `landmarks` (a nest, a food)?
-    pub fn within_reach_of_any(&self, robot: usize, landmarks: &[BeaconId]) -> bool {
+    pub fn within_reach_of_any(&self, robot: RobotId, landmarks: &[BeaconId]) -> bool {
         landmarks.iter().any(|&landmark| self.within_reach(robot, landmark))
     }
 
@@ -386,7 +426,7 @@ impl World {
     /// on it, or within interaction distance when something (a robot, a wall, a landmark)
     /// stops the approach. Surveys see from where the robot stands, so stopping short
     /// would shrink the graph's range.
-    pub fn arrived_at(&self, robot: usize, beacon: BeaconId, stopped: bool) -> bool {
+    pub fn arrived_at(&self, robot: RobotId, beacon: BeaconId, stopped: bool) -> bool {
         if self.beacons.get(beacon).kind != BeaconKind::Regular || !self.constants.world.arrive_on_beacon {
             return self.within_reach(robot, beacon);
         }
@@ -394,8 +434,7 @@ impl World {
     }
 
     /// Answer a controller's request: at once, or by starting a motor program.
-    pub fn handle(&mut self, robot: usize, request: Request) -> Answer {
-        let id = robot as u32;
+    pub fn handle(&mut self, robot: RobotId, request: Request) -> Answer {
         self.radio.robot_exchanges += u64::from(request.is_radio());
         let reply = match request {
             Request::Look => return Answer::Started(Program::Look { steps_left: self.constants.look_steps }),
@@ -423,13 +462,13 @@ impl World {
                     && self.within_reach(robot, beacon)
                     && self.robots[robot].beacons_carried < self.constants.robots.max_beacons_held;
                 if can {
-                    self.beacons.take_from_field(beacon, Place::Carried(id));
+                    self.beacons.take_from_field(beacon, Place::Carried(robot));
                     self.robots[robot].beacons_carried += 1;
                 }
                 Reply::Flag(can)
             }
             Request::PutDown(beacon) => {
-                if self.beacons.get(beacon).place == Place::Carried(id) {
+                if self.beacons.get(beacon).place == Place::Carried(robot) {
                     self.beacons.place_in_field(beacon, self.robots[robot].position);
                     self.robots[robot].beacons_carried -= 1;
                 }
@@ -440,7 +479,7 @@ impl World {
                     && self.robots[robot].beacons_carried < self.constants.robots.max_beacons_held;
                 let taken = if can { self.beacons.dispenser.pop() } else { None };
                 if let Some(beacon) = taken {
-                    self.beacons.get_mut(beacon).place = Place::Carried(id);
+                    self.beacons.get_mut(beacon).place = Place::Carried(robot);
                     self.robots[robot].beacons_carried += 1;
                 }
                 Reply::Beacon(taken)
@@ -449,7 +488,7 @@ impl World {
                 Reply::Flag(self.within_reach_of_any(robot, &self.beacons.nests) && !self.beacons.dispenser.is_empty())
             }
             Request::ReturnToDispenser(beacon) => {
-                if self.beacons.get(beacon).place == Place::Carried(id) {
+                if self.beacons.get(beacon).place == Place::Carried(robot) {
                     let now = self.step;
                     let beacons = &mut self.beacons;
                     beacons.list[beacon.0 as usize].place = Place::Dispenser;
@@ -503,8 +542,8 @@ impl World {
                 let now = self.step;
                 Reply::Link(self.with_mote(beacon, |m| m.touch(now)))
             }
-            Request::Lock(beacon) => Reply::Lock(self.with_mote(beacon, |m| m.try_lock(RobotId(id)))),
-            Request::Unlock(beacon) => Reply::Link(self.with_mote(beacon, |m| m.unlock(RobotId(id)))),
+            Request::Lock(beacon) => Reply::Lock(self.with_mote(beacon, |m| m.try_lock(robot))),
+            Request::Unlock(beacon) => Reply::Link(self.with_mote(beacon, |m| m.unlock(robot))),
             Request::SetStatus(beacon, status) => {
                 let now = self.step;
                 Reply::Link(self.with_mote(beacon, |m| m.set_status(status, now)))
