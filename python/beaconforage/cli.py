@@ -364,7 +364,6 @@ def _check_seed(seed: int) -> None:
         raise ValueError(f"--seed {seed}: out of range (0 to 2**64 - 1)")
 
 
-
 @app.command("view")
 def view_command(
     scenario: Annotated[
