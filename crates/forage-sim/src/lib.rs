@@ -6,6 +6,7 @@
 //! itself lives in forage-core. No I/O, no viewer, no wall clock: a run is a pure
 //! function of its [`Scenario`] and seed.
 
+mod contact;
 pub mod events;
 pub mod exchange;
 #[cfg(any(test, feature = "fixtures"))]

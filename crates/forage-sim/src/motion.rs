@@ -8,12 +8,11 @@ use core::f64::consts::TAU;
 
 use forage_core::{BeaconId, RobotId, Travel, Vec2, Walk};
 
+use crate::contact::{circle_contact, SKIN};
 use crate::port::Reply;
 use crate::program::{Detour, Program, Route, SpiralState, TravelState};
 use crate::world::World;
 
-/// Gap kept between touching bodies, so rounding never turns contact into overlap.
-const SKIN: f64 = 1e-9;
 
 /// What a move ran into first.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -286,45 +285,6 @@ fn sweep(world: &World, i: RobotId, from: Vec2, displacement: Vec2) -> (f64, Opt
         }
     });
     best
-}
-
-/// First contact of a disk centre moving from `from` by `d` (of length `length`) with the
-/// circle (`center`, `reach`): the fraction of `d` and the contact normal. Moving away
-/// never touches.
-pub(crate) fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
-    let m = from - center;
-    let b = m.dot(d);
-    // Cheap rejects first, each one a case the exact test below also rejects: a move
-    // that is not towards the centre (the slack there is never positive), and a circle
-    // out of reach of this move (by a relative margin no rounding can cross).
-    if b >= 0.0 {
-        return None;
-    }
-    let distance_squared = m.dot(m);
-    let far = (reach + SKIN + length) * (1.0 + 1e-6);
-    if distance_squared > far * far {
-        return None;
-    }
-    // Tangential or outward moves never enter the circle (with slack for rounding).
-    if b >= -1e-12 * length * distance_squared.sqrt() {
-        return None;
-    }
-    let c = distance_squared - (reach + SKIN) * (reach + SKIN);
-    let normal_at = |point: Vec2| {
-        let n = point - center;
-        let size = n.length();
-        if size > 0.0 { n / size } else { -d / length }
-    };
-    if c <= 0.0 {
-        return Some((0.0, normal_at(from)));
-    }
-    let a = d.dot(d);
-    let discriminant = b * b - a * c;
-    if discriminant < 0.0 {
-        return None;
-    }
-    let t = (-b - discriminant.sqrt()) / a;
-    (t <= 1.0).then(|| (t.max(0.0), normal_at(from + d * t)))
 }
 
 /// Is `point` a free place for a robot: where one can stand, and clear of every robot in

@@ -7,10 +7,9 @@
 
 use forage_core::Vec2;
 
+use crate::contact::{circle_contact, SKIN};
 use crate::scenario::FieldSpec;
 
-/// Gap kept between a body and a wall, as between bodies (motion's SKIN).
-const SKIN: f64 = 1e-9;
 
 /// One straight piece of wall.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -115,7 +114,7 @@ impl Walls {
             }
             // Its ends: circles of `radius` round them.
             for end in [segment.a, segment.b] {
-                if let Some((t, normal)) = crate::motion::circle_contact(from, d, length, end, radius) {
+                if let Some((t, normal)) = circle_contact(from, d, length, end, radius) {
                     consider(t, normal);
                 }
             }
