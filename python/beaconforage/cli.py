@@ -930,7 +930,7 @@ def _group_address(text: str) -> tuple[str, int]:
     return address.strip("[]"), int(port)
 
 
-_NETWORK_OPTIONS = {("faults", "loss"): "--loss", ("faults", "duplication"): "--duplication", ("faults", "max_delay_ms"): "--delay"}
+_NETWORK_OPTIONS: dict[tuple[int | str, ...], str] = {("faults", "loss"): "--loss", ("faults", "duplication"): "--duplication", ("faults", "max_delay_ms"): "--delay"}
 """The command-line option of each field of `Network` given on the command line."""
 
 

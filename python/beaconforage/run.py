@@ -19,7 +19,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from pydantic import BaseModel, ConfigDict, field_validator
 from pydantic_core import PydanticCustomError
@@ -33,9 +33,9 @@ if TYPE_CHECKING:
     import numpy as np
     import pandas as pd
 
-    from beaconforage.record import Recorder
+    from beaconforage import _core
 
-__all__ = ["OUTPUT_FORMATS", "PHEROMONES", "Faults", "Network", "RunResult", "Simulation", "output_format", "run"]
+__all__ = ["OUTPUT_FORMATS", "PHEROMONES", "Faults", "Network", "Observer", "RunResult", "Simulation", "output_format", "run"]
 
 PHEROMONES = ("foraging", "ferrying", "wandering")
 """The pheromones a beacon holds (SPEC section 3)."""
@@ -119,6 +119,19 @@ class Network(BaseModel):
     def to_core(self) -> dict[str, Any]:
         """The dict `beaconforage._core.Simulation` takes."""
         return self.model_dump()
+
+
+class Observer(Protocol):
+    """What watches a run as it steps, reading it and changing nothing (a
+    `beaconforage.record.Recorder`, say)."""
+
+    def steps_to_next(self, step: int) -> int:
+        """Steps from `step` to the next one it wants to see."""
+        ...
+
+    def observe(self, simulation: _core.Simulation) -> None:
+        """Look at the simulation, at the step it has reached."""
+        ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -443,7 +456,7 @@ def run(
     scenario: Scenario,
     seed: int,
     progress: Callable[[int, int], None] | None = None,
-    recorder: Recorder | None = None,
+    recorder: Observer | None = None,
     network: Network | None = None,
     checkpointer: Checkpointer | None = None,
 ) -> RunResult:
@@ -454,9 +467,9 @@ def run(
         seed: Any integer from 0 to 2**64 - 1.
         progress: Called as `progress(steps_done, steps_total)` after each chunk of
             about 1% of the run.
-        recorder: Takes a frame every `recorder.every` steps, at step 0 and at the last
-            step (`beaconforage.record`); it only reads the run, so the measurements are
-            the same with or without it.
+        recorder: Watches the run (`Observer`): a `beaconforage.record.Recorder` takes a
+            frame every `every` steps, at step 0 and at the last step. It only reads the
+            run, so the measurements are the same with or without it.
         network: Put the beacons on the network (`Network`). Without faults the run is
             the in-process run, measurement for measurement.
         checkpointer: Marks the run every so many steps, and replays it to a checkpoint
@@ -486,7 +499,7 @@ def _step_along(
     simulation: Simulation,
     until: int,
     checkpointer: Checkpointer | None = None,
-    recorder: Recorder | None = None,
+    recorder: Observer | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> None:
     """Step `simulation` to step `until` or its end, in chunks of about 1% (progress and
