@@ -17,8 +17,6 @@
 
 use std::cmp::Reverse;
 use std::collections::binary_heap::{BinaryHeap, PeekMut};
-use std::collections::hash_map::RandomState;
-use std::hash::BuildHasher;
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -29,6 +27,8 @@ use std::vec::Vec;
 use std::{format, string::ToString};
 
 use forage_core::beacon::{BeaconConfig, BeaconId, BeaconKind, BeaconMemory, Pheromones, Status, Tick};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use socket2::{Domain, Protocol, Socket, Type};
 
 use crate::codec::{Auth, MAX_DATAGRAM};
@@ -132,7 +132,8 @@ impl Host {
     /// Serve beacons 0..N-1 (nest, food, regular ones; deployed, no pheromones), each on
     /// its own thread and clocked from now, until `stop` is set or `deadline` passes.
     pub fn spawn(self, stop: Arc<AtomicBool>, deadline: Option<Instant>) -> io::Result<Running> {
-        let seeds = RandomState::new();
+        // The host's own entropy, from the OS (the core takes none).
+        let mut entropy = ChaCha8Rng::from_os_rng();
         let motes = (0..self.sockets.len() as u32)
             .map(|id| {
                 let kind = match id {
@@ -143,7 +144,7 @@ impl Host {
                 let mut config = MoteConfig::new(BeaconId(id), kind, self.config.beacon);
                 config.tick_ms = self.config.tick_ms;
                 config.auth = self.config.auth;
-                config.first_message_id = random_u16(&seeds, id); // RFC 7252 4.4: start at random
+                config.first_message_id = entropy.random(); // RFC 7252 4.4: start at random
                 config.last_fence = u64::from(self.config.epoch) << 32;
                 let memory = BeaconMemory::new(Status::Deployed, Pheromones::default(), 0);
                 Arc::new(Mutex::new(Mote::new(config, memory)))
@@ -327,9 +328,8 @@ fn serve_group(
     deadline: Option<Instant>,
     poll: Duration,
 ) {
-    // std seeds every RandomState at random; its hashes of distinct draws are the host's
-    // entropy for the delays (the core takes none).
-    let (seeds, mut draws) = (RandomState::new(), 0u64);
+    // The host's own entropy for the delays, from the OS (the core takes none).
+    let mut entropy = ChaCha8Rng::from_os_rng();
     let mut waiting = BinaryHeap::new();
     let mut buffer = [0u8; MAX_DATAGRAM + 1];
     while serving(stop, deadline) {
@@ -345,16 +345,11 @@ fn serve_group(
         for (index, mote) in motes.iter().enumerate() {
             let answer = mote.lock().expect("a mote's state poisoned by a panic").handle_multicast(clock.now(), sender, &buffer[..len]);
             if let Some(bytes) = answer {
-                draws += 1;
-                let delay = leisure_delay_ms(seeds.hash_one(draws) as u32, DEFAULT_LEISURE_MS);
+                let delay = leisure_delay_ms(entropy.random(), DEFAULT_LEISURE_MS);
                 waiting.push(Reverse(Answer { due: received + Duration::from_millis(delay.into()), mote: index, to: sender, bytes }));
             }
         }
     }
-}
-
-fn random_u16(seeds: &RandomState, id: u32) -> u16 {
-    seeds.hash_one(id) as u16
 }
 
 #[cfg(test)]
