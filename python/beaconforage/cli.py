@@ -918,16 +918,13 @@ def _coap_address(text: str) -> tuple[str, int]:
 
 
 def _group_address(text: str) -> tuple[str, int]:
-    """`ADDR:PORT` of a multicast group."""
-    import ipaddress
+    """`ADDR:PORT` (`[V6]:PORT`) of a multicast group."""
+    from beaconforage.addresses import socket_address
 
-    address, _, port = text.rpartition(":")
-    try:
-        if not (ipaddress.ip_address(address.strip("[]")).is_multicast and 0 < int(port) < 65536):
-            raise ValueError
-    except ValueError:
-        raise ValueError(f"--group {text}: a multicast ADDR:PORT, e.g. 224.0.1.187:5683") from None
-    return address.strip("[]"), int(port)
+    address = socket_address(text)
+    if address is None or not address[0].is_multicast or address[1] == 0:
+        raise ValueError(f"--group {text}: a multicast ADDR:PORT, e.g. 224.0.1.187:5683")
+    return str(address[0]), address[1]
 
 
 _NETWORK_OPTIONS: dict[tuple[int | str, ...], str] = {("faults", "loss"): "--loss", ("faults", "duplication"): "--duplication", ("faults", "max_delay_ms"): "--delay"}
