@@ -110,7 +110,8 @@ impl Simulation {
     /// 0. `tick_remote_beacons`: with hardware in the loop, the motes' clocks read the step;
     /// 1. `release_robots`: robots due enter the field;
     /// 2. `run_controllers`: controllers whose motor program ended decide, until each
-    ///    starts its next motor program (radio messages are answered at once);
+    ///    starts its next motor program (radio messages are answered at once; a survey
+    ///    that ended is seen here, from where the robot stands as its controller wakes);
     /// 3. `advance_programs`: motion, collisions, turning, in robot order;
     /// 4. `check_sight`: travel sight checks and panic searches;
     /// 5. `exchange_pheromones`: motes due broadcast to the motes in range (D56; off in
@@ -118,7 +119,9 @@ impl Simulation {
     /// 6. `apply_events`: events scheduled for this step;
     /// 7. `record_measurements`.
     ///
-    /// Pheromone decay has no stage: beacons apply it lazily when read (D1).
+    /// Pheromone decay has no stage: beacons apply it lazily when read (D1). The stages
+    /// that need only the world are functions of it (`motion`, `sensing`, `exchange`,
+    /// `events`); those that need the controllers or the series are the Simulation's.
     // NOTE: sensing after motion means a robot sees where everyone is after this step's
     // moves; events after sensing means a strip removal is seen from the next step on.
     pub fn step(&mut self) {
