@@ -29,15 +29,14 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
+from beaconforage.diagnostics import format_value, translate
+from beaconforage.overrides import parse_value, resolve_key
 from beaconforage.scenario import (
+    SCENARIO_KEYS,
     SCENARIOS,
     Override,
     Scenario,
     ScenarioError,
-    _format_value,
-    _parse_value,
-    _resolve_key,
-    _translate,
     named_file,
     read_toml,
     scenario_from,
@@ -146,7 +145,7 @@ class Experiment(_Table):
                 raise PydanticCustomError(
                     "scenario_constraint",
                     "{key} = {value}: {reason}",
-                    {"key": f"factors[{index}].values", "value": _format_value(factor.values),
+                    {"key": f"factors[{index}].values", "value": format_value(factor.values),
                      "reason": f"{repeated[0]:g} appears twice"},
                 )
         return self
@@ -268,7 +267,7 @@ def load_reading(path: str | Path) -> Reading:
         return Reading.model_validate({**data, "source": source})
     except ValidationError as error:
         first, *rest = error.errors(include_url=False)
-        raise _translate(first, data, source, {}, len(rest), Reading) from None
+        raise translate(first, data, source, {}, len(rest), Reading) from None
 
 
 def load_experiment(path: str | Path, runs: int | None = None, reading: str | Path | None = None) -> Experiment:
@@ -295,7 +294,7 @@ def load_experiment(path: str | Path, runs: int | None = None, reading: str | Pa
         experiment = Experiment.model_validate({**data, "source": source})
     except ValidationError as error:
         first, *rest = error.errors(include_url=False)
-        raise _translate(first, data, source, {}, len(rest), Experiment) from None
+        raise translate(first, data, source, {}, len(rest), Experiment) from None
     if not experiment.base_path().is_file():
         raise ScenarioError(source, "no such scenario file", "scenario", repr(experiment.scenario))
     if reading is not None:
@@ -331,8 +330,8 @@ def vary_experiment(scenario: str | Path, varies: list[str], runs: int = 100) ->
         option = f"--vary {text}"
         if not equals or not key.strip() or not listed.strip():
             raise ScenarioError(option, "give a key and its values, as KEY=V1,V2,...")
-        dotted = ".".join(_resolve_key(Override(key.strip(), listed, option)))
-        values = [_parse_value(value.strip()) for value in listed.split(",")]
+        dotted = ".".join(resolve_key(Override(key.strip(), listed, option), SCENARIO_KEYS))
+        values = [parse_value(value.strip()) for value in listed.split(",")]
         for value in values:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ScenarioError(option, f"{value!r} is not a number")

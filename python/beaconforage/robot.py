@@ -29,8 +29,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pydantic_core import PydanticCustomError
 
 from beaconforage.addresses import socket_address
+from beaconforage.diagnostics import format_value, translate
 from beaconforage.files import read_key_file
-from beaconforage.scenario import ControllerSpec, ProbabilitySpec, ScenarioError, _format_value, _translate, read_toml
+from beaconforage.scenario import ControllerSpec, ProbabilitySpec, ScenarioError, read_toml
 
 __all__ = ["ROBOT_PROGRAM", "RobotConfig", "load_robot", "robot_program", "run_robot", "telemetry_recording"]
 
@@ -51,7 +52,7 @@ FilePath = Annotated[Path, Field(strict=False)]
 
 def _constraint(key: str, value: Any, reason: str) -> PydanticCustomError:
     """A rule across keys broken, reported at `key` (showing `value` unless None)."""
-    shown = None if value is None else _format_value(value)
+    shown = None if value is None else format_value(value)
     return PydanticCustomError("scenario_constraint", "{reason}", {"key": key, "value": shown, "reason": reason})
 
 
@@ -295,7 +296,7 @@ def load_robot(path: str | Path) -> RobotConfig:
         config = RobotConfig.model_validate(data)
     except ValidationError as error:
         first, *rest = error.errors(include_url=False)
-        raise _translate(first, data, source, {}, len(rest), RobotConfig) from None
+        raise translate(first, data, source, {}, len(rest), RobotConfig) from None
     folder = Path(path).resolve().parent
     anchored = {}
     for table, key in (("camera", "device"), ("camera", "directory"), ("motes", "key_file"), ("telemetry", "log")):
@@ -333,7 +334,7 @@ def load_robot(path: str | Path) -> RobotConfig:
 
 def _path(path: str | Path) -> str:
     """A path as an error message shows it: whole, in quotes."""
-    return _format_value(str(path), limit=len(str(path)) + 2)
+    return format_value(str(path), limit=len(str(path)) + 2)
 
 
 def robot_program() -> str:

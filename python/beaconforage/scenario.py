@@ -12,7 +12,7 @@ Example:
     >>> scenario = load_scenario("scenarios/validation.toml", {"robots.count": "16"})
     >>> scenario.robots.count
     16
-    >>> scenario.nest.radius  # D20: 3 x robot radius
+    >>> scenario.nest[0].radius  # D20: 3 x robot radius
     6.0
 """
 
@@ -20,19 +20,21 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import difflib
 import hashlib
 import itertools
 import json
 import math
 import os
 import tomllib
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_serializer, model_validator
 from pydantic_core import PydanticCustomError
+
+from beaconforage.diagnostics import ScenarioError, format_value, translate
+from beaconforage.overrides import Override, Schema, apply_override, parse_value, resolve_key
 
 __all__ = [
     "BeaconSpec",
@@ -60,45 +62,6 @@ _U32_MAX = 2**32 - 1
 _U64_MAX = 2**64 - 1
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
-
-
-class ScenarioError(Exception):
-    """A scenario that cannot be used, with where and why, as one line.
-
-    `str(error)` reads like `scenarios/x.toml: probabilities.p_occlude = 1.5: must be at
-    most 1`, naming the file (or the `--set` override) the bad value came from.
-
-    Attributes:
-        source: The file path, or the override (`--set KEY=VALUE`), that is at fault.
-        key: The dotted key (`beacons.placed[3].x`), or None for the whole file.
-        value: The offending value as written, or None when there is none to show.
-        reason: What is wrong, e.g. `must be at most 1`.
-        more: How many further problems were found and not reported.
-    """
-
-    def __init__(
-        self,
-        source: str,
-        reason: str,
-        key: str | None = None,
-        value: str | None = None,
-        more: int = 0,
-    ) -> None:
-        self.source = source
-        self.key = key
-        self.value = value
-        self.reason = reason
-        self.more = more
-        super().__init__(str(self))
-
-    def __str__(self) -> str:
-        parts = [self.source, self.reason]
-        if self.key:
-            parts.insert(1, self.key if self.value is None else f"{self.key} = {self.value}")
-        line = ": ".join(parts)
-        if self.more:
-            line += f" (and {self.more} more problem{'s' if self.more > 1 else ''})"
-        return " ".join(line.splitlines())  # one line, whatever a message contained
 
 
 class _Table(BaseModel):
@@ -490,7 +453,7 @@ class Scenario(_Table):
         if speed > reach:
             raise _constraint(
                 "robots.forward_speed",
-                _format_value(speed),
+                format_value(speed),
                 f"more than beacons.range = {reach:g}: one step would pass everything a robot can see",
             )
         landmarks = self.landmarks()
@@ -532,13 +495,13 @@ class Scenario(_Table):
             if isinstance(event, StripRemoval) and event.width > width:
                 raise _constraint(
                     f"events[{index}].width",
-                    _format_value(event.width),
+                    format_value(event.width),
                     f"wider than field.width = {width:g}",
                 )
             if event.step > self.steps:
                 raise _constraint(
                     f"events[{index}].step",
-                    _format_value(event.step),
+                    format_value(event.step),
                     f"after the last step ({self.steps})",
                 )
         self._check_food_moves()
@@ -554,7 +517,7 @@ class Scenario(_Table):
         for _, index, event in moves:
             key = f"events[{index}]"
             if event.food >= len(self.food):
-                raise _constraint(f"{key}.food", _format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
+                raise _constraint(f"{key}.food", format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
             _check_inside(f"{key}.x", event.x, self.field.width, "field.width")
             _check_inside(f"{key}.y", event.y, self.field.height, "field.height")
             moving = nests + event.food
@@ -670,8 +633,8 @@ def _per(size_key: str, size: Callable[[Scenario], float]) -> Callable[[Scenario
 
 
 _RESPONSIBLE: dict[str, Callable[[Scenario], tuple[str, str, list[str]]]] = {
-    "robots": lambda s: ("robots.count", _format_value(s.robots.count), ["robots.count"]),
-    "beacons": lambda s: ("beacons.total", _format_value(s.beacons.total), ["beacons.total"]),
+    "robots": lambda s: ("robots.count", format_value(s.robots.count), ["robots.count"]),
+    "beacons": lambda s: ("beacons.total", format_value(s.beacons.total), ["beacons.total"]),
     "the robot grid": _per("robots.radius", lambda s: s.robots.radius),
     "the beacon grid": _per("beacons.range", lambda s: s.beacons.range),
     "the start places": _per("robots.radius", lambda s: s.robots.radius),
@@ -701,7 +664,7 @@ def _check_walls(scenario: Scenario) -> None:
             _check_inside(f"{where}.points[{j}][1]", y, field.height, "field.height")
         for j, (a, b) in enumerate(_wall_pieces(wall)):
             if a == b:
-                raise _constraint(f"{where}.points[{j}]", _format_value(a), "the same point as the next: a wall of no length")
+                raise _constraint(f"{where}.points[{j}]", format_value(a), "the same point as the next: a wall of no length")
     radius = scenario.robots.radius
     spots = [(name, landmark, landmark.radius) for name, landmark in scenario.landmarks()]
     spots += [(f"beacons.placed[{i}]", beacon, radius) for i, beacon in enumerate(scenario.beacons.placed)]
@@ -760,144 +723,21 @@ def _check_apart(key: str, landmark: LandmarkSpec, other_key: str, other: Landma
 def _check_inside(key: str, value: float, limit: float, limit_key: str) -> None:
     if not 0.0 <= value <= limit:
         reason = f"outside the field (0 to {limit_key} = {limit:g})"
-        raise _constraint(key, _format_value(value), reason)
+        raise _constraint(key, format_value(value), reason)
 
 
-# --- overrides -------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Override:
-    """One `KEY=VALUE` change applied to the file's contents before validation.
-
-    Attributes:
-        key: A dotted path (`probabilities.p_occlude`) or a bare leaf name (`p_occlude`)
-            that names exactly one leaf of the schema.
-        value: Text is parsed as a TOML value (`1.5`, `true`, `"x"`, `[1, 2]`), and text
-            that is not one is taken as a plain string; any other value (a number, a list,
-            from an experiment file) is used as it is.
-        source: How to name this override in error messages.
-    """
-
-    key: str
-    value: Any
-    source: str = ""
-
-    def __post_init__(self) -> None:
-        if not self.source:
-            object.__setattr__(self, "source", f"--set {self.key}={self.value}")
-
-    @classmethod
-    def parse(cls, text: str) -> Override:
-        """Parse `KEY=VALUE` (as given to `--set`).
-
-        Raises:
-            ScenarioError: If there is no `=` or no key.
-        """
-        key, sep, value = text.partition("=")
-        if not sep or not key.strip():
-            raise ScenarioError(f"--set {text}", "expected KEY=VALUE")
-        return cls(key.strip(), value.strip(), f"--set {text}")
-
-
-def _schema_paths(
-    model: type[BaseModel], prefix: tuple[str, ...] = ()
-) -> Iterator[tuple[tuple[str, ...], bool]]:
-    """Every (dotted path, is_leaf) of the schema; lists (placed, events) are leaves, but
-    the landmarks' fields are reached as those of their table (`nest.x`)."""
-    for name, info in model.model_fields.items():
-        path = (*prefix, name)
-        annotation = info.annotation
-        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-            yield path, False
-            yield from _schema_paths(annotation, path)
-        elif ".".join(path) in _LANDMARK_PATHS:
-            yield path, False
-            yield from _schema_paths(LandmarkSpec, path)
-        else:
-            yield path, True
-
+# --- overrides and loading ------------------------------------------------------------
 
 # A nest or food source, written as one table (`nest.x`) or as several (`nest.1.x`).
 _LANDMARK_PATHS = ("nest", "food")
 
-
-_PATHS: dict[str, bool] = {".".join(path): leaf for path, leaf in _schema_paths(Scenario)}
-
-
-# List-valued keys whose items an override may reach by index: `events.0.width`.
-_LIST_PATHS = ("beacons.placed", "events", *_LANDMARK_PATHS)
-
-
-def _resolve_key(override: Override) -> tuple[str, ...]:
-    key = override.key
-    if key in _PATHS:
-        return tuple(key.split("."))
-    for list_path in _LIST_PATHS:
-        index, _, rest = key.removeprefix(list_path + ".").partition(".")
-        if key.startswith(list_path + ".") and index.isdigit() and rest:
-            return (*list_path.split("."), index, *rest.split("."))
-    leaves = [path for path, leaf in _PATHS.items() if leaf]
-    if "." not in key:
-        candidates = [path for path in leaves if path.rsplit(".", 1)[-1] == key]
-        if len(candidates) == 1:
-            return tuple(candidates[0].split("."))
-        if candidates:
-            raise ScenarioError(
-                override.source,
-                f"ambiguous key '{key}': could be {', '.join(candidates)}",
-            )
-    names = list(_PATHS) + sorted({path.rsplit(".", 1)[-1] for path in leaves})
-    close = difflib.get_close_matches(key, names, n=1)
-    hint = f" (did you mean {close[0]}?)" if close else ""
-    raise ScenarioError(override.source, f"unknown key '{key}'{hint}")
-
-
-def _parse_value(text: str) -> Any:
-    """A TOML value, or the text itself when it is not one (so `name=fast` works)."""
-    try:
-        parsed = tomllib.loads(f"value = {text}")
-    except (tomllib.TOMLDecodeError, RecursionError):
-        return text
-    # A value with a newline could smuggle in other keys; then it is just text.
-    return parsed["value"] if list(parsed) == ["value"] else text
-
-
-def _apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, source: str) -> None:
-    if path[0] in _LANDMARK_PATHS and len(path) > 2 and path[1].isdigit() and not isinstance(data.get(path[0]), list):
-        # One landmark, written as a table (or left out): it is item 0, and the only one.
-        if path[1] != "0":
-            raise ScenarioError(source, f"{path[0]} is one table: item {path[1]} is not there (several are [[{path[0]}]] tables)", ".".join(path[:2]))
-        path = (path[0], *path[2:])
-    table: Any = data
-    for depth, part in enumerate(path[:-1]):
-        dotted = ".".join(path[: depth + 1])
-        if isinstance(table, list):  # an index into events, beacons.placed or the landmarks
-            if not part.isdigit():
-                raise _not_an_index(source, path[:depth], part)
-            if int(part) >= len(table):
-                raise ScenarioError(source, f"no item {part} (there are {len(table)})", dotted)
-            child = table[int(part)]
-        else:
-            indexed = path[depth + 1].isdigit()
-            child = table.setdefault(part, [] if ".".join(path[: depth + 1]) in _LIST_PATHS and indexed else {})
-        if not isinstance(child, dict | list):
-            raise ScenarioError(source, "must be a table", dotted, _format_value(child))
-        table = child
-    if isinstance(table, list):
-        if not path[-1].isdigit():
-            raise _not_an_index(source, path[:-1], path[-1])
-        raise ScenarioError(source, "set a field of the item, not the item", ".".join(path))
-    table[path[-1]] = value
-
-
-def _not_an_index(source: str, listed: tuple[str, ...], part: str) -> ScenarioError:
-    """A key that goes into a list (`nest`, written as several) by a field name, not an index."""
-    name = ".".join(listed)
-    return ScenarioError(source, f"{name} is a list: name an item by its index ({name}.0.{part})", f"{name}.{part}")
-
-
-# --- loading and error translation -----------------------------------------------------
+SCENARIO_KEYS = Schema(
+    Scenario,
+    one_or_many=_LANDMARK_PATHS,
+    # List-valued keys whose items an override may reach by index: `events.0.width`.
+    indexed=("beacons.placed", "events", *_LANDMARK_PATHS),
+)
+"""The keys `--set` (and an experiment's `set`) can reach in a scenario file."""
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -997,9 +837,9 @@ def scenario_from(
 
     sources: dict[tuple[str, ...], str] = {}
     for change in changes:
-        key_path = _resolve_key(change)
-        value = _parse_value(change.value) if isinstance(change.value, str) else change.value
-        _apply_override(data, key_path, value, change.source)
+        key_path = resolve_key(change, SCENARIO_KEYS)
+        value = parse_value(change.value) if isinstance(change.value, str) else change.value
+        apply_override(data, key_path, value, change.source, SCENARIO_KEYS)
         sources[key_path] = change.source
     return _validate(data, source, sources)
 
@@ -1011,143 +851,17 @@ def _validate(
         return Scenario.model_validate(data)
     except ValidationError as error:
         first, *rest = error.errors(include_url=False)
-        raise _translate(first, data, source, override_sources, len(rest)) from None
+        raise translate(_as_written(first, data), data, source, override_sources, len(rest), Scenario) from None
 
 
-def _translate(
-    error: Any,
-    data: Mapping[str, Any],
-    source: str,
-    override_sources: Mapping[tuple[str, ...], str],
-    more: int,
-    root: type[BaseModel] | None = None,
-) -> ScenarioError:
-    """One validation error of `root`'s file (a scenario unless said) as a ScenarioError."""
-    kind: str = error["type"]
-    ctx: dict[str, Any] = error.get("ctx") or {}
+def _as_written(error: Any, data: Mapping[str, Any]) -> Any:
+    """A validation error located as the file writes the key: without the event's kind,
+    which pydantic puts in the location, and without the index of a landmark written as
+    one table."""
     loc: tuple[str | int, ...] = tuple(error["loc"])
     if len(loc) > 2 and loc[0] == "events" and isinstance(loc[2], str) and loc[2] != "kind":
         loc = loc[:2] + loc[3:]  # pydantic puts the union's tag in the location
     if len(loc) > 1 and loc[0] in _LANDMARK_PATHS and loc[1] == 0 and not isinstance(data.get(str(loc[0])), list):
         loc = loc[:1] + loc[2:]  # a landmark written as one table: no index to show
-    blamed: list[tuple[str, ...]] = []
-    if kind == "scenario_constraint":
-        key, value = ctx["key"], ctx["value"]
-        loc = tuple(key.replace("[", ".").replace("]", "").split("."))
-        blamed = [tuple(k.split(".")) for k in ctx.get("keys", [])]
-    elif kind in ("union_tag_invalid", "union_tag_not_found"):
-        loc = (*loc, "kind")
-        key = _dotted(loc)
-        value = _format_value(ctx["tag"]) if kind == "union_tag_invalid" else None
-    else:
-        key = _dotted(loc)
-        value = None if kind == "missing" else _format_value(error["input"])
-    # Name the override when the bad value (or a table containing it) came from one.
-    path = tuple(str(part) for part in loc)
-    for override_path, override_source in override_sources.items():
-        for blame in [path, *blamed]:
-            if blame[: len(override_path)] == override_path or override_path[: len(blame)] == blame:
-                source = override_source
-    reason = _reason(kind, ctx, loc, error["msg"], root or Scenario)
-    return ScenarioError(source, reason, key or None, value, more)
+    return {**error, "loc": loc}
 
-
-def _reason(kind: str, ctx: Mapping[str, Any], loc: tuple[str | int, ...], msg: str, root: type[BaseModel]) -> str:
-    match kind:
-        case "greater_than":
-            return (
-                "must be positive" if ctx["gt"] == 0 else f"must be greater than {_num(ctx['gt'])}"
-            )
-        case "greater_than_equal":
-            return f"must be at least {_num(ctx['ge'])}"
-        case "less_than_equal":
-            return f"must be at most {_num(ctx['le'])}"
-        case "less_than":
-            return f"must be less than {_num(ctx['lt'])}"
-        case "extra_forbidden":
-            # `source` and `reading` are filled in by the loaders, never written in a file.
-            known = [name for name in _model_at(loc[:-1], root).model_fields if name not in ("source", "reading")]
-            close = difflib.get_close_matches(str(loc[-1]), known, n=1)
-            if close:
-                return f"unknown key (did you mean {close[0]}?)"
-            return f"unknown key (known: {', '.join(known)})"
-        case "missing":
-            return "missing key"
-        case "int_type" | "int_parsing" | "int_from_float":
-            return "must be an integer"
-        case "float_type" | "float_parsing":
-            return "must be a number"
-        case "finite_number":
-            return "must be a finite number"
-        case "string_type":
-            return "must be a string"
-        case "string_too_short":
-            return "must not be empty"
-        case "too_short":
-            return "must not be empty" if ctx["min_length"] == 1 else f"must have at least {ctx['min_length']} items"
-        case "bool_type" | "bool_parsing":
-            return "must be true or false"
-        case "literal_error":
-            return f"must be one of {ctx['expected']}"
-        case "model_type" | "model_attributes_type" | "dict_type":
-            return "must be a table"
-        case "list_type":
-            return "must be a list"
-        case "union_tag_invalid":
-            return f"unknown event kind (known: {ctx['expected_tags']})"
-        case "union_tag_not_found":
-            return "missing key"
-        case "scenario_constraint":
-            return ctx["reason"]
-        case _:
-            return msg
-
-
-def _model_at(loc: tuple[str | int, ...], root: type[BaseModel]) -> type[BaseModel]:
-    """The model class describing the table at `loc` of `root` (list indices step into
-    items)."""
-    model: type[BaseModel] = root
-    for part in loc:
-        if isinstance(part, str):
-            model = _model_in(model.model_fields[part].annotation) or model
-    return model
-
-
-def _model_in(annotation: Any) -> type[BaseModel] | None:
-    """The first model class in an annotation such as `list[Annotated[Union[X], ...]]`."""
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for inner in getattr(annotation, "__args__", ()):
-        if found := _model_in(inner):
-            return found
-    return None
-
-
-def _num(bound: float) -> str:
-    """A bound as a person writes it: `1`, not `1.0`; `4294967295`, not `4.29e+09`."""
-    return str(int(bound)) if float(bound).is_integer() else f"{bound:g}"
-
-
-def _dotted(loc: Sequence[str | int]) -> str:
-    text = ""
-    for part in loc:
-        if isinstance(part, int):
-            text += f"[{part}]"
-        else:
-            text += f".{part}" if text else part
-    return text
-
-
-def _format_value(value: Any, limit: int = 60) -> str:
-    """A value as TOML would write it, shortened to one short line."""
-    if isinstance(value, str):
-        text = json.dumps(value, ensure_ascii=False)
-    elif isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, dict):
-        text = "{" + ", ".join(f"{k} = {_format_value(v)}" for k, v in value.items()) + "}"
-    elif isinstance(value, list):
-        text = "[" + ", ".join(_format_value(v) for v in value) + "]"
-    else:
-        text = str(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
