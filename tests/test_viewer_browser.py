@@ -8,9 +8,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from beaconforage import load_scenario, run
 from beaconforage.record import Recorder
+from beaconforage.render import heat_grid, network_edges
+from beaconforage.run import PHEROMONES
+from beaconforage.snapshots import Frame, layout_message
 from conftest import CHROMIUM, CHROMIUM_ARGS, SCENARIOS, Viewer
 
 pytestmark = [pytest.mark.core, pytest.mark.browser]
@@ -292,3 +296,71 @@ def test_walls_several_nests_and_a_food_that_moves_are_drawn_where_they_are(brow
         opened.close()
         process.stop()
     assert problems == [], problems
+
+
+# --- the page's drawing computes what render.py's does --------------------------------------
+
+# Real runs: defaults' square field with beacons carried and in the dispenser (out of the
+# field) and no foraging pheromone yet; validation's 65 x 100 field, every pheromone laid.
+TWIN_RUNS = {"defaults": (DEFAULTS, 1600), "validation": (SCENARIOS / "validation.toml", 400)}
+
+# viewer.js keeps heat in a Float32Array, and its Gaussians too: three float32 roundings
+# (2**-24 each, about 6e-8) against numpy's float64, so 1e-6 is some five times their sum.
+FLOAT32_RTOL = 1e-6
+# viewer.js skips a beacon's rows where its heat is below 1e-3: an alpha of at most
+# 255 * 1e-3 * heat_alpha = 0.14, which rounds to 0, so nothing it would paint is lost.
+HEAT_SKIPPED = 1e-3
+
+
+@pytest.fixture(scope="module", params=list(TWIN_RUNS))
+def snapshot(request: pytest.FixtureRequest) -> tuple[dict[str, Any], Frame]:
+    """The layout and a frame of a short run, as render.py draws them."""
+    import beaconforage._core as core
+
+    path, steps = TWIN_RUNS[request.param]
+    simulation = core.Simulation(load_scenario(path).to_core(), 1)
+    simulation.advance(steps)
+    return layout_message(simulation.layout()), Frame.from_snapshot(simulation.snapshot())
+
+
+def exact_beacons(frame: Frame) -> dict[str, list[Any]]:
+    """The frame's beacons as a frame message has them (booleans as 0 and 1), but with the
+    frame's own floats (float32, exactly as doubles) rather than rounded for the wire: the
+    twins read the very same numbers."""
+    return {
+        name: (values.astype(np.float64) if values.dtype.kind == "f" else values.astype(np.int64)).tolist()
+        for name, values in frame.beacons.items()
+    }
+
+
+def test_the_browser_draws_the_network_edges_render_draws(page: Any, snapshot: tuple[dict[str, Any], Frame]) -> None:
+    layout, frame = snapshot
+    expected = network_edges(layout, frame)
+    drawn = page.evaluate("([layout, beacons]) => viewer.networkEdges(layout, beacons)", [layout, exact_beacons(frame)])
+    result = {(a, b) for a, b in drawn}
+    assert len(result) == len(drawn), "the page draws an edge twice"
+    assert len(expected) >= 45, "too small a network to compare"  # validation's 45, defaults' 136
+    assert result == set(expected)
+
+
+def test_the_browser_spreads_the_heat_render_spreads(page: Any, snapshot: tuple[dict[str, Any], Frame]) -> None:
+    layout, frame = snapshot
+    drawn = page.evaluate(
+        """([layout, beacons, pheromones]) => {
+            const { columns, rows, grids } = viewer.heatGrids(layout, viewer.hello.style, beacons, pheromones);
+            return { columns, rows, grids: grids.map((grid) => Array.from(grid)) };
+        }""",
+        [layout, exact_beacons(frame), list(PHEROMONES)],
+    )
+    laid = 0
+    for name, values in zip(PHEROMONES, drawn["grids"], strict=True):
+        expected = heat_grid(layout, frame, name)
+        assert (drawn["rows"], drawn["columns"]) == expected.shape
+        result = np.array(values).reshape(expected.shape)[::-1]  # the page's row 0 is the field's top
+        seen = expected >= HEAT_SKIPPED
+        np.testing.assert_allclose(result[seen], expected[seen], rtol=FLOAT32_RTOL, atol=0, err_msg=name)
+        # Below that, the page leaves out some beacons' faint tails: never more heat than render's.
+        faint = result[~seen]
+        assert np.all((faint >= 0) & (faint <= expected[~seen] * (1 + FLOAT32_RTOL))), name
+        laid += bool(seen.any())
+    assert laid >= 2, "too few pheromones laid to compare"

@@ -331,6 +331,7 @@
     }
     return edges;
   }
+  viewer.networkEdges = networkEdges; // for tests: render.network_edges' twin
 
   // The heat of render.heat_grid: each deployed beacon's value relative to the frame's
   // largest, spread as a Gaussian; the strongest beacon at a point wins. With several
@@ -374,12 +375,19 @@
     return grid;
   }
 
-  function drawHeat(ctx, g, layout, style, beacons, pheromones) {
-    if (!pheromones.length) return;
+  // The heat layers' grids that drawHeat paints, 128 cells along the field's longer side
+  // (render.heat_grid's `cells`); each grid's row 0 is the top of the field.
+  function heatGrids(layout, style, beacons, pheromones) {
     const cells = 128;
     const columns = Math.max(1, Math.round((cells * layout.width) / Math.max(layout.width, layout.height)));
     const rows = Math.max(1, Math.round((cells * layout.height) / Math.max(layout.width, layout.height)));
     const grids = pheromones.map((name) => heatGrid(layout, style, beacons, name, columns, rows));
+    return { columns, rows, grids };
+  }
+
+  function drawHeat(ctx, g, layout, style, beacons, pheromones) {
+    if (!pheromones.length) return;
+    const { columns, rows, grids } = heatGrids(layout, style, beacons, pheromones);
     const colours = pheromones.map((name) => rgb(style.heat[name]));
     heatCanvas.width = columns;
     heatCanvas.height = rows;
@@ -398,6 +406,8 @@
     ctx.imageSmoothingEnabled = true;
     ctx.drawImage(heatCanvas, g.x(0), g.y(layout.height), layout.width * g.scale, layout.height * g.scale);
   }
+
+  viewer.heatGrids = heatGrids; // for tests: render.heat_grid's twin
 
   function rgb(hex) {
     const n = parseInt(hex.slice(1), 16);
