@@ -53,6 +53,21 @@ def test_recording_round_trip_gives_back_the_snapshots(tmp_path: Path) -> None:
 
 
 @pytest.mark.core
+def test_frames_and_the_stub_name_every_column_the_snapshot_has() -> None:
+    # The snapshot's columns are written in Rust (snapshot.rs); frames keep them by the
+    # names of ROBOT_FIELDS and BEACON_FIELDS, so a column added there alone would be lost.
+    import beaconforage._core as core
+
+    snapshot = core.Simulation(load_scenario(VALIDATION).to_core(), 1).snapshot()
+    assert set(snapshot["robots"]) == set(ROBOT_FIELDS)
+    assert set(snapshot["beacons"]) == set(BEACON_FIELDS) | {"id"}  # a beacon's id is its index
+    stub = (Path(core.__file__).parent / "_core.pyi").read_text()
+    docs = stub[stub.index("def snapshot(") :].split("    def ", 1)[0]
+    for name in set(snapshot["robots"]) | set(snapshot["beacons"]):
+        assert f"`{name}`" in docs, f"_core.pyi's Simulation.snapshot does not name the field {name}"
+
+
+@pytest.mark.core
 def test_recording_changes_nothing_in_the_run() -> None:
     scenario = load_scenario(SCENARIOS / "defaults.toml", {"steps": "1500"})
     watched = run(scenario, 2, recorder=Recorder(scenario, 2, every=7))

@@ -256,6 +256,16 @@ mod tests {
         (0..beacons.list.len() as u32).map(|id| beacons.memory(BeaconId(id))).collect()
     }
 
+    /// `mote serve` serves its motes on the host's defaults, with no scenario, and a link
+    /// leases as long as the disuse period (D50): both must be the paper's (D1, D22).
+    #[test]
+    fn the_host_and_link_defaults_are_the_papers_beacon_defaults() {
+        let beacons = defaults().beacons;
+        let host = HostConfig::default().beacon;
+        assert_eq!((host.decay, host.disuse_period), (beacons.decay, beacons.disuse_period));
+        assert_eq!(ClientConfig::default().lease, beacons.disuse_period);
+    }
+
     #[test]
     fn validation_with_8_robots_on_the_network_is_the_in_process_run() {
         let scenario = validation();
