@@ -1,9 +1,12 @@
-"""The crates' structure, drawn from their imports: modules form no import circle, so each
-can be read (and replaced) from the bottom up (ARCHITECTURE.md)."""
+"""The code's structure, drawn from its imports: the modules of each crate, and those of
+the Python package, form no import circle, so each can be read (and replaced) from the
+bottom up (ARCHITECTURE.md)."""
 
 from __future__ import annotations
 
+import ast
 import re
+from pathlib import Path
 
 import pytest
 from conftest import REPO
@@ -20,6 +23,34 @@ def imports(crate: str) -> dict[str, set[str]]:
         code = (source / f"{module}.rs").read_text().split("#[cfg(test)]")[0]
         code = re.sub(r"//.*", "", code)  # doc links name modules without importing them
         graph[module] = set(re.findall(r"\bcrate::(\w+)", code)) & modules - {module}
+    return graph
+
+
+PACKAGE = REPO / "python" / "beaconforage"
+
+
+def python_imports() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports when it runs, in functions too (lazy
+    imports are still uses); imports for type checkers only are left out."""
+
+    def name(path: Path) -> str:
+        return path.relative_to(PACKAGE).with_suffix("").as_posix().replace("/", ".").removesuffix(".__init__")
+
+    paths = {name(path): path for path in PACKAGE.rglob("*.py") if path.name != "__init__.py" or path.parent != PACKAGE}
+    graph = {}
+    for module, path in paths.items():
+        used: set[str] = set()
+        nodes = [ast.parse(path.read_text())]
+        while nodes:
+            node = nodes.pop()
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                continue
+            if isinstance(node, ast.ImportFrom) and node.module:
+                used.add(node.module)
+            elif isinstance(node, ast.Import):
+                used.update(alias.name for alias in node.names)
+            nodes.extend(ast.iter_child_nodes(node))
+        graph[module] = {name.removeprefix("beaconforage.") for name in used} & paths.keys() - {module}
     return graph
 
 
@@ -48,3 +79,10 @@ def test_a_circle_is_found_where_there_is_one() -> None:
 def test_the_modules_of_a_crate_import_each_other_without_circles(crate: str) -> None:
     graph = imports(crate)
     assert circle(graph) is None, f"{crate}: {' -> '.join(circle(graph) or [])}"
+
+
+def test_the_modules_of_the_python_package_import_each_other_without_circles() -> None:
+    graph = python_imports()
+    assert {"run", "checkpoint", "scenario", "overrides", "diagnostics"} <= graph.keys()
+    assert "scenario" in graph["run"]  # the drawing sees the package's own imports
+    assert circle(graph) is None, " -> ".join(circle(graph) or [])
