@@ -1,23 +1,11 @@
 //! The robot side: [`MoteLink`], the controller's [`BeaconLink`] spoken as CoAP to motes.
 //!
-//! Every call is one exchange (RFC 7252 section 4.2): a confirmable request, retransmitted
-//! with the same message id after a timeout that doubles each time, until its
-//! piggybacked answer arrives or `max_retransmit` retransmissions went unanswered (then
-//! `LinkError::NoReply`). The paper's double send sends every transmission twice.
-//!
-//! Locks come with leases counted by the beacon's clock. The link keeps the fencing token
-//! of each lock it holds and sends it with status changes; it renews a lease once half of
-//! it is gone (on each call, and whenever the robot's radio loop calls
-//! [`MoteLink::maintain`]); and it forgets a lock whose lease ran out or whose release went
-//! unanswered, so it never renews a lock the controller let go and never claims one it
-//! may have lost.
-//!
-//! With a swarm key every request carries its tag (docs/protocol.md section 9).
-//!
-//! Datagrams go through a [`Transport`], which knows beacons by id (the robot paired the
-//! barcodes its camera read with the motes that answered discovery) and blocks until an
-//! answer comes or the wait is over: the radio of [`crate::radio`], in front of motes in
-//! this process or of mote threads on UDP ([`crate::host::UdpWire`]).
+//! Every call is one confirmable exchange (RFC 7252 section 4.2), retransmitted with
+//! backoff until answered or given up (`LinkError::NoReply`), and sent twice with the
+//! paper's double send. The link keeps the fencing token and lease of each lock it holds:
+//! it renews a lease at half ([`MoteLink::maintain`] too), and forgets a lock it may have
+//! lost, so it never claims one. Datagrams go through a [`Transport`] that knows beacons
+//! by id: [`crate::radio`], in front of motes in this process or of [`crate::wire::UdpWire`].
 
 use std::future::Future;
 use std::pin::pin;

@@ -1,19 +1,10 @@
-//! A UDP host for N virtual motes on a PC (cargo feature `host`; the core needs no OS).
+//! A UDP host for N virtual motes on a PC (cargo feature `host`; the mote itself needs no OS).
 //!
-//! Each mote gets its own `std::net::UdpSocket`, on consecutive ports from a base address
-//! (CoAP's 5683 on loopback by default), and its own thread: receive with a short
-//! timeout, [`Mote::handle`] at the beacon tick read from a [`Clock`], send the reply. A
-//! stop flag and an optional deadline end every loop. [`Host::spawn`] serves beacons
-//! 0..N-1: 0 the nest, 1 the food, the rest regular; all deployed, with zero pheromones;
-//! [`Host::spawn_motes`] serves motes set up by the caller (hardware in the loop).
-//!
-//! With a [`HostConfig::group`] the host also joins a multicast group (docs/protocol.md
-//! section 4) with one socket and one more thread: every datagram to the group goes to
-//! every mote's [`Mote::handle_multicast`], and each answer leaves from that mote's own
-//! socket after its own random delay. [`crate::epoch::next_epoch`] keeps the fencing tokens
-//! of successive runs apart (section 3.7); [`crate::wire::UdpWire`] is the robots' side.
-//!
-//! Not here: the IPv6 group `ff02::fd`.
+//! Each mote gets its own socket, on consecutive ports from a base address (CoAP's 5683 on
+//! loopback by default), and its own thread, which answers with [`Mote::handle`] at the
+//! beacon tick of a [`Clock`] until a stop flag or deadline. With [`HostConfig::group`] one
+//! more thread serves the multicast group (docs/protocol.md section 4): each mote answers
+//! from its own socket after its own random delay. Not here: the IPv6 group `ff02::fd`.
 
 use std::cmp::Reverse;
 use std::collections::binary_heap::{BinaryHeap, PeekMut};
