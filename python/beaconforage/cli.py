@@ -88,6 +88,16 @@ SetOption = Annotated[
         show_default=False,
     ),
 ]
+KeyFileOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--key-file",
+        metavar="PATH",
+        help="The swarm key, a file of 64 hex digits (docs/protocol.md section 9): motes check tags, robots sign.",
+        show_default=False,
+    ),
+]
+ClosedReadsOption = Annotated[bool, typer.Option("--closed-reads", help="With --key-file: reads need the tag too.")]
 
 
 @app.command("run")
@@ -103,6 +113,7 @@ def run_command(
     robots: Annotated[
         int | None, typer.Option("--robots", help="Override robots.count.", show_default=False)
     ] = None,
+    # Not SeedOption: with no --seed, a resumed or forked run keeps its checkpoint's seed.
     seed: Annotated[
         int | None, typer.Option("--seed", help="Random seed (0 to 2**64 - 1); default 1.", show_default=False)
     ] = None,
@@ -145,15 +156,7 @@ def run_command(
     double_send: Annotated[
         bool, typer.Option("--double-send", help="With --beacons-on-network: send every datagram twice.")
     ] = False,
-    key_file: Annotated[
-        Path | None,
-        typer.Option(
-            "--key-file",
-            metavar="PATH",
-            help="With --beacons-on-network: the swarm key (64 hex digits); motes check tags, robots sign.",
-            show_default=False,
-        ),
-    ] = None,
+    key_file: KeyFileOption = None,
     checkpoint_every: Annotated[
         int | None,
         typer.Option(
@@ -812,18 +815,8 @@ def mote_serve_command(
     tick_ms: Annotated[
         int, typer.Option("--tick-ms", min=1, max=2**32 - 1, help="One beacon tick in milliseconds.")
     ] = 1125,
-    key_file: Annotated[
-        Path | None,
-        typer.Option(
-            "--key-file",
-            metavar="PATH",
-            help="The swarm key, 64 hex digits: writes and locks then need its tag (docs/protocol.md section 9).",
-            show_default=False,
-        ),
-    ] = None,
-    closed_reads: Annotated[
-        bool, typer.Option("--closed-reads", help="With --key-file: reads need the tag too.")
-    ] = False,
+    key_file: KeyFileOption = None,
+    closed_reads: ClosedReadsOption = False,
 ) -> None:
     """Serve N beacon motes on consecutive UDP ports (0 the nest, 1 the food, the rest regular)."""
     from beaconforage._core import serve_motes  # ModuleNotFoundError is a user error (make build)
@@ -862,11 +855,8 @@ def mote_conform_command(
     address: Annotated[
         str, typer.Argument(metavar="coap://HOST[:PORT]", help="The mote to check (port 5683 if none is given).", show_default=False)
     ],
-    key_file: Annotated[
-        Path | None,
-        typer.Option("--key-file", metavar="PATH", help="The mote's swarm key, 64 hex digits (section 9).", show_default=False),
-    ] = None,
-    closed_reads: Annotated[bool, typer.Option("--closed-reads", help="With --key-file: the mote wants tags on reads too.")] = False,
+    key_file: KeyFileOption = None,
+    closed_reads: ClosedReadsOption = False,
     group: Annotated[
         str | None,
         typer.Option("--group", metavar="ADDR:PORT", help="Also check discovery by multicast on this group (section 4).", show_default=False),
@@ -992,6 +982,7 @@ def mote_campaign_command(
     rounds: Annotated[
         int, typer.Option("--rounds", min=1, max=10**12, help="Stop after this many granted locks.")
     ] = 10_000,
+    # The faults of `run` again, with a faulty radio as the default where `run`'s is perfect.
     loss: Annotated[float, typer.Option("--loss", metavar="P", help="Datagram loss.")] = 0.4,
     duplication: Annotated[float, typer.Option("--duplication", metavar="P", help="Datagram duplication.")] = 0.2,
     delay: Annotated[int, typer.Option("--delay", metavar="MS", min=0, help="Longest datagram delay.")] = 40,

@@ -108,6 +108,9 @@ def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
         OSError: As for `write_atomically`.
     """
     path = Path(path)
+    # Not tempfile.NamedTemporaryFile: it would give only the unique name. The two syncs
+    # (the file's, and the directory's after the rename) are what makes this durable, and
+    # tempfile does neither.
     temporary = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
         try:

@@ -57,6 +57,8 @@ class Faults(BaseModel):
             each other; on the radio's own clock, which costs the simulation no steps.
     """
 
+    # The checks below are also the binding's (`Faults::checked`, `swarm_key` in Rust), which
+    # any caller of `_core` meets; these come first, to name the option that was wrong.
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
     loss: float = 0.0
