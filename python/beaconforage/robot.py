@@ -38,6 +38,9 @@ __all__ = ["ROBOT_PROGRAM", "RobotConfig", "load_robot", "robot_program", "run_r
 ROBOT_PROGRAM = "forage-robot"
 """The runtime's program, built by `make robot` (`cargo build --release -p forage-robot`)."""
 
+# The checkout this module runs from: the firmware and the runtime are built there (`make
+# firmware`, `make robot`) and are not package data; an installed wheel finds the runtime on
+# the PATH or in $BEACONFORAGE_ROBOT, and a robot.toml names the firmware's files.
 _REPOSITORY = Path(__file__).resolve().parents[2]
 _U16 = 2**16 - 1
 _U32 = 2**32 - 1
