@@ -105,6 +105,9 @@ fn turn_towards(world: &mut World, i: RobotId, direction: Vec2) -> bool {
 
 /// One step along `route` towards `goal`: turn, or drive (sliding along what it touches).
 /// Returns `None` while turning, else what the move ran into.
+// Inlined, as `move_robot` is: each is called once every travel step, and the calls passed
+// their answers through memory (2% of a run's instructions each; benches/RESULTS.md).
+#[inline(always)]
 fn drive(world: &mut World, i: RobotId, route: &mut Route, goal: Vec2) -> Option<Option<Contact>> {
     let (position, heading) = (world.robots[i].position, world.robots[i].heading);
     // The goal's distance, once: `normalized_or` and `distance` would each take this root.
@@ -221,6 +224,7 @@ fn advance_spiral(world: &mut World, i: RobotId, spiral: &mut SpiralState) {
 
 /// Move robot `i` by `displacement`, stopping at the first contact; with `slide`, the rest
 /// of the move continues along the obstacle's surface. Returns the first contact.
+#[inline(always)]
 pub fn move_robot(world: &mut World, i: RobotId, displacement: Vec2, slide: bool) -> Option<Contact> {
     let from = world.robots[i].position;
     let (t, contact) = sweep(world, i, from, displacement);
