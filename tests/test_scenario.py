@@ -396,7 +396,7 @@ def test_scenario_hash_changes_with_any_value() -> None:
     assert result != unexpected
 
 
-# --- validation.toml: SPEC 5.1 and D15 ---
+# --- validation.toml: SPEC section 5 (the paper's 5.1) and D15 ---
 
 TRAIL = [(0, 0), (0, 1), (1, 1), (1, 2), (2, 2), (2, 3), (3, 3), (3, 4), (3, 5), (3, 6)]
 

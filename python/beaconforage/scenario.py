@@ -2,10 +2,10 @@
 
 A scenario is everything a run needs besides its seed. It is written as a TOML file whose
 tables mirror the Rust type `forage_sim::scenario::Scenario` one to one; every key may be
-left out and then takes the paper's simulation default (SPEC section 6). A few defaults
-are derived from other values (the landmark radius, the disuse period, gamma, the detour
-distance); they stay `None` until the model validator resolves them, so the dict handed
-to Rust is always complete.
+left out and then takes the paper's simulation default (SPEC section 5, the paper's
+section 6). A few defaults are derived from other values (the landmark radius, the disuse
+period, gamma, the detour distance); they stay `None` until the model validator resolves
+them, so the dict handed to Rust is always complete.
 
 Example:
     >>> from beaconforage.scenario import load_scenario
@@ -33,10 +33,12 @@ from typing import Annotated, Any, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_serializer, model_validator
 from pydantic_core import PydanticCustomError
 
-from beaconforage.diagnostics import ScenarioError, format_value, translate
+from beaconforage.diagnostics import format_value, translate
+from beaconforage.errors import ScenarioError
 from beaconforage.overrides import Override, Schema, apply_override, parse_value, resolve_key
 
 __all__ = [
+    "SCENARIO_KEYS",
     "BeaconSpec",
     "ControllerSpec",
     "FieldSpec",
@@ -347,9 +349,9 @@ def _constraint(key: str, shown: str, reason: str, keys: Sequence[str] = ()) -> 
 class Scenario(_Table):
     """One run's full description; with a seed it determines the run completely.
 
-    Every field defaults to the paper's simulation defaults (SPEC section 6), so
-    `Scenario()` is the defaults scenario and `Scenario(robots={"count": 8})` differs from
-    it in one value. Derived defaults are resolved on validation.
+    Every field defaults to the paper's simulation defaults (SPEC section 5, the paper's
+    section 6), so `Scenario()` is the defaults scenario and `Scenario(robots={"count": 8})`
+    differs from it in one value. Derived defaults are resolved on validation.
 
     Attributes:
         name: A short name, used in reports.
