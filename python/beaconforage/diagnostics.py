@@ -1,5 +1,5 @@
-"""Bad input as one line a person can act on (`ScenarioError`, and pydantic's errors put into
-it), shared so that scenario, experiment and robot files and `--set` all fail alike."""
+"""Bad input as one line a person can act on: pydantic's errors put into a `ScenarioError`,
+shared so that scenario, experiment, reading and robot files and `--set` all fail alike."""
 
 from __future__ import annotations
 
@@ -10,46 +10,9 @@ from typing import Any
 
 from pydantic import BaseModel
 
-__all__ = ["ScenarioError", "format_value", "model_in", "translate"]
+from beaconforage.errors import ScenarioError
 
-
-class ScenarioError(Exception):
-    """A scenario that cannot be used, with where and why, as one line.
-
-    `str(error)` reads like `scenarios/x.toml: probabilities.p_occlude = 1.5: must be at
-    most 1`, naming the file (or the `--set` override) the bad value came from.
-
-    Attributes:
-        source: The file path, or the override (`--set KEY=VALUE`), that is at fault.
-        key: The dotted key (`beacons.placed[3].x`), or None for the whole file.
-        value: The offending value as written, or None when there is none to show.
-        reason: What is wrong, e.g. `must be at most 1`.
-        more: How many further problems were found and not reported.
-    """
-
-    def __init__(
-        self,
-        source: str,
-        reason: str,
-        key: str | None = None,
-        value: str | None = None,
-        more: int = 0,
-    ) -> None:
-        self.source = source
-        self.key = key
-        self.value = value
-        self.reason = reason
-        self.more = more
-        super().__init__(str(self))
-
-    def __str__(self) -> str:
-        parts = [self.source, self.reason]
-        if self.key:
-            parts.insert(1, self.key if self.value is None else f"{self.key} = {self.value}")
-        line = ": ".join(parts)
-        if self.more:
-            line += f" (and {self.more} more problem{'s' if self.more > 1 else ''})"
-        return " ".join(line.splitlines())  # one line, whatever a message contained
+__all__ = ["format_value", "model_in", "translate"]
 
 
 def translate(

@@ -18,7 +18,8 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from beaconforage.diagnostics import ScenarioError, format_value, model_in
+from beaconforage.diagnostics import format_value, model_in
+from beaconforage.errors import ScenarioError
 
 __all__ = ["Override", "Schema", "apply_override", "parse_value", "resolve_key"]
 
