@@ -170,6 +170,25 @@ def test_a_bad_robot_toml_is_one_line_naming_file_key_and_value(tmp_path: Path, 
     assert not (tmp_path / "telemetry.jsonl").exists()
 
 
+@pytest.mark.core
+def test_the_radio_defaults_of_robot_toml_and_mote_serve_are_the_motes_and_the_papers() -> None:
+    import inspect
+
+    import beaconforage._core as core
+    from beaconforage.cli import mote_serve_command
+    from beaconforage.robot import MotesSpec
+    from beaconforage.scenario import Scenario
+
+    motes = MotesSpec()
+    assert (motes.tick_ms, motes.ack_timeout_ms, motes.max_retransmit) == (
+        core.DEFAULT_TICK_MS,
+        core.ACK_TIMEOUT_MS,
+        core.MAX_RETRANSMIT,
+    )
+    assert motes.lease == Scenario().beacons.disuse_period  # D50: leases as long as disuse
+    assert inspect.signature(mote_serve_command).parameters["tick_ms"].default == core.DEFAULT_TICK_MS
+
+
 def test_check_resolves_every_value_and_anchors_paths_at_the_file(tmp_path: Path) -> None:
     key = tmp_path / "swarm.key"
     key.write_text("ab" * 32 + "\n")

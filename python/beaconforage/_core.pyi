@@ -38,6 +38,15 @@ ALL_COAP_NODES: Final[str]
 EXCHANGE_LIFETIME_MS: Final[int]
 """RFC 7252's EXCHANGE_LIFETIME in milliseconds: the longest a datagram may be delayed."""
 
+DEFAULT_TICK_MS: Final[int]
+"""A beacon tick in milliseconds, as the motes count time by default (docs/protocol.md)."""
+
+ACK_TIMEOUT_MS: Final[int]
+"""RFC 7252's ACK_TIMEOUT in milliseconds: a request's first wait for its answer."""
+
+MAX_RETRANSMIT: Final[int]
+"""RFC 7252's MAX_RETRANSMIT: how often a request is sent again before giving up."""
+
 PROGRAMS: Final[list[str]]
 """What a robot's body is doing, by snapshot code (`layout()["programs"]`)."""
 

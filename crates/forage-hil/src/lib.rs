@@ -257,7 +257,7 @@ mod tests {
     }
 
     /// `mote serve` serves its motes on the host's defaults, with no scenario, and a link
-    /// leases as long as the disuse period (D50): both must be the paper's (D1, D22).
+    /// leases as long as the disuse period by default (D50): both are the paper's (D1, D22).
     #[test]
     fn the_host_and_link_defaults_are_the_papers_beacon_defaults() {
         let beacons = defaults().beacons;

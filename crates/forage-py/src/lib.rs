@@ -353,6 +353,9 @@ fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add("MEASUREMENT_COLUMNS", columns())?;
     module.add("MEASUREMENT_WINDOW_COLUMNS", window_columns())?;
     module.add("EXCHANGE_LIFETIME_MS", forage_mote::timing::EXCHANGE_LIFETIME_MS)?;
+    module.add("DEFAULT_TICK_MS", forage_mote::timing::DEFAULT_TICK_MS)?;
+    module.add("ACK_TIMEOUT_MS", forage_mote::timing::ACK_TIMEOUT_MS)?;
+    module.add("MAX_RETRANSMIT", forage_mote::timing::MAX_RETRANSMIT)?;
     module.add("ALL_COAP_NODES", ALL_COAP_NODES.to_string())?;
     module.add("PROGRAMS", forage_sim::snapshot::PROGRAMS.to_vec())?;
     module.add("PLACES", forage_sim::snapshot::PLACES.to_vec())?;
