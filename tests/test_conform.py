@@ -151,7 +151,7 @@ def test_a_mote_that_answers_a_held_lock_with_5_03_fails_the_lock_sections() -> 
     [
         (["http://127.0.0.1"], "error: http://127.0.0.1: not a mote's address (coap://HOST[:PORT], e.g. coap://127.0.0.1:5683)"),
         (["coap://127.0.0.1:1", "--timeout", "0.1"], "error: coap://127.0.0.1:1: no answer to GET /b within 0.4 s"),
-        (["coap://127.0.0.1", "--closed-reads"], "error: --closed-reads needs --key-file"),
+        (["coap://127.0.0.1", "--closed-reads"], "error: --closed-reads needs --key-file: only a key can close reads"),
         (["coap://127.0.0.1", "--group", "10.0.0.1:5683"], "error: --group 10.0.0.1:5683: a multicast ADDR:PORT, e.g. 224.0.1.187:5683"),
     ],
 )

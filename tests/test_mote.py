@@ -233,7 +233,7 @@ def test_a_swarm_key_other_users_can_read_is_warned_of(tmp_path: Path) -> None:
 
 def test_closed_reads_without_a_key_is_one_error_line() -> None:
     process = beaconforage("mote", "serve", "--closed-reads", "--seconds", "1")
-    assert_one_error_line(process, "error: --closed-reads needs --key-file: without a key every request is served")
+    assert_one_error_line(process, "error: --closed-reads needs --key-file: only a key can close reads")
 
 
 def test_coap_client_discovers_and_reads_every_beacon_by_multicast(motes: int, group: str, tmp_path: Path) -> None:

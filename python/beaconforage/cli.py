@@ -46,7 +46,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from ipaddress import IPv4Address, IPv6Address
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 
@@ -88,15 +88,13 @@ SetOption = Annotated[
         show_default=False,
     ),
 ]
-KeyFileOption = Annotated[
-    Path | None,
-    typer.Option(
-        "--key-file",
-        metavar="PATH",
-        help="The swarm key, a file of 64 hex digits (docs/protocol.md section 9): motes check tags, robots sign.",
-        show_default=False,
-    ),
-]
+
+
+def _key_file_option(what: str) -> Any:
+    """`--key-file`, with what the key does in the command that takes it."""
+    return typer.Option("--key-file", metavar="PATH", help=f"The swarm key, a file of 64 hex digits: {what}", show_default=False)
+
+
 ClosedReadsOption = Annotated[bool, typer.Option("--closed-reads", help="With --key-file: reads need the tag too.")]
 
 
@@ -156,7 +154,9 @@ def run_command(
     double_send: Annotated[
         bool, typer.Option("--double-send", help="With --beacons-on-network: send every datagram twice.")
     ] = False,
-    key_file: KeyFileOption = None,
+    key_file: Annotated[
+        Path | None, _key_file_option("with --beacons-on-network, motes check tags and robots sign (docs/protocol.md section 9).")
+    ] = None,
     checkpoint_every: Annotated[
         int | None,
         typer.Option(
@@ -815,7 +815,7 @@ def mote_serve_command(
     tick_ms: Annotated[
         int, typer.Option("--tick-ms", min=1, max=2**32 - 1, help="One beacon tick in milliseconds.")
     ] = 1125,
-    key_file: KeyFileOption = None,
+    key_file: Annotated[Path | None, _key_file_option("writes and locks then need its tag (docs/protocol.md section 9).")] = None,
     closed_reads: ClosedReadsOption = False,
 ) -> None:
     """Serve N beacon motes on consecutive UDP ports (0 the nest, 1 the food, the rest regular)."""
@@ -839,9 +839,7 @@ def mote_serve_command(
         sys.stdout.flush()
 
     with _user_errors():
-        if closed_reads and key_file is None:
-            raise ValueError("--closed-reads needs --key-file: without a key every request is served")
-        key = read_key_file(key_file, "--key-file") if key_file is not None else None
+        key = _swarm_key(key_file, closed_reads)
         address = _socket_address("--bind", bind, "127.0.0.1:5683")
         joined = _mote_group(group, no_group, address[0])
         try:
@@ -855,7 +853,7 @@ def mote_conform_command(
     address: Annotated[
         str, typer.Argument(metavar="coap://HOST[:PORT]", help="The mote to check (port 5683 if none is given).", show_default=False)
     ],
-    key_file: KeyFileOption = None,
+    key_file: Annotated[Path | None, _key_file_option("the mote's, to sign the checks' requests (section 9).")] = None,
     closed_reads: ClosedReadsOption = False,
     group: Annotated[
         str | None,
@@ -873,9 +871,7 @@ def mote_conform_command(
     with _user_errors():
         host, port = _coap_address(address)
         group_address = _group_address(group) if group is not None else None
-        if closed_reads and key_file is None:
-            raise ValueError("--closed-reads needs --key-file")
-        key = read_key_file(key_file, "--key-file") if key_file is not None else None
+        key = _swarm_key(key_file, closed_reads)
         from beaconforage.conform import conform
 
         results = conform(host, port, key, not closed_reads, group_address, timeout)
@@ -949,6 +945,15 @@ def _socket_address(option: str, text: str, example: str) -> tuple[IPv4Address |
     if address is None:
         raise ValueError(f"{option} {text}: not an address like {example}")
     return address
+
+
+def _swarm_key(key_file: Path | None, closed_reads: bool) -> bytes | None:
+    """The key of `--key-file`, or None; `--closed-reads` without one is refused."""
+    if key_file is None:
+        if closed_reads:
+            raise ValueError("--closed-reads needs --key-file: only a key can close reads")
+        return None
+    return read_key_file(key_file, "--key-file")
 
 
 def _mote_group(group: str | None, no_group: bool, bind: IPv4Address | IPv6Address) -> tuple[IPv4Address, int] | None:
