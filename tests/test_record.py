@@ -62,7 +62,7 @@ def test_frames_and_the_stub_name_every_column_the_snapshot_has() -> None:
     assert set(snapshot["robots"]) == set(ROBOT_FIELDS)
     assert set(snapshot["beacons"]) == set(BEACON_FIELDS) | {"id"}  # a beacon's id is its index
     stub = (Path(core.__file__).parent / "_core.pyi").read_text()
-    docs = stub[stub.index("def snapshot(") :].split("    def ", 1)[0]
+    docs = stub[stub.index("def snapshot(") :].split('"""', 2)[1]  # its docstring alone
     for name in set(snapshot["robots"]) | set(snapshot["beacons"]):
         assert f"`{name}`" in docs, f"_core.pyi's Simulation.snapshot does not name the field {name}"
 

@@ -45,7 +45,9 @@ def python_imports() -> dict[str, set[str]]:
             node = nodes.pop()
             if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
                 continue
-            if isinstance(node, ast.ImportFrom) and node.module:
+            if isinstance(node, ast.ImportFrom) and node.module == "beaconforage":
+                used.update(alias.name for alias in node.names)  # from beaconforage import paper
+            elif isinstance(node, ast.ImportFrom) and node.module:
                 used.add(node.module)
             elif isinstance(node, ast.Import):
                 used.update(alias.name for alias in node.names)
@@ -84,5 +86,6 @@ def test_the_modules_of_a_crate_import_each_other_without_circles(crate: str) ->
 def test_the_modules_of_the_python_package_import_each_other_without_circles() -> None:
     graph = python_imports()
     assert {"run", "checkpoint", "scenario", "overrides", "diagnostics"} <= graph.keys()
-    assert "scenario" in graph["run"]  # the drawing sees the package's own imports
+    assert "scenario" in graph["run"]  # the drawing sees the package's own imports,
+    assert "paper" in graph["report"]  # those of whole modules too
     assert circle(graph) is None, " -> ".join(circle(graph) or [])

@@ -307,8 +307,9 @@ TWIN_RUNS = {"defaults": (DEFAULTS, 1600), "validation": (SCENARIOS / "validatio
 # viewer.js keeps heat in a Float32Array, and its Gaussians too: three float32 roundings
 # (2**-24 each, about 6e-8) against numpy's float64, so 1e-6 is some five times their sum.
 FLOAT32_RTOL = 1e-6
-# viewer.js skips a beacon's rows where its heat is below 1e-3: an alpha of at most
-# 255 * 1e-3 * heat_alpha = 0.14, which rounds to 0, so nothing it would paint is lost.
+# viewer.js skips a beacon's rows where the Gaussian's factor along y is below 1e-3, and a
+# beacon's heat there is at most that: an alpha of at most 255 * 1e-3 * heat_alpha = 0.14,
+# which rounds to 0, so nothing it would paint is lost.
 HEAT_SKIPPED = 1e-3
 
 
