@@ -57,8 +57,8 @@ class Faults(BaseModel):
             each other; on the radio's own clock, which costs the simulation no steps.
     """
 
-    # The checks below are also the binding's (`Faults::checked`, `swarm_key` in Rust), which
-    # any caller of `_core` meets; these come first, to name the option that was wrong.
+    # The binding checks these again (`Faults::checked` in Rust), for any caller of `_core`;
+    # these come first, to name the option that was wrong.
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
     loss: float = 0.0
@@ -114,6 +114,7 @@ class Network(BaseModel):
     @field_validator("key")
     @classmethod
     def _key(cls, key: bytes | None) -> bytes | None:
+        # Checked again by the binding (`swarm_key` in Rust), as the faults are.
         if key is not None and len(key) != 32:
             raise PydanticCustomError("key", "a swarm key is 32 bytes, not {length}", {"length": len(key)})
         return key

@@ -5,7 +5,8 @@
 //! paper's double send. The link keeps the fencing token and lease of each lock it holds:
 //! it renews a lease at half ([`MoteLink::maintain`] too), and forgets a lock it may have
 //! lost, so it never claims one. Datagrams go through a [`Transport`] that knows beacons
-//! by id: [`crate::radio`], in front of motes in this process or of [`crate::wire::UdpWire`].
+//! by id: [`crate::radio`], in front of motes in this process or of [`crate::wire::UdpWire`],
+//! or on a real robot forage-robot's own UDP transport.
 
 use std::future::Future;
 use std::pin::pin;

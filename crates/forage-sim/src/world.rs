@@ -263,9 +263,10 @@ pub struct World {
     pub radio: Radio,
     /// Where the robots' time went so far, summed over robots.
     pub time_use: TimeUse,
-    /// Reused buffer of beacon ids for surveys. The one piece of scratch in the state (not
-    /// in a pipeline beside it, as rapier keeps its own): stages are functions of the world,
-    /// and each use clears it first, so what it holds between steps is never read.
+    /// Reused buffer of beacon ids for surveys and the beacons' exchange. The one piece of
+    /// scratch in the state (not in a pipeline beside it, as rapier keeps its own): stages
+    /// are functions of the world, and each use clears it first, so what it holds between
+    /// steps is never read.
     pub(crate) scratch: Vec<BeaconId>,
 }
 
