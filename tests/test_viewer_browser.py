@@ -285,9 +285,17 @@ def test_walls_several_nests_and_a_food_that_moves_are_drawn_where_they_are(brow
         )
         assert colours == [[0x3D, 0x3D, 0x3D]] * 2, colours
         opened.click("#play")  # pause where the robots are not on the second nest
+        opened.wait_for_function("!viewer.state.playing")
         second = opened.evaluate("viewer.clientPoint(52.0, 8.0)")
         opened.mouse.click(*second)
-        assert opened.inner_text("#inspector").startswith(("Beacon nest 1", "Robot ")), opened.inner_text("#inspector")
+        # The inspector is filled in by the page's click handler: wait for it, not a moment.
+        kept = "['Beacon nest 1', 'Robot '].some((s) => document.getElementById('inspector').innerText.startsWith(s))"
+        from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+        try:
+            opened.wait_for_function(kept, timeout=5000)
+        except PlaywrightTimeout:
+            pytest.fail(f"the inspector shows {opened.inner_text('#inspector')!r}")
         opened.click("#play")
         opened.wait_for_function("viewer.frame.step > 300")
         food = opened.evaluate("[viewer.frame.beacons.x[2], viewer.frame.beacons.y[2]]")
