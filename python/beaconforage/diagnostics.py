@@ -9,10 +9,22 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from pydantic import BaseModel
+from pydantic_core import PydanticCustomError
 
 from beaconforage.errors import ScenarioError
 
-__all__ = ["format_value", "model_in", "translate"]
+__all__ = ["constraint", "format_value", "model_in", "translate"]
+
+
+def constraint(key: str, shown: str | None, reason: str, keys: Sequence[str] = ()) -> PydanticCustomError:
+    """A rule across keys broken, as `translate` reads it: reported at the dotted `key` with
+    the value as the file shows it (None for none); `keys` are the others that share the
+    blame (an override of any of them is named)."""
+    return PydanticCustomError(
+        "scenario_constraint",
+        "{key} = {value}: {reason}",
+        {"key": key, "value": shown, "reason": reason, "keys": list(keys)},
+    )
 
 
 def translate(

@@ -27,9 +27,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-from pydantic_core import PydanticCustomError
 
-from beaconforage.diagnostics import format_value, translate
+from beaconforage.diagnostics import constraint, format_value, translate
 from beaconforage.overrides import parse_value, resolve_key
 from beaconforage.scenario import (
     SCENARIO_KEYS,
@@ -142,12 +141,7 @@ class Experiment(_Table):
         for index, factor in enumerate(self.factors):
             repeated = sorted({v for v in factor.values if factor.values.count(v) > 1})
             if repeated:  # two treatments alike, with seeds alike: the same runs twice
-                raise PydanticCustomError(
-                    "scenario_constraint",
-                    "{key} = {value}: {reason}",
-                    {"key": f"factors[{index}].values", "value": format_value(factor.values),
-                     "reason": f"{repeated[0]:g} appears twice"},
-                )
+                raise constraint(f"factors[{index}].values", format_value(factor.values), f"{repeated[0]:g} appears twice")
         return self
 
     def _overrides(self) -> list[Override]:

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pydantic_core import PydanticCustomError
 
 from beaconforage.addresses import socket_address
-from beaconforage.diagnostics import format_value, translate
+from beaconforage.diagnostics import constraint, format_value, translate
 from beaconforage.files import read_key_file
 from beaconforage.scenario import ControllerSpec, ProbabilitySpec, ScenarioError, read_toml
 
@@ -55,8 +55,7 @@ FilePath = Annotated[Path, Field(strict=False)]
 
 def _constraint(key: str, value: Any, reason: str) -> PydanticCustomError:
     """A rule across keys broken, reported at `key` (showing `value` unless None)."""
-    shown = None if value is None else format_value(value)
-    return PydanticCustomError("scenario_constraint", "{reason}", {"key": key, "value": shown, "reason": reason})
+    return constraint(key, None if value is None else format_value(value), reason)
 
 
 class _Table(BaseModel):

@@ -31,9 +31,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_serializer, model_validator
-from pydantic_core import PydanticCustomError
 
-from beaconforage.diagnostics import format_value, translate
+from beaconforage.diagnostics import constraint, format_value, translate
 from beaconforage.errors import ScenarioError
 from beaconforage.overrides import Override, Schema, apply_override, parse_value, resolve_key
 
@@ -336,16 +335,6 @@ _NEST_AT = {"x": 10.0, "y": 10.0}
 _FOOD_AT = {"x": 90.0, "y": 90.0}
 
 
-def _constraint(key: str, shown: str, reason: str, keys: Sequence[str] = ()) -> PydanticCustomError:
-    """A cross-field error carrying the dotted key it is about and the value as shown;
-    `keys` are the others that share the blame (an override of any of them is named)."""
-    return PydanticCustomError(
-        "scenario_constraint",
-        "{key} = {value}: {reason}",
-        {"key": key, "value": shown, "reason": reason, "keys": list(keys)},
-    )
-
-
 class Scenario(_Table):
     """One run's full description; with a seed it determines the run completely.
 
@@ -453,7 +442,7 @@ class Scenario(_Table):
         width, height = self.field.width, self.field.height
         speed, reach = self.robots.forward_speed, self.beacons.range
         if speed > reach:
-            raise _constraint(
+            raise constraint(
                 "robots.forward_speed",
                 format_value(speed),
                 f"more than beacons.range = {reach:g}: one step would pass everything a robot can see",
@@ -468,7 +457,7 @@ class Scenario(_Table):
         _check_walls(self)
         placed = self.beacons.placed
         if len(placed) > self.beacons.total:
-            raise _constraint(
+            raise constraint(
                 "beacons.placed",
                 f"{len(placed)} beacons",
                 f"more than beacons.total = {self.beacons.total}",
@@ -480,7 +469,7 @@ class Scenario(_Table):
             # A robot drives onto a beacon it goes to (D28): it must fit there.
             gap = min(beacon.x, width - beacon.x, beacon.y, height - beacon.y)
             if gap < radius:
-                raise _constraint(
+                raise constraint(
                     f"beacons.placed[{index}]",
                     f"({beacon.x:g}, {beacon.y:g})",
                     f"closer to a wall than robots.radius = {radius:g}: no robot can reach it",
@@ -488,20 +477,20 @@ class Scenario(_Table):
             for name, landmark in landmarks:
                 assert landmark.radius is not None  # resolved above
                 if math.hypot(beacon.x - landmark.x, beacon.y - landmark.y) < landmark.radius + radius:
-                    raise _constraint(
+                    raise constraint(
                         f"beacons.placed[{index}]",
                         f"({beacon.x:g}, {beacon.y:g})",
                         f"inside the {name}'s disk (plus robots.radius): no robot can reach it",
                     )
         for index, event in enumerate(self.events):
             if isinstance(event, StripRemoval) and event.width > width:
-                raise _constraint(
+                raise constraint(
                     f"events[{index}].width",
                     format_value(event.width),
                     f"wider than field.width = {width:g}",
                 )
             if event.step > self.steps:
-                raise _constraint(
+                raise constraint(
                     f"events[{index}].step",
                     format_value(event.step),
                     f"after the last step ({self.steps})",
@@ -519,7 +508,7 @@ class Scenario(_Table):
         for _, index, event in moves:
             key = f"events[{index}]"
             if event.food >= len(self.food):
-                raise _constraint(f"{key}.food", format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
+                raise constraint(f"{key}.food", format_value(event.food), f"there are {len(self.food)} food sources (0 to {len(self.food) - 1})")
             _check_inside(f"{key}.x", event.x, self.field.width, "field.width")
             _check_inside(f"{key}.y", event.y, self.field.height, "field.height")
             moving = nests + event.food
@@ -538,7 +527,7 @@ class Scenario(_Table):
         if total > limit.bytes:
             largest = max(needs, key=needs.__getitem__)
             key, value, keys = _RESPONSIBLE[largest](self)
-            raise _constraint(
+            raise constraint(
                 key,
                 value,
                 f"the run would need about {_bytes(total)} of memory ({largest} {_bytes(needs[largest])}; "
@@ -660,13 +649,13 @@ def _check_walls(scenario: Scenario) -> None:
     for index, wall in enumerate(field.walls):
         where = f"field.walls[{index}]"
         if wall.closed and len(wall.points) < 3:
-            raise _constraint(f"{where}.closed", "true", "a closed wall needs at least 3 points")
+            raise constraint(f"{where}.closed", "true", "a closed wall needs at least 3 points")
         for j, (x, y) in enumerate(wall.points):
             _check_inside(f"{where}.points[{j}][0]", x, field.width, "field.width")
             _check_inside(f"{where}.points[{j}][1]", y, field.height, "field.height")
         for j, (a, b) in enumerate(_wall_pieces(wall)):
             if a == b:
-                raise _constraint(f"{where}.points[{j}]", format_value(a), "the same point as the next: a wall of no length")
+                raise constraint(f"{where}.points[{j}]", format_value(a), "the same point as the next: a wall of no length")
     radius = scenario.robots.radius
     spots = [(name, landmark, landmark.radius) for name, landmark in scenario.landmarks()]
     spots += [(f"beacons.placed[{i}]", beacon, radius) for i, beacon in enumerate(scenario.beacons.placed)]
@@ -682,7 +671,7 @@ def _check_clear_of_walls(scenario: Scenario, key: str, spot: LandmarkSpec | Pla
         solid = wall.closed and _inside_polygon((spot.x, spot.y), wall.points)
         if near < clearance or solid:
             what = "inside" if solid else f"closer than {clearance:g} to"
-            raise _constraint(key, f"({spot.x:g}, {spot.y:g})", f"{what} field.walls[{index}]: no robot can reach it")
+            raise constraint(key, f"({spot.x:g}, {spot.y:g})", f"{what} field.walls[{index}]: no robot can reach it")
 
 
 def _wall_pieces(wall: WallSpec) -> list[tuple[list[float], list[float]]]:
@@ -715,7 +704,7 @@ def _check_apart(key: str, landmark: LandmarkSpec, other_key: str, other: Landma
     distance = math.hypot(landmark.x - other.x, landmark.y - other.y)
     if distance < landmark.radius + other.radius:
         whose = "the nest's" if other_key == "nest" else "the food's" if other_key == "food" else f"{other_key}'s"
-        raise _constraint(
+        raise constraint(
             key,
             f"({landmark.x:g}, {landmark.y:g})",
             f"disk overlaps {whose} (centres {distance:g} apart, radii {landmark.radius:g} + {other.radius:g})",
@@ -725,7 +714,7 @@ def _check_apart(key: str, landmark: LandmarkSpec, other_key: str, other: Landma
 def _check_inside(key: str, value: float, limit: float, limit_key: str) -> None:
     if not 0.0 <= value <= limit:
         reason = f"outside the field (0 to {limit_key} = {limit:g})"
-        raise _constraint(key, format_value(value), reason)
+        raise constraint(key, format_value(value), reason)
 
 
 # --- overrides and loading ------------------------------------------------------------
