@@ -11,7 +11,7 @@ use forage_core::{BeaconId, RobotId, Travel, Vec2, Walk};
 use crate::contact::{circle_contact, SKIN};
 use crate::port::Reply;
 use crate::program::{Detour, Program, Route, SpiralState, TravelState};
-use crate::world::World;
+use crate::world::{Beacon, World};
 
 
 /// What a move ran into first.
@@ -33,39 +33,47 @@ pub fn advance_programs(world: &mut World) {
             world.time_use.time_in_nest += 1;
             continue;
         }
-        let program = world.robots[i].program;
-        let time_use = &mut world.time_use;
-        match program {
-            Program::Look { .. } => time_use.time_surveying += 1,
-            Program::Travel(TravelState { waiting: Some(_), .. }) => time_use.time_waiting_for_sight += 1,
-            Program::Travel(_) => time_use.time_travelling += 1,
-            Program::Walk { .. } => time_use.time_walking += 1,
-            Program::Spiral(_) => time_use.time_spiralling += 1,
-            Program::Idle | Program::Looked | Program::Finished(_) => {}
-        }
-        let next = match program {
+        // Each arm books its step, then copies out the state the step changes and writes
+        // back only that: the whole program copied out and back cost a twentieth of a run
+        // (benches/RESULTS.md).
+        match world.robots[i].program {
             Program::Look { steps_left } => {
+                world.time_use.time_surveying += 1;
                 // Turn in place; after the last step the heading is where it started.
                 let turn = world.constants.look_turn;
                 let robot = &mut world.robots[i];
                 robot.heading = robot.heading.turned(turn).normalized_or(robot.heading);
-                if steps_left <= 1 { Program::Looked } else { Program::Look { steps_left: steps_left - 1 } }
+                robot.program = if steps_left <= 1 { Program::Looked } else { Program::Look { steps_left: steps_left - 1 } };
             }
-            Program::Travel(mut travel) => match advance_travel(world, i, &mut travel) {
-                Some(outcome) => Program::Finished(Reply::Travel(outcome)),
-                None => Program::Travel(travel),
-            },
-            Program::Walk { target, mut route, mut steps } => match advance_walk(world, i, target, &mut route, &mut steps) {
-                Some(outcome) => Program::Finished(Reply::Walk(outcome)),
-                None => Program::Walk { target, route, steps },
-            },
+            Program::Travel(TravelState { waiting: None, target, mut route, .. }) => {
+                world.time_use.time_travelling += 1;
+                let outcome = advance_travel(world, i, target, &mut route);
+                match outcome {
+                    Some(outcome) => world.robots[i].program = Program::Finished(Reply::Travel(outcome)),
+                    None => {
+                        if let Program::Travel(travel) = &mut world.robots[i].program {
+                            travel.route = route;
+                        }
+                    }
+                }
+            }
+            Program::Walk { target, mut route, mut steps } => {
+                world.time_use.time_walking += 1;
+                let outcome = advance_walk(world, i, target, &mut route, &mut steps);
+                world.robots[i].program = match outcome {
+                    Some(outcome) => Program::Finished(Reply::Walk(outcome)),
+                    None => Program::Walk { target, route, steps },
+                };
+            }
             Program::Spiral(mut spiral) => {
+                world.time_use.time_spiralling += 1;
                 advance_spiral(world, i, &mut spiral);
-                Program::Spiral(spiral)
+                world.robots[i].program = Program::Spiral(spiral);
             }
-            Program::Idle | Program::Looked | Program::Finished(_) => program,
-        };
-        world.robots[i].program = next;
+            // Standing still, looking for a lost target (the sensing stage counts down).
+            Program::Travel(_) => world.time_use.time_waiting_for_sight += 1,
+            Program::Idle | Program::Looked | Program::Finished(_) => {}
+        }
         book_place(world, i);
     }
 }
@@ -75,14 +83,14 @@ pub fn advance_programs(world: &mut World) {
 fn book_place(world: &mut World, i: RobotId) {
     let position = world.robots[i].position;
     let reach = world.constants.beacons.interaction_distance + 1e-6;
-    let at = |landmarks: &[BeaconId]| {
-        landmarks.iter().any(|&landmark| {
-            let b = world.beacons.get(landmark);
+    let at = |landmarks: &[Beacon]| {
+        landmarks.iter().any(|b| {
             let limit = b.radius + reach;
             (position - b.position).length_squared() <= limit * limit
         })
     };
-    let (at_nest, at_food) = (at(&world.beacons.nests), at(&world.beacons.foods));
+    let (nests, foods) = world.beacons.landmark_list().split_at(world.beacons.nests.len());
+    let (at_nest, at_food) = (at(nests), at(foods));
     world.time_use.time_at_nest += u64::from(at_nest);
     world.time_use.time_at_food += u64::from(at_food);
 }
@@ -156,19 +164,16 @@ fn gives_up_after_bump(world: &mut World, i: RobotId, route: &mut Route, contact
     false
 }
 
-fn advance_travel(world: &mut World, i: RobotId, travel: &mut TravelState) -> Option<Travel> {
-    if travel.waiting.is_some() {
-        return None; // standing still, looking for the target (sensing stage)
-    }
-    let (goal, from) = (world.beacons.get(travel.target).position, world.robots[i].position);
-    let contact = drive(world, i, &mut travel.route, goal)?;
-    if world.arrived_at(i, travel.target, contact.is_some()) {
+fn advance_travel(world: &mut World, i: RobotId, target: BeaconId, route: &mut Route) -> Option<Travel> {
+    let (goal, from) = (world.beacons.get(target).position, world.robots[i].position);
+    let contact = drive(world, i, route, goal)?;
+    if world.arrived_at(i, target, contact.is_some()) {
         return Some(Travel::Arrived);
     }
     // How far the move got matters only after a contact (a wall holding it back).
     if contact.is_some() {
         let moved = world.robots[i].position.distance(from);
-        if gives_up_after_bump(world, i, &mut travel.route, contact, moved, true) {
+        if gives_up_after_bump(world, i, route, contact, moved, true) {
             return Some(Travel::GaveUp);
         }
     }

@@ -91,6 +91,11 @@ impl Beacons {
         (0..(self.nests.len() + self.foods.len()) as u32).map(BeaconId)
     }
 
+    /// The nests and then the foods themselves: the first beacons.
+    pub fn landmark_list(&self) -> &[Beacon] {
+        &self.list[..self.nests.len() + self.foods.len()]
+    }
+
     /// The nest nearest `point` (D55: robots start, and dispensed beacons wait, at the first).
     pub fn nearest_nest(&self, point: Vec2) -> BeaconId {
         let distance = |id: &BeaconId| self.get(*id).position.distance(point);
@@ -429,6 +434,9 @@ impl World {
     /// on it, or within interaction distance when something (a robot, a wall, a landmark)
     /// stops the approach. Surveys see from where the robot stands, so stopping short
     /// would shrink the graph's range.
+    // Inlined: every travel step asks, and the call cost 1.3% of a run's instructions
+    // (benches/RESULTS.md).
+    #[inline(always)]
     pub fn arrived_at(&self, robot: RobotId, beacon: BeaconId, stopped: bool) -> bool {
         if self.beacons.get(beacon).kind != BeaconKind::Regular || !self.constants.world.arrive_on_beacon {
             return self.within_reach(robot, beacon);
