@@ -146,6 +146,28 @@ impl Grid {
         let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
         // Row by row, with the indices stepped rather than multiplied.
         let (mut row_words, mut row_cells) = (y0 * self.words_per_row, y0 * self.columns);
+        // (A negative radius, which no caller asks, wraps these spans and takes a loop below.)
+        let (span_x, span_y) = (x1.wrapping_sub(x0), y1.wrapping_sub(y0));
+        if first_word == last_word && span_x < 8 && span_y < 8 {
+            // The usual query, a few cells: their occupancy bits packed eight to a row, so
+            // that one loop visits the occupied cells, in the same order, and a row with
+            // none costs no branch (the row loops below mispredicted often).
+            let (mask, shift) = (from_x0 & to_x1, x0 % 64);
+            let mut packed = 0u64;
+            for row in 0..span_y + 1 {
+                packed |= ((self.occupied[row_words + first_word] & mask) >> shift) << (8 * row);
+                row_words += self.words_per_row;
+            }
+            let first_cell = row_cells + x0;
+            while packed != 0 {
+                let at = packed.trailing_zeros() as usize;
+                packed &= packed - 1;
+                for &item in &self.cells[first_cell + (at >> 3) * self.columns + (at & 7)] {
+                    visit(item, self.positions[item as usize]);
+                }
+            }
+            return;
+        }
         if first_word == last_word {
             // The usual query, a few columns within one word: one mask for every row.
             let (mask, word_cells) = (from_x0 & to_x1, first_word * 64);
