@@ -12,12 +12,10 @@ pub(crate) const SKIN: f64 = 1e-9;
 pub(crate) fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
     let m = from - center;
     let b = m.dot(d);
-    // Cheap rejects first, each one a case the exact test below also rejects: a move
-    // that is not towards the centre (the slack there is never positive), and a circle
-    // out of reach of this move (by a relative margin no rounding can cross).
-    if b >= 0.0 {
-        return None;
-    }
+    // A cheap reject first, a case the exact test below also rejects: a circle out of
+    // reach of this move (by a relative margin no rounding can cross). Most robots a sweep
+    // visits are out of reach; a reject of receding ones before it, a branch that went
+    // either way, cost more than it saved (benches/RESULTS.md).
     let distance_squared = m.dot(m);
     let far = (reach + SKIN + length) * (1.0 + 1e-6);
     if distance_squared > far * far {
