@@ -10,6 +10,7 @@ pub(crate) const SKIN: f64 = 1e-9;
 /// circle (`center`, `reach`): the fraction of `d` and the contact normal. Moving away
 /// never touches.
 pub(crate) fn circle_contact(from: Vec2, d: Vec2, length: f64, center: Vec2, reach: f64) -> Option<(f64, Vec2)> {
+    debug_assert!(length.is_finite(), "a move of length {length}");
     let m = from - center;
     let b = m.dot(d);
     // A cheap reject first, a case the exact test below also rejects: a circle out of

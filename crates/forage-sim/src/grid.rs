@@ -169,7 +169,7 @@ impl Grid {
             return;
         }
         if first_word == last_word {
-            // The usual query, a few columns within one word: one mask for every row.
+            // A query within one word, of more than 8 x 8 cells: one mask for every row.
             let (mask, word_cells) = (from_x0 & to_x1, first_word * 64);
             for _ in y0..y1 + 1 {
                 self.visit_cells(self.occupied[row_words + first_word] & mask, row_cells + word_cells, &mut visit);

@@ -34,8 +34,8 @@ pub fn advance_programs(world: &mut World) {
             continue;
         }
         // Each arm books its step, then copies out the state the step changes and writes
-        // back only that: the whole program copied out and back cost a twentieth of a run
-        // (benches/RESULTS.md).
+        // back only that: copying the whole program out and back, and matching it twice,
+        // cost a twentieth of a run (benches/RESULTS.md).
         match world.robots[i].program {
             Program::Look { steps_left } => {
                 world.time_use.time_surveying += 1;
@@ -51,7 +51,9 @@ pub fn advance_programs(world: &mut World) {
                 match outcome {
                     Some(outcome) => world.robots[i].program = Program::Finished(Reply::Travel(outcome)),
                     None => {
-                        if let Program::Travel(travel) = &mut world.robots[i].program {
+                        let program = &mut world.robots[i].program;
+                        debug_assert!(matches!(program, Program::Travel(_)), "a travel step that goes on stays a travel");
+                        if let Program::Travel(travel) = program {
                             travel.route = route;
                         }
                     }

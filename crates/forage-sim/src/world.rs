@@ -93,6 +93,7 @@ impl Beacons {
 
     /// The nests and then the foods themselves: the first beacons.
     pub fn landmark_list(&self) -> &[Beacon] {
+        debug_assert!(self.nests.iter().chain(&self.foods).enumerate().all(|(k, id)| id.0 as usize == k), "landmarks come first, nests then foods");
         &self.list[..self.nests.len() + self.foods.len()]
     }
 
