@@ -135,6 +135,38 @@ impl Grid {
         }
     }
 
+    /// Ask the cache for the 3 x 3 cells around `item` (if it is in the grid), ahead of a
+    /// query there: a hint, which changes no result. On a field whose cells outgrow the
+    /// cache, queries waited on their cells (benches/RESULTS.md). Other targets than x86_64
+    /// take no hint: Rust has no stable prefetch for them.
+    #[inline(always)]
+    pub fn prefetch_around(&self, item: u32) {
+        let Some(&home) = self.home.get(item as usize).filter(|&&home| home != ABSENT) else {
+            return;
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let cells = self.cells.as_ptr();
+            let home = home as usize;
+            for row in [home.wrapping_sub(self.columns), home, home + self.columns] {
+                // A row's three cells span two cache lines at most: ask for its first and its
+                // last byte. Rows past the border are addresses outside the cells, which a
+                // prefetch never reads.
+                let first = cells.wrapping_add(row.wrapping_sub(1)).cast::<i8>();
+                let last = cells.wrapping_add(row.wrapping_add(2)).cast::<i8>().wrapping_sub(1);
+                // SAFETY: SSE, which `_mm_prefetch` needs, is part of every x86_64; a prefetch
+                // only hints: it reads nothing and faults on no address.
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(first);
+                    _mm_prefetch::<_MM_HINT_T0>(last);
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = home;
+    }
+
     /// Call `visit` with every item in a cell overlapping the disk (`center`, `radius`),
     /// and its position: a superset of the items within `radius`, in a fixed order.
     pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2)) {
@@ -215,6 +247,24 @@ mod tests {
             let expected = if value / cell_size <= 0.0 { 0 } else { ((value / cell_size) as usize).min(grid.columns - 1) };
             assert_eq!(grid.coordinate(value, grid.last_column), expected, "value {value}, cell size {cell_size}");
         }
+    }
+
+    /// A prefetch takes any item: in a corner or border cell, removed, or never inserted.
+    #[test]
+    fn a_prefetch_takes_any_item() {
+        let mut grid = Grid::new(10.0, 6.0, 1.0);
+        let corners = [(0.0, 0.0), (9.99, 0.0), (0.0, 5.99), (9.99, 5.99), (5.0, 3.0)];
+        for (item, &(x, y)) in corners.iter().enumerate() {
+            grid.insert(item as u32, Vec2::new(x, y));
+        }
+        grid.remove(4);
+        for item in 0..8 {
+            grid.prefetch_around(item);
+        }
+        let mut found = Vec::new();
+        grid.for_each_near(Vec2::new(5.0, 3.0), 10.0, |item, _| found.push(item));
+        found.sort_unstable();
+        assert_eq!(found, [0, 1, 2, 3]);
     }
 
     proptest! {

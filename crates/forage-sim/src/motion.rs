@@ -29,6 +29,8 @@ pub struct Contact {
 /// booked in the world's time use.
 pub fn advance_programs(world: &mut World) {
     for i in world.robots.ids() {
+        // The cells a later robot's move will query come into the cache while these move.
+        world.robot_grid.prefetch_around(i.0 + PREFETCH_AHEAD);
         if !world.robots[i].released {
             world.time_use.time_in_nest += 1;
             continue;
@@ -79,6 +81,10 @@ pub fn advance_programs(world: &mut World) {
         book_place(world, i);
     }
 }
+
+/// How many robots ahead `advance_programs` asks the cache for a robot's cells: two or
+/// four did best at 25,600 robots, one less well (benches/RESULTS.md).
+const PREFETCH_AHEAD: u32 = 2;
 
 /// Time use: a step spent at the nest or at the food, within interaction distance of its
 /// edge (where a robot interacts with it).
