@@ -172,25 +172,20 @@ impl Grid {
     pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2)) {
         let (x0, x1) = (self.coordinate(center.x - radius, self.last_column), self.coordinate(center.x + radius, self.last_column));
         let (y0, y1) = (self.coordinate(center.y - radius, self.last_row), self.coordinate(center.y + radius, self.last_row));
-        // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
-        // all of the last up to x1.
-        let (first_word, last_word) = (x0 / 64, x1 / 64);
-        let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
-        // Row by row, with the indices stepped rather than multiplied.
-        let (mut row_words, mut row_cells) = (y0 * self.words_per_row, y0 * self.columns);
         // (A negative radius, which no caller asks, wraps these spans and takes a loop below.)
-        let (span_x, span_y) = (x1.wrapping_sub(x0), y1.wrapping_sub(y0));
-        if first_word == last_word && span_x < 8 && span_y < 8 {
-            // The usual query, a few cells: their occupancy bits packed eight to a row, so
-            // that one loop visits the occupied cells, in the same order, and a row with
-            // none costs no branch (the row loops below mispredicted often).
-            let (mask, shift) = (from_x0 & to_x1, x0 % 64);
+        let (span_x, span_y, shift) = (x1.wrapping_sub(x0), y1.wrapping_sub(y0), x0 % 64);
+        if span_x < 8 && span_y < 8 && shift + span_x < 64 {
+            // The usual query, a few cells within one word of a row: their occupancy bits
+            // packed eight to a row, so that one loop visits the occupied cells, in the same
+            // order, and a row with none costs no branch (the row loops below mispredicted
+            // often).
+            let (mask, mut word) = ((2u64 << span_x) - 1, y0 * self.words_per_row + x0 / 64);
             let mut packed = 0u64;
             for row in 0..span_y + 1 {
-                packed |= ((self.occupied[row_words + first_word] & mask) >> shift) << (8 * row);
-                row_words += self.words_per_row;
+                packed |= ((self.occupied[word] >> shift) & mask) << (8 * row);
+                word += self.words_per_row;
             }
-            let first_cell = row_cells + x0;
+            let first_cell = y0 * self.columns + x0;
             while packed != 0 {
                 let at = packed.trailing_zeros() as usize;
                 packed &= packed - 1;
@@ -200,6 +195,12 @@ impl Grid {
             }
             return;
         }
+        // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
+        // all of the last up to x1.
+        let (first_word, last_word) = (x0 / 64, x1 / 64);
+        let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
+        // Row by row, with the indices stepped rather than multiplied.
+        let (mut row_words, mut row_cells) = (y0 * self.words_per_row, y0 * self.columns);
         if first_word == last_word {
             // A query within one word, of more than 8 x 8 cells: one mask for every row.
             let (mask, word_cells) = (from_x0 & to_x1, first_word * 64);
