@@ -13,6 +13,11 @@ use smallvec::SmallVec;
 /// An item's cell while it is not in the grid.
 const ABSENT: u32 = u32::MAX;
 
+/// A cell's size: three in a row, 8-aligned, span two cache lines at most, as
+/// `Grid::prefetch_around` asks for them.
+const CELL_BYTES: usize = core::mem::size_of::<SmallVec<[u32; 4]>>();
+const _: () = assert!(3 * CELL_BYTES <= 64 + 8, "three cells span more than two cache lines");
+
 /// Items (robot or beacon indices) bucketed by position.
 ///
 /// A query visits items in cell order (row by row), and within a cell in the order
@@ -150,13 +155,13 @@ impl Grid {
             let cells = self.cells.as_ptr();
             let home = home as usize;
             for row in [home.wrapping_sub(self.columns), home, home + self.columns] {
-                // A row's three cells span two cache lines at most: ask for its first and its
-                // last byte. Rows past the border are addresses outside the cells, which a
-                // prefetch never reads.
+                // A row's three cells span two cache lines at most (`CELL_BYTES`): ask for its
+                // first and its last byte. Rows past the border are addresses outside the
+                // cells, which a prefetch never loads.
                 let first = cells.wrapping_add(row.wrapping_sub(1)).cast::<i8>();
                 let last = cells.wrapping_add(row.wrapping_add(2)).cast::<i8>().wrapping_sub(1);
                 // SAFETY: SSE, which `_mm_prefetch` needs, is part of every x86_64; a prefetch
-                // only hints: it reads nothing and faults on no address.
+                // only hints: it loads no value and faults on no address.
                 unsafe {
                     _mm_prefetch::<_MM_HINT_T0>(first);
                     _mm_prefetch::<_MM_HINT_T0>(last);
@@ -172,7 +177,8 @@ impl Grid {
     pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2)) {
         let (x0, x1) = (self.coordinate(center.x - radius, self.last_column), self.coordinate(center.x + radius, self.last_column));
         let (y0, y1) = (self.coordinate(center.y - radius, self.last_row), self.coordinate(center.y + radius, self.last_row));
-        // (A negative radius, which no caller asks, wraps these spans and takes a loop below.)
+        // (A negative radius, which no caller asks, can wrap these spans: `span_x < 8` comes
+        // before `shift + span_x`, which would overflow, and the loops below visit nothing.)
         let (span_x, span_y, shift) = (x1.wrapping_sub(x0), y1.wrapping_sub(y0), x0 % 64);
         if span_x < 8 && span_y < 8 && shift + span_x < 64 {
             // The usual query, a few cells within one word of a row: their occupancy bits
@@ -198,11 +204,11 @@ impl Grid {
         // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
         // all of the last up to x1.
         let (first_word, last_word) = (x0 / 64, x1 / 64);
-        let (from_x0, to_x1) = (u64::MAX << (x0 % 64), u64::MAX >> (63 - x1 % 64));
+        let (from_x0, to_x1) = (u64::MAX << shift, u64::MAX >> (63 - x1 % 64));
         // Row by row, with the indices stepped rather than multiplied.
         let (mut row_words, mut row_cells) = (y0 * self.words_per_row, y0 * self.columns);
         if first_word == last_word {
-            // A query within one word, of more than 8 x 8 cells: one mask for every row.
+            // A query within one word, wider or taller than 8 cells: one mask for every row.
             let (mask, word_cells) = (from_x0 & to_x1, first_word * 64);
             for _ in y0..y1 + 1 {
                 self.visit_cells(self.occupied[row_words + first_word] & mask, row_cells + word_cells, &mut visit);
@@ -268,6 +274,27 @@ mod tests {
         assert_eq!(found, [0, 1, 2, 3]);
     }
 
+    /// Usual queries either side of a word's edge (column 64) visit their cells in row order,
+    /// as the general loops do.
+    #[test]
+    fn a_usual_query_across_a_words_edge_keeps_the_row_order() {
+        let mut grid = Grid::new(130.0, 6.0, 1.0);
+        let item = |column: usize, row: usize| (row * 130 + column) as u32;
+        for row in 0..6 {
+            for column in 50..80 {
+                grid.insert(item(column, row), Vec2::new(column as f64 + 0.5, row as f64 + 0.5));
+            }
+        }
+        for tenth in 560..730 {
+            let center = Vec2::new(f64::from(tenth) / 10.0, 2.7);
+            let mut visited = Vec::new();
+            grid.for_each_near(center, 1.2, |i, _| visited.push(i));
+            let columns = (center.x - 1.2) as usize..=(center.x + 1.2) as usize;
+            let expected: Vec<u32> = (1..=3).flat_map(|row| columns.clone().map(move |column| item(column, row))).collect();
+            assert_eq!(visited, expected, "centre {center:?}");
+        }
+    }
+
     proptest! {
         /// The grid's broad phase never misses an item that brute force finds.
         #[test]
@@ -314,7 +341,7 @@ mod tests {
             points in prop::collection::vec((0.0f64..100.0, 0.0f64..60.0), 1..80),
             moves in prop::collection::vec((0usize..80, 0.0f64..100.0, 0.0f64..60.0, prop::bool::ANY), 0..80),
             center in (-5.0f64..105.0, -5.0f64..65.0),
-            radius in 0.0f64..30.0,
+            radius in -5.0f64..30.0,
             cell_size in 0.3f64..25.0,
         ) {
             let mut grid = Grid::new(100.0, 60.0, cell_size);

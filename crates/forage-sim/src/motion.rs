@@ -13,6 +13,10 @@ use crate::port::Reply;
 use crate::program::{Detour, Program, Route, SpiralState, TravelState};
 use crate::world::{Beacon, World};
 
+/// How many robots ahead `advance_programs` asks the cache for a robot's cells. At 25,600
+/// robots one did less well; four had the fewest cycles of five turns, two the lower median
+/// (benches/RESULTS.md).
+const PREFETCH_AHEAD: u32 = 2;
 
 /// What a move ran into first.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,7 +33,8 @@ pub struct Contact {
 /// booked in the world's time use.
 pub fn advance_programs(world: &mut World) {
     for i in world.robots.ids() {
-        // The cells a later robot's move will query come into the cache while these move.
+        // The cells robot i + PREFETCH_AHEAD's move will query come into the cache while the
+        // robots before it move.
         world.robot_grid.prefetch_around(i.0 + PREFETCH_AHEAD);
         if !world.robots[i].released {
             world.time_use.time_in_nest += 1;
@@ -81,10 +86,6 @@ pub fn advance_programs(world: &mut World) {
         book_place(world, i);
     }
 }
-
-/// How many robots ahead `advance_programs` asks the cache for a robot's cells: two or
-/// four did best at 25,600 robots, one less well (benches/RESULTS.md).
-const PREFETCH_AHEAD: u32 = 2;
 
 /// Time use: a step spent at the nest or at the food, within interaction distance of its
 /// edge (where a robot interacts with it).
