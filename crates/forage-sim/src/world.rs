@@ -86,15 +86,19 @@ impl Beacons {
         &self.list[id.0 as usize]
     }
 
-    /// The nests and the foods: the first beacons.
+    /// The ids of the nests and the foods (`landmark_list`'s).
     pub fn landmarks(&self) -> impl Iterator<Item = BeaconId> {
-        (0..(self.nests.len() + self.foods.len()) as u32).map(BeaconId)
+        (0..self.landmark_count() as u32).map(BeaconId)
     }
 
     /// The nests and then the foods themselves: the first beacons.
     pub fn landmark_list(&self) -> &[Beacon] {
         debug_assert!(self.nests.iter().chain(&self.foods).enumerate().all(|(k, id)| id.0 as usize == k), "landmarks come first, nests then foods");
-        &self.list[..self.nests.len() + self.foods.len()]
+        &self.list[..self.landmark_count()]
+    }
+
+    fn landmark_count(&self) -> usize {
+        self.nests.len() + self.foods.len()
     }
 
     /// The nest nearest `point` (D55: robots start, and dispensed beacons wait, at the first).
