@@ -18,6 +18,11 @@ const ABSENT: u32 = u32::MAX;
 const CELL_BYTES: usize = core::mem::size_of::<SmallVec<[u32; 4]>>();
 const _: () = assert!(3 * CELL_BYTES <= 64 + 8, "three cells span more than two cache lines");
 
+/// Cells beyond this many bytes are asked for ahead of a query (`Grid::prefetch_around`):
+/// a core's L2 cache. Smaller cells stay in the cache, and the hint would cost the defaults
+/// run 2% of its instructions for nothing (benches/RESULTS.md).
+const PREFETCH_FROM_BYTES: usize = 512 * 1024;
+
 /// Items (robot or beacon indices) bucketed by position.
 ///
 /// A query visits items in cell order (row by row), and within a cell in the order
@@ -35,6 +40,8 @@ pub struct Grid {
     last_column: f64,
     last_row: f64,
     cells: Vec<SmallVec<[u32; 4]>>,
+    /// Whether the cells outgrow the cache (`PREFETCH_FROM_BYTES`).
+    prefetches: bool,
     /// One bit per cell, set while the cell holds an item; `words_per_row` words a row.
     occupied: Vec<u64>,
     words_per_row: usize,
@@ -56,6 +63,7 @@ impl Grid {
             last_column: (columns - 1) as f64,
             last_row: (rows - 1) as f64,
             cells: vec![SmallVec::new(); columns * rows],
+            prefetches: columns * rows * CELL_BYTES > PREFETCH_FROM_BYTES,
             occupied: vec![0; words_per_row * rows],
             words_per_row,
             home: Vec::new(),
@@ -142,10 +150,13 @@ impl Grid {
 
     /// Ask the cache for the 3 x 3 cells around `item` (if it is in the grid), ahead of a
     /// query there: a hint, which changes no result. On a field whose cells outgrow the
-    /// cache, queries waited on their cells (benches/RESULTS.md). Other targets than x86_64
-    /// take no hint: Rust has no stable prefetch for them.
+    /// cache, queries waited on their cells (benches/RESULTS.md); on a smaller one this does
+    /// nothing. Other targets than x86_64 take no hint: Rust has no stable prefetch for them.
     #[inline(always)]
     pub fn prefetch_around(&self, item: u32) {
+        if !self.prefetches {
+            return;
+        }
         let Some(&home) = self.home.get(item as usize).filter(|&&home| home != ABSENT) else {
             return;
         };
@@ -259,8 +270,10 @@ mod tests {
     /// A prefetch takes any item: in a corner or border cell, removed, or never inserted.
     #[test]
     fn a_prefetch_takes_any_item() {
-        let mut grid = Grid::new(10.0, 6.0, 1.0);
-        let corners = [(0.0, 0.0), (9.99, 0.0), (0.0, 5.99), (9.99, 5.99), (5.0, 3.0)];
+        // 200 x 200 cells outgrow the cache, so this grid asks for them.
+        let mut grid = Grid::new(200.0, 200.0, 1.0);
+        assert!(grid.prefetches);
+        let corners = [(0.0, 0.0), (199.99, 0.0), (0.0, 199.99), (199.99, 199.99), (100.0, 100.0)];
         for (item, &(x, y)) in corners.iter().enumerate() {
             grid.insert(item as u32, Vec2::new(x, y));
         }
@@ -269,9 +282,16 @@ mod tests {
             grid.prefetch_around(item);
         }
         let mut found = Vec::new();
-        grid.for_each_near(Vec2::new(5.0, 3.0), 10.0, |item, _| found.push(item));
+        grid.for_each_near(Vec2::new(100.0, 100.0), 200.0, |item, _| found.push(item));
         found.sort_unstable();
         assert_eq!(found, [0, 1, 2, 3]);
+    }
+
+    /// Cells that fit in the cache are not asked for; a field of 25,600 robots' are.
+    #[test]
+    fn only_cells_that_outgrow_the_cache_are_prefetched() {
+        assert!(!Grid::new(100.0, 100.0, 1.2).prefetches);
+        assert!(Grid::new(1600.0, 1600.0, 1.2).prefetches);
     }
 
     /// Usual queries either side of a word's edge (column 64) visit their cells in row order,
