@@ -7,6 +7,9 @@
 //! query does not grow with the number of items at fixed density. Cells keep their
 //! capacity, so moving items allocates nothing once the run has warmed up.
 
+use core::convert::Infallible;
+use core::ops::ControlFlow;
+
 use forage_core::Vec2;
 use smallvec::SmallVec;
 
@@ -136,16 +139,18 @@ impl Grid {
     }
 
     /// The items of the cells that `bits` marks, cells `first_cell` on (one word of a row),
-    /// lowest column first. Inlined: as a call of its own it cost a tenth of a run.
+    /// lowest column first, until `visit` breaks. Inlined: as a call of its own it cost a
+    /// tenth of a run.
     #[inline(always)]
-    fn visit_cells(&self, mut bits: u64, first_cell: usize, visit: &mut impl FnMut(u32, Vec2)) {
+    fn visit_cells<B>(&self, mut bits: u64, first_cell: usize, visit: &mut impl FnMut(u32, Vec2) -> ControlFlow<B>) -> ControlFlow<B> {
         while bits != 0 {
             let cell = first_cell + bits.trailing_zeros() as usize;
             bits &= bits - 1;
             for &item in &self.cells[cell] {
-                visit(item, self.positions[item as usize]);
+                visit(item, self.positions[item as usize])?;
             }
         }
+        ControlFlow::Continue(())
     }
 
     /// Ask the cache for the 3 x 3 cells around `item` (if it is in the grid), ahead of a
@@ -185,7 +190,26 @@ impl Grid {
 
     /// Call `visit` with every item in a cell overlapping the disk (`center`, `radius`),
     /// and its position: a superset of the items within `radius`, in a fixed order.
+    #[inline(always)]
     pub fn for_each_near(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2)) {
+        // Never breaks (`Infallible`), so the breaks' tests compile away.
+        let _ = self.try_for_each_near::<Infallible>(center, radius, |item, at| {
+            visit(item, at);
+            ControlFlow::Continue(())
+        });
+    }
+
+    /// Whether `found` holds for an item in a cell overlapping the disk (`center`,
+    /// `radius`), asked in `for_each_near`'s order up to the first that it holds for.
+    #[inline(always)]
+    pub fn any_near(&self, center: Vec2, radius: f64, mut found: impl FnMut(u32, Vec2) -> bool) -> bool {
+        self.try_for_each_near(center, radius, |item, at| if found(item, at) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) })
+            .is_break()
+    }
+
+    /// `for_each_near`, up to the first item `visit` breaks at.
+    #[inline(always)]
+    fn try_for_each_near<B>(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2) -> ControlFlow<B>) -> ControlFlow<B> {
         let (x0, x1) = (self.coordinate(center.x - radius, self.last_column), self.coordinate(center.x + radius, self.last_column));
         let (y0, y1) = (self.coordinate(center.y - radius, self.last_row), self.coordinate(center.y + radius, self.last_row));
         // (A negative radius, which no caller asks, can wrap these spans: `span_x < 8` comes
@@ -207,10 +231,10 @@ impl Grid {
                 let at = packed.trailing_zeros() as usize;
                 packed &= packed - 1;
                 for &item in &self.cells[first_cell + (at >> 3) * self.columns + (at & 7)] {
-                    visit(item, self.positions[item as usize]);
+                    visit(item, self.positions[item as usize])?;
                 }
             }
-            return;
+            return ControlFlow::Continue(());
         }
         // The columns x0..=x1 as bit masks of their words: all of the first word from x0,
         // all of the last up to x1.
@@ -222,11 +246,11 @@ impl Grid {
             // A query within one word, wider or taller than 8 cells: one mask for every row.
             let (mask, word_cells) = (from_x0 & to_x1, first_word * 64);
             for _ in y0..y1 + 1 {
-                self.visit_cells(self.occupied[row_words + first_word] & mask, row_cells + word_cells, &mut visit);
+                self.visit_cells(self.occupied[row_words + first_word] & mask, row_cells + word_cells, &mut visit)?;
                 row_words += self.words_per_row;
                 row_cells += self.columns;
             }
-            return;
+            return ControlFlow::Continue(());
         }
         for _ in y0..y1 + 1 {
             for w in first_word..last_word + 1 {
@@ -237,11 +261,12 @@ impl Grid {
                 if w == last_word {
                     bits &= to_x1;
                 }
-                self.visit_cells(bits, row_cells + w * 64, &mut visit);
+                self.visit_cells(bits, row_cells + w * 64, &mut visit)?;
             }
             row_words += self.words_per_row;
             row_cells += self.columns;
         }
+        ControlFlow::Continue(())
     }
 }
 

@@ -312,13 +312,7 @@ pub fn is_free(world: &World, point: Vec2, except: Option<RobotId>) -> bool {
         return false;
     }
     let r = world.constants.robots.radius;
-    let mut clear = true;
-    world.robot_grid.for_each_near(point, 2.0 * r, |j, other| {
-        if Some(RobotId(j)) != except && other.distance(point) < 2.0 * r + SKIN {
-            clear = false;
-        }
-    });
-    clear
+    !world.robot_grid.any_near(point, 2.0 * r, |j, other| Some(RobotId(j)) != except && other.distance(point) < 2.0 * r + SKIN)
 }
 
 /// Can a robot stand at `point`: inside the field, clear of the landmarks and the walls?

@@ -6,7 +6,7 @@
 //! its way to a target only checks that the target is still there, unless
 //! `world.occlusion_in_travel` (D21's first reading) draws them again on the way.
 
-use forage_core::{BeaconId, RobotId, Sighting, Status, Travel};
+use forage_core::{BeaconId, RobotId, Sighting, Status, Travel, Vec2};
 
 use crate::program::{Program, TravelState};
 use crate::port::Reply;
@@ -40,18 +40,14 @@ impl World {
         }
         let b = self.beacons.get(beacon);
         let (center, reach) = (b.position, b.radius + self.constants.beacons.interaction_distance + self.constants.robots.radius);
-        let per_robot = self.constants.world.occlusion_per_robot;
+        let next_to = |j: u32, other: Vec2| RobotId(j) != observer && other.distance(center) <= reach;
         let World { robot_grid, rng, .. } = self;
-        let (mut hidden, mut next_to) = (false, false);
-        robot_grid.for_each_near(center, reach, |j, other| {
-            if !hidden && RobotId(j) != observer && other.distance(center) <= reach {
-                next_to = true;
-                if per_robot {
-                    hidden = forage_core::rand_with(rng, p);
-                }
-            }
-        });
-        hidden || (!per_robot && next_to && forage_core::rand_with(rng, p))
+        // The search ends at the first robot that hides the beacon: no draw follows it.
+        if self.constants.world.occlusion_per_robot {
+            robot_grid.any_near(center, reach, |j, other| next_to(j, other) && forage_core::rand_with(rng, p))
+        } else {
+            robot_grid.any_near(center, reach, next_to) && forage_core::rand_with(rng, p)
+        }
     }
 
     /// Another robot within interaction distance of this one's edge: an obstacle its
@@ -59,11 +55,7 @@ impl World {
     pub fn robot_alongside(&self, robot: RobotId) -> bool {
         let position = self.robots[robot].position;
         let reach = 2.0 * self.constants.robots.radius + self.constants.beacons.interaction_distance;
-        let mut found = false;
-        self.robot_grid.for_each_near(position, reach, |j, other| {
-            found |= RobotId(j) != robot && other.distance(position) <= reach;
-        });
-        found
+        self.robot_grid.any_near(position, reach, |j, other| RobotId(j) != robot && other.distance(position) <= reach)
     }
 
     /// Is the beacon lying in the field within range of the robot (from its edge), and
