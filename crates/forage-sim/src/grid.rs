@@ -312,6 +312,38 @@ mod tests {
         assert_eq!(found, [0, 1, 2, 3]);
     }
 
+    /// `any_near` asks items in `for_each_near`'s order and stops at the first it holds for.
+    #[test]
+    fn any_near_asks_in_order_up_to_the_first_found() {
+        // 100 columns, two words a row: the packed, the one-word and the general paths.
+        let mut grid = Grid::new(100.0, 100.0, 1.0);
+        let mut rng = forage_core::rng_stream(5, 0);
+        for item in 0..2000 {
+            use rand::Rng;
+            grid.insert(item, Vec2::new(rng.random_range(0.0..100.0), rng.random_range(0.0..100.0)));
+        }
+        for (center, radius) in [(Vec2::new(50.0, 50.0), 3.0), (Vec2::new(1.0, 99.0), 30.0), (Vec2::new(20.0, 60.0), 140.0)] {
+            let mut all = Vec::new();
+            grid.for_each_near(center, radius, |item, at| all.push((item, at)));
+            assert!(all.len() > 3, "a query of {all:?}");
+            for stop in [0, all.len() / 2, all.len() - 1] {
+                let mut asked = Vec::new();
+                let found = grid.any_near(center, radius, |item, at| {
+                    asked.push((item, at));
+                    asked.len() == stop + 1
+                });
+                assert!(found);
+                assert_eq!(asked, all[..=stop]);
+            }
+            let mut asked = 0;
+            assert!(!grid.any_near(center, radius, |_, _| {
+                asked += 1;
+                false
+            }));
+            assert_eq!(asked, all.len());
+        }
+    }
+
     /// Cells that fit in the cache are not asked for; a field of 25,600 robots' are.
     #[test]
     fn only_cells_that_outgrow_the_cache_are_prefetched() {
