@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from beaconforage.bench import RUST_SCENARIOS, rust_scenario
 from conftest import REPO, beaconforage
@@ -23,6 +25,17 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
         assert nanoseconds > 0, f"no time measured in {row}"
         assert row.split("|")[6].strip().endswith("%"), f"no setup share in {row}"
     assert "peak resident memory" in result.stdout
+    # Then a sweep's run file: an occlusion replicate's 48 measurement rows (38,400 steps,
+    # one every 800), encoded and stored as a sweep does.
+    files = re.search(
+        r"run file \(occlusion, 48 rows x (\d+) columns, \d+ KiB\), best and median of 20: "
+        r"encoded in ([\d.]+) and ([\d.]+) ms, written in ([\d.]+) and ([\d.]+) ms",
+        result.stdout,
+    )
+    assert files is not None, result.stdout
+    columns, *milliseconds = files.groups()
+    assert int(columns) > 48, "the run's metadata columns are missing"
+    assert all(float(ms) > 0 for ms in milliseconds), files[0]
 
 
 @pytest.mark.parametrize("name", sorted(RUST_SCENARIOS))

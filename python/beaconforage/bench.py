@@ -24,7 +24,7 @@ from pathlib import Path
 from beaconforage.run import run
 from beaconforage.scenario import SCENARIOS, load_scenario
 
-__all__ = ["RUST_SCENARIOS", "WORKLOADS", "BenchRow", "run_benchmarks", "rust_scenario", "to_markdown"]
+__all__ = ["RUST_SCENARIOS", "WORKLOADS", "BenchRow", "RunFileCost", "run_benchmarks", "rust_scenario", "time_run_files", "to_markdown"]
 
 REPO = Path(__file__).resolve().parents[2]  # the checkout: benches/ is not in the package
 
@@ -119,6 +119,66 @@ def run_benchmarks(
             )
         )
     return rows
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFileCost:
+    """What a sweep spends on each run's file, beside the run (issue 10's goal: at most
+    1 ms a run): encoding it, in the worker (`sweep.run_file`), and writing it atomically
+    and synced, in the sweep (`sweep.store`). Best and median of `files` of each."""
+
+    experiment: str
+    rows: int
+    columns: int
+    size: int
+    files: int
+    encode_best: float
+    encode_median: float
+    write_best: float
+    write_median: float
+
+    def summary(self) -> str:
+        """One line of the figures, in milliseconds."""
+        return (
+            f"a sweep's run file ({self.experiment}, {self.rows} rows x {self.columns} columns, "
+            f"{self.size / 1024:.0f} KiB), best and median of {self.files}: encoded in "
+            f"{self.encode_best * 1e3:.2f} and {self.encode_median * 1e3:.2f} ms, written in "
+            f"{self.write_best * 1e3:.2f} and {self.write_median * 1e3:.2f} ms"
+        )
+
+
+def time_run_files(files: int = 200, experiment_name: str = "occlusion") -> RunFileCost:
+    """Run the first replicate of `experiment_name` once, then encode its run file and
+    store it `files` times (as replicates 0 to files - 1) into a temporary directory."""
+    import tempfile
+    import time
+
+    import pyarrow.parquet as pq
+
+    from beaconforage.experiment import experiment_path, load_experiment
+    from beaconforage.results import RUNS
+    from beaconforage.sweep import pending_tasks, run_file, store
+
+    experiment = load_experiment(experiment_path(experiment_name), runs=1)
+    with tempfile.TemporaryDirectory() as directory:
+        out = Path(directory)
+        (out / RUNS).mkdir()
+        task = pending_tasks(experiment, out)[0]
+        result = run(task.scenario, task.seed)
+        encodes, writes = [], []
+        for replicate in range(files):
+            replica = dataclasses.replace(task, replicate=replicate)
+            started = time.perf_counter()
+            data = run_file(replica, result)
+            encoded = time.perf_counter()
+            store(out, replica, data)
+            encodes.append(encoded - started)
+            writes.append(time.perf_counter() - encoded)
+        shape = pq.read_metadata(out / RUNS / task.file_name)
+    return RunFileCost(
+        experiment_name, shape.num_rows, shape.num_columns, len(data), files,
+        min(encodes), statistics.median(encodes), min(writes), statistics.median(writes),
+    )
 
 
 def rust_scenario(name: str) -> str:

@@ -695,13 +695,17 @@ def bench_command(
         bool, typer.Option("--quick", help="A tenth of the steps, for a smoke test.")
     ] = False,
 ) -> None:
-    """Time the simulator on the workloads of benches/RESULTS.md; print a Markdown table."""
-    from beaconforage.bench import peak_memory_mib, run_benchmarks, to_markdown
+    """Time the simulator on the workloads of benches/RESULTS.md; print a Markdown table,
+    then what a sweep spends on each run's file."""
+    from beaconforage.bench import peak_memory_mib, run_benchmarks, time_run_files, to_markdown
 
     with _user_errors():
         rows = run_benchmarks(repeat, quick, lambda name: typer.echo(f"running {name}", err=True))
+        typer.echo("running a sweep's run files", err=True)
+        files = time_run_files(20 if quick else 200)
     typer.echo(to_markdown(rows))
     typer.echo(f"\npeak resident memory {peak_memory_mib():.0f} MiB")
+    typer.echo(files.summary())
 
 
 mote_app = typer.Typer(

@@ -33,13 +33,13 @@ from beaconforage.errors import SweepError
 from beaconforage.experiment import Experiment, replicate_seed
 from beaconforage.files import parquet_bytes, write_atomically
 from beaconforage.results import MANIFEST, RUNS, load_results
-from beaconforage.run import run
+from beaconforage.run import RunResult, run
 from beaconforage.scenario import Scenario
 
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["RunTask", "SweepError", "local_workers", "pending_tasks", "run_sweep", "run_task"]
+__all__ = ["RunTask", "SweepError", "local_workers", "pending_tasks", "run_file", "run_sweep", "run_task", "store"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,7 +70,11 @@ def run_task(task: RunTask) -> bytes:
     """Run one replicate (`run.run`, as `beaconforage run` does): its run file (Parquet),
     the measurement rows with the run's metadata. Pure but for `wall_time`. The worker
     encodes it, so the sweep only writes bytes (docs/results-format.md lists the columns)."""
-    result = run(task.scenario, task.seed)
+    return run_file(task, run(task.scenario, task.seed))
+
+
+def run_file(task: RunTask, result: RunResult) -> bytes:
+    """The run file of `task`, which ran as `result`: its Parquet bytes."""
     rows = len(result.table["step"])
     return parquet_bytes(
         {
