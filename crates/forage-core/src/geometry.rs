@@ -21,7 +21,10 @@ impl Vec2 {
 
     /// The unit vector at `angle` radians from the x axis.
     pub fn from_angle(angle: f64) -> Self {
-        Vec2::new(libm::cos(angle), libm::sin(angle))
+        // One argument reduction for both: the same bits as `cos` and `sin` apart (a test
+        // holds them to it), at about half the cost.
+        let (sin, cos) = libm::sincos(angle);
+        Vec2::new(cos, sin)
     }
 
     /// Dot product.
@@ -152,6 +155,23 @@ mod tests {
         let axis = Vec2::from_angle(0.7);
         assert!((expected.in_frame(axis) - v).length() < 1e-12, "in_frame undoes the turn");
         assert!(Vec2::new(1.0, 0.0).cross(Vec2::new(0.0, 1.0)) > 0.0, "left is positive");
+    }
+
+    /// `from_angle` takes `sincos`: the bits of `cos` and `sin` taken apart, at every size
+    /// of angle (each range reduces the argument its own way), as runs had them before.
+    #[test]
+    fn from_angle_has_the_bits_of_cos_and_sin() {
+        use rand::Rng;
+        let mut rng = crate::rng_stream(17, 0);
+        let special = [0.0, -0.0, 1e-300, 1e-9, core::f64::consts::FRAC_PI_4, core::f64::consts::PI, 1e6, 1e300, f64::MAX];
+        let drawn = (0..400_000).map(|k| {
+            let magnitude = 10f64.powi(k % 24 - 12);
+            rng.random_range(-1.0..1.0) * magnitude
+        });
+        for angle in special.into_iter().chain(special.map(|a| -a)).chain(drawn) {
+            let v = Vec2::from_angle(angle);
+            assert_eq!((v.x.to_bits(), v.y.to_bits()), (libm::cos(angle).to_bits(), libm::sin(angle).to_bits()), "angle {angle:e}");
+        }
     }
 
     #[test]
