@@ -22,8 +22,9 @@ const CELL_BYTES: usize = core::mem::size_of::<SmallVec<[u32; 4]>>();
 const _: () = assert!(3 * CELL_BYTES <= 64 + 8, "three cells span more than two cache lines");
 
 /// Cells beyond this many bytes are asked for ahead of a query (`Grid::prefetch_around`):
-/// a core's L2 cache. Smaller cells stay in the cache, and the hint would cost the defaults
-/// run 2% of its instructions for nothing (benches/RESULTS.md).
+/// the L2 cache of many x86 cores (the build machine's EPYC has 1 MiB). Smaller cells stay
+/// in the cache, and the hint would cost the defaults run 2% of its instructions for
+/// nothing (benches/RESULTS.md).
 const PREFETCH_FROM_BYTES: usize = 512 * 1024;
 
 /// Items (robot or beacon indices) bucketed by position.
