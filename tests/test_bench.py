@@ -16,7 +16,7 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
     assert result.returncode == 0, result.stderr
     rows = [line for line in result.stdout.splitlines() if line.startswith("| ")]
     names = [row.split("|")[1].strip() for row in rows[2:]]
-    expected = ["defaults", "validation", "validation, 64 robots"] + [
+    expected = ["defaults", "validation", "validation, 64 robots", "occlusion, P_occlude 0.7"] + [
         f"scaling, {robots} robots" for robots in ("100", "400", "1600", "6400", "25600")
     ]
     assert names == expected

@@ -65,6 +65,8 @@ WORKLOADS: list[Workload] = [
     Workload("defaults", "defaults", "defaults.toml", {}),
     Workload("validation", "validation", "validation.toml", {}, seed=1),
     Workload("validation, 64 robots", "validation-64", "validation.toml", {"robots.count": "64"}, seed=1),
+    # Most of `reproduce`'s runs see much occlusion; the defaults' P_occlude is 0.01.
+    Workload("occlusion, P_occlude 0.7", "occlusion-0.7", "defaults.toml", {"probabilities.p_occlude": "0.7"}),
     *(_scaled(robots, 3200) for robots in (100, 400, 1600, 6400, 25_600)),
 ]
 
