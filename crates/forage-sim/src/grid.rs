@@ -44,8 +44,6 @@ pub struct Grid {
     last_column: f64,
     last_row: f64,
     cells: Vec<SmallVec<[u32; 4]>>,
-    /// Whether the cells outgrow the cache (`PREFETCH_FROM_BYTES`).
-    prefetches: bool,
     /// One bit per cell, set while the cell holds an item; `words_per_row` words a row.
     occupied: Vec<u64>,
     words_per_row: usize,
@@ -67,7 +65,6 @@ impl Grid {
             last_column: (columns - 1) as f64,
             last_row: (rows - 1) as f64,
             cells: vec![SmallVec::new(); columns * rows],
-            prefetches: columns * rows * CELL_BYTES > PREFETCH_FROM_BYTES,
             occupied: vec![0; words_per_row * rows],
             words_per_row,
             home: Vec::new(),
@@ -154,13 +151,20 @@ impl Grid {
         ControlFlow::Continue(())
     }
 
+    /// Do the cells outgrow a core's cache (`PREFETCH_FROM_BYTES`)? Worked out when asked,
+    /// not kept: a field would enter the state digest (D52), and checkpoints of earlier
+    /// builds would be refused though their runs are the same.
+    fn outgrows_cache(&self) -> bool {
+        self.cells.len() * CELL_BYTES > PREFETCH_FROM_BYTES
+    }
+
     /// Ask the cache for the 3 x 3 cells around `item` (if it is in the grid), ahead of a
     /// query there: a hint, which changes no result. On a field whose cells outgrow the
     /// cache, queries waited on their cells (benches/RESULTS.md); on a smaller one this does
     /// nothing. Other targets than x86_64 take no hint: Rust has no stable prefetch for them.
     #[inline(always)]
     pub fn prefetch_around(&self, item: u32) {
-        if !self.prefetches {
+        if !self.outgrows_cache() {
             return;
         }
         let Some(&home) = self.home.get(item as usize).filter(|&&home| home != ABSENT) else {
@@ -298,7 +302,7 @@ mod tests {
     fn a_prefetch_takes_any_item() {
         // 200 x 200 cells outgrow the cache, so this grid asks for them.
         let mut grid = Grid::new(200.0, 200.0, 1.0);
-        assert!(grid.prefetches);
+        assert!(grid.outgrows_cache());
         let corners = [(0.0, 0.0), (199.99, 0.0), (0.0, 199.99), (199.99, 199.99), (100.0, 100.0)];
         for (item, &(x, y)) in corners.iter().enumerate() {
             grid.insert(item as u32, Vec2::new(x, y));
@@ -348,8 +352,8 @@ mod tests {
     /// Cells that fit in the cache are not asked for; a field of 25,600 robots' are.
     #[test]
     fn only_cells_that_outgrow_the_cache_are_prefetched() {
-        assert!(!Grid::new(100.0, 100.0, 1.2).prefetches);
-        assert!(Grid::new(1600.0, 1600.0, 1.2).prefetches);
+        assert!(!Grid::new(100.0, 100.0, 1.2).outgrows_cache());
+        assert!(Grid::new(1600.0, 1600.0, 1.2).outgrows_cache());
     }
 
     /// Usual queries either side of a word's edge (column 64) visit their cells in row order,
