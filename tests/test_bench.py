@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 from beaconforage.bench import RUST_SCENARIOS, rust_scenario
@@ -11,8 +12,8 @@ from conftest import REPO, beaconforage
 pytestmark = pytest.mark.core
 
 
-def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
-    result = beaconforage("bench", "--quick", "--repeat", "1")
+def test_bench_quick_reports_every_workload_as_a_markdown_table(tmp_path: Path) -> None:
+    result = beaconforage("bench", "--quick", "--repeat", "1", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     rows = [line for line in result.stdout.splitlines() if line.startswith("| ")]
     names = [row.split("|")[1].strip() for row in rows[2:]]
@@ -33,9 +34,12 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table() -> None:
         result.stdout,
     )
     assert files is not None, result.stdout
+    from beaconforage._core import MEASUREMENT_COLUMNS
+
     columns, *milliseconds = files.groups()
-    assert int(columns) > 48, "the run's metadata columns are missing"
+    assert int(columns) > len(MEASUREMENT_COLUMNS), "the run's metadata columns are missing"
     assert all(float(ms) > 0 for ms in milliseconds), files[0]
+    assert not list(tmp_path.iterdir()), "the run files were left behind"
 
 
 @pytest.mark.parametrize("name", sorted(RUST_SCENARIOS))

@@ -7,6 +7,9 @@ so its nanoseconds per robot-step show whether the spatial index and the setup d
 job (they should stay flat). The Rust benchmarks (`benches/*.rs`) run the same workloads
 from `benches/scenarios/`, which `write_rust_scenarios` writes.
 
+`time_run_files` adds what a sweep spends on each run's file, beside the run: encoding
+it, and writing it atomically and synced.
+
 Example:
     >>> from beaconforage.bench import run_benchmarks
     >>> rows = run_benchmarks(repeat=1, quick=True)  # doctest: +SKIP
@@ -149,9 +152,11 @@ class RunFileCost:
         )
 
 
-def time_run_files(files: int = 200, experiment_name: str = "occlusion") -> RunFileCost:
+def time_run_files(files: int = 200, experiment_name: str = "occlusion", where: Path | None = None) -> RunFileCost:
     """Run the first replicate of `experiment_name` once, then encode its run file and
-    store it `files` times (as replicates 0 to files - 1) into a temporary directory."""
+    store it `files` times (as replicates 0 to files - 1) into a temporary directory in
+    `where` (default: the current directory, where `reproduce` writes its results: /tmp
+    may be a RAM disk, where a sync costs nothing)."""
     import tempfile
     import time
 
@@ -161,8 +166,10 @@ def time_run_files(files: int = 200, experiment_name: str = "occlusion") -> RunF
     from beaconforage.results import RUNS
     from beaconforage.sweep import pending_tasks, run_file, store
 
+    if files < 1:
+        raise ValueError(f"files = {files}: time at least one run file")
     experiment = load_experiment(experiment_path(experiment_name), runs=1)
-    with tempfile.TemporaryDirectory() as directory:
+    with tempfile.TemporaryDirectory(prefix=".beaconforage-bench-", dir=where or Path.cwd()) as directory:
         out = Path(directory)
         (out / RUNS).mkdir()
         task = pending_tasks(experiment, out)[0]

@@ -696,15 +696,16 @@ def bench_command(
     ] = False,
 ) -> None:
     """Time the simulator on the workloads of benches/RESULTS.md; print a Markdown table,
-    then what a sweep spends on each run's file."""
+    then what a sweep spends on each run's file (written in a temporary directory here)."""
     from beaconforage.bench import peak_memory_mib, run_benchmarks, time_run_files, to_markdown
 
     with _user_errors():
         rows = run_benchmarks(repeat, quick, lambda name: typer.echo(f"running {name}", err=True))
+        peak = peak_memory_mib()  # of the runs alone, before pyarrow and the run files
         typer.echo("running a sweep's run files", err=True)
         files = time_run_files(20 if quick else 200)
     typer.echo(to_markdown(rows))
-    typer.echo(f"\npeak resident memory {peak_memory_mib():.0f} MiB")
+    typer.echo(f"\npeak resident memory {peak:.0f} MiB")
     typer.echo(files.summary())
 
 

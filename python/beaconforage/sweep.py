@@ -211,9 +211,9 @@ def pending_tasks(experiment: Experiment, out: Path) -> list[RunTask]:
     return tasks
 
 
-def store(out: Path, task: RunTask, run_file: bytes) -> None:
+def store(out: Path, task: RunTask, data: bytes) -> None:
     """Write one run's file (`run_task`) to `out/runs`, atomically."""
-    write_atomically(out / RUNS / task.file_name, run_file)
+    write_atomically(out / RUNS / task.file_name, data)
 
 
 def _remove_leftovers(out: Path) -> None:
@@ -366,8 +366,8 @@ def _sweep(
     # Dask's executor runs each task as a task of its own (pure=False: runs are never
     # merged by their arguments' hash), so one loop serves both.
     results = _results(tasks, client.get_executor(pure=False) if client is not None else pool)
-    for task, run_file in results:
-        store(out, task, run_file)
+    for task, data in results:
+        store(out, task, data)
         done += 1
         if progress is not None:
             progress(done, total)
