@@ -62,7 +62,10 @@ lock:
 	mv requirements.lock.new requirements.lock
 	rm -rf .lock-venv
 
+# The package's bytecode, compiled ahead: where PYTHONDONTWRITEBYTECODE is set (containers,
+# CI), Python would compile every module from source at each command, a fifth of start-up.
 build: $(VENV)/.built
+	$(VENV)/bin/python -m compileall -q python/beaconforage
 
 # maturin develop installs the package editable: Python edits need no rebuild.
 $(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
