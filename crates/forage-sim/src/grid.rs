@@ -212,7 +212,8 @@ impl Grid {
             .is_break()
     }
 
-    /// `for_each_near`, up to the first item `visit` breaks at.
+    /// `for_each_near`, up to the first item `visit` breaks at. Inlined with its two
+    /// wrappers, so that a query compiles into its caller as it did before they were split.
     #[inline(always)]
     fn try_for_each_near<B>(&self, center: Vec2, radius: f64, mut visit: impl FnMut(u32, Vec2) -> ControlFlow<B>) -> ControlFlow<B> {
         let (x0, x1) = (self.coordinate(center.x - radius, self.last_column), self.coordinate(center.x + radius, self.last_column));
