@@ -35,7 +35,9 @@ port in use, a key file that holds no key, a state file that holds no epoch)
 prints one line `error: ...` on stderr and exits with status 2.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations` here, unlike the package's other modules: typer
+# reads every command's annotations at each start, and as strings each one is compiled
+# by `eval`, a sixth of a short `run`'s instructions (benches/RESULTS.md).
 
 import dataclasses
 import itertools
@@ -250,7 +252,7 @@ class _RunPlan:
     first: Scenario
     final: Scenario
     seed: int
-    checkpointer: Checkpointer | None = None
+    checkpointer: "Checkpointer | None" = None
     path: Path | None = None
 
 
@@ -624,7 +626,7 @@ def report_command(
     typer.echo(f"report: {written}")
 
 
-def _results_directory(out: Path, experiment: Experiment) -> Path:
+def _results_directory(out: Path, experiment: "Experiment") -> Path:
     """`out/NAME` for the defaults, `out/readings/READING/NAME` under a reading."""
     if experiment.reading is None:
         return out / experiment.name
