@@ -68,8 +68,35 @@ build: $(VENV)/.built
 	$(VENV)/bin/python -m compileall -q python/beaconforage
 
 # maturin develop installs the package editable: Python edits need no rebuild.
+#
+# The extension is optimised by profile: built instrumented (in $(PGO)), it runs the short
+# runs of PGO_TRAINING, a few seconds of the paper's experiments, and is built again with
+# the branch and call counts they left. A robot-step then takes some 8% less time and every
+# result is the same: the counts only guide where code is laid out and inlined
+# (benches/RESULTS.md). llvm-profdata comes with rustup's llvm-tools; where they cannot be
+# had, the extension is built once without counts, with a warning.
+PGO := target/pgo
+PGO_TRAINING := "defaults --seed 3 --steps 9600" \
+	"defaults --seed 3 --steps 9600 --set p_occlude=0.7" \
+	"defaults --seed 2 --steps 9600 --set p_occlude=0.9 --set p_remove=0.5 --set p_optimize=0.5" \
+	"defaults --seed 5 --steps 9600 --set p_occlude=0.3 --set p_unreliable=0.25" \
+	"validation --seed 1 --robots 64"
+MATURIN := VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/maturin develop --release --quiet
 $(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
-	VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/maturin develop --release --quiet
+	@profdata="$$(rustc --print sysroot)/lib/rustlib/$$(rustc -vV | sed -n 's/^host: //p')/bin/llvm-profdata"; \
+	[ -x "$$profdata" ] || rustup component add llvm-tools >/dev/null 2>&1 || true; \
+	if [ -x "$$profdata" ]; then \
+	  set -e; rm -rf $(PGO)/counts; \
+	  echo "building the extension instrumented, to count its branches"; \
+	  CARGO_TARGET_DIR=$(PGO)/instrumented RUSTFLAGS="-Cprofile-generate=$(abspath $(PGO)/counts)" $(MATURIN); \
+	  for run in $(PGO_TRAINING); do $(VENV)/bin/beaconforage run $$run > /dev/null; done; \
+	  "$$profdata" merge -o $(PGO)/counts.profdata $(PGO)/counts; \
+	  echo "building the extension optimised by the counts"; \
+	  CARGO_TARGET_DIR=$(PGO)/optimised RUSTFLAGS="-Cprofile-use=$(abspath $(PGO)/counts.profdata)" $(MATURIN); \
+	else \
+	  echo "warning: no llvm-profdata (rustup component add llvm-tools): the extension is built without profile-guided optimisation, some 8% slower" >&2; \
+	  $(MATURIN); \
+	fi
 	touch $@
 
 demo: build
