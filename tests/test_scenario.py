@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -537,18 +540,26 @@ def test_the_memory_limit_is_the_environment_s_when_set(monkeypatch: pytest.Monk
     ids=["large-field", "many-robots"],
 )
 def test_the_memory_estimate_is_within_a_factor_of_two_of_what_a_run_takes(overrides: dict[str, str]) -> None:
-    import beaconforage._core as core
     from beaconforage.scenario import memory_estimate
 
-    def resident() -> int:
-        line = next(line for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("VmRSS"))
-        return int(line.split()[1]) * 1024
-
     scenario = load_scenario(SCENARIOS / "defaults.toml", {**overrides, "food.x": "20", "food.y": "20", "steps": "2"})
-    before = resident()
-    simulation = core.Simulation(scenario.to_core(), 1)
-    simulation.advance(2)
-    taken = resident() - before
+    # In a process of its own: in pytest's, the allocator hands out again what earlier tests
+    # freed, and the resident size grows by less than the run takes.
+    measure = (
+        "import json, sys\n"
+        "from pathlib import Path\n"
+        "import beaconforage._core as core\n"
+        "def resident():\n"
+        "    line = next(l for l in Path('/proc/self/status').read_text().splitlines() if l.startswith('VmRSS'))\n"
+        "    return int(line.split()[1]) * 1024\n"
+        "scenario = json.loads(sys.stdin.read())\n"
+        "before = resident()\n"
+        "simulation = core.Simulation(scenario, 1)\n"
+        "simulation.advance(2)\n"
+        "print(resident() - before)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", measure], input=json.dumps(scenario.to_core()), capture_output=True, text=True, check=True)
+    taken = int(done.stdout)
     estimated = sum(memory_estimate(scenario).values())
     assert taken / 2 <= estimated <= taken * 2, f"estimated {estimated / 2**20:.0f} MB, took {taken / 2**20:.0f} MB"
 

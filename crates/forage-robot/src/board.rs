@@ -119,7 +119,15 @@ impl Board {
     }
 
     fn write(&mut self, frame: &[u8]) -> Result<(), BoardError> {
-        self.line.write_all(frame).and_then(|()| self.line.flush()).map_err(BoardError::Line)
+        self.line.write_all(frame).map_err(BoardError::Line)?;
+        // A signal (the SIGTERM that stops the robot) interrupts the wait for the line to
+        // drain; `write_all` goes on after one itself, and the flush goes on here.
+        loop {
+            match self.line.flush() {
+                Err(error) if error.kind() == io::ErrorKind::Interrupted => continue,
+                flushed => return flushed.map_err(BoardError::Line),
+            }
+        }
     }
 
     /// The reply to `sequence` within the timeout, or the board's `bad frame` answer (which
@@ -131,7 +139,9 @@ impl Board {
         while Instant::now() < deadline {
             let n = match self.line.read(&mut buffer) {
                 Ok(n) => n,
-                Err(error) if error.kind() == io::ErrorKind::TimedOut => 0,
+                // Interrupted: a signal came during the wait (the SIGTERM that stops the
+                // robot, which the control loop then sees); the wait goes on.
+                Err(error) if matches!(error.kind(), io::ErrorKind::TimedOut | io::ErrorKind::Interrupted) => 0,
                 Err(error) => return Err(BoardError::Line(error)),
             };
             for frame in self.deframer.push(&buffer[..n]) {
