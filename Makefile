@@ -73,7 +73,7 @@ build: $(VENV)/.built
 # runs of PGO_TRAINING, a few seconds of the paper's experiments, and is built again with
 # the branch and call counts they left. A robot-step then takes some 8% less time and every
 # result is the same: the counts only guide where code is laid out and inlined
-# (benches/RESULTS.md). llvm-profdata comes with rustup's llvm-tools; where they cannot be
+# (benches/RESULTS.md). `--cfg profile_optimised` tells `beaconforage bench` so. llvm-profdata comes with rustup's llvm-tools; where they cannot be
 # had, the extension is built once without counts, with a warning.
 PGO := target/pgo
 PGO_TRAINING := "defaults --seed 3 --steps 9600" \
@@ -92,7 +92,7 @@ $(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
 	  for run in $(PGO_TRAINING); do $(VENV)/bin/beaconforage run $$run > /dev/null; done; \
 	  "$$profdata" merge -o $(PGO)/counts.profdata $(PGO)/counts; \
 	  echo "building the extension optimised by the counts"; \
-	  CARGO_TARGET_DIR=$(PGO)/optimised RUSTFLAGS="-Cprofile-use=$(abspath $(PGO)/counts.profdata)" $(MATURIN); \
+	  CARGO_TARGET_DIR=$(PGO)/optimised RUSTFLAGS="-Cprofile-use=$(abspath $(PGO)/counts.profdata) --cfg profile_optimised" $(MATURIN); \
 	else \
 	  echo "warning: no llvm-profdata (rustup component add llvm-tools): the extension is built without profile-guided optimisation, some 8% slower" >&2; \
 	  $(MATURIN); \

@@ -25,7 +25,10 @@ def test_bench_quick_reports_every_workload_as_a_markdown_table(tmp_path: Path) 
         nanoseconds = float(row.split("|")[8])
         assert nanoseconds > 0, f"no time measured in {row}"
         assert row.split("|")[6].strip().endswith("%"), f"no setup share in {row}"
-    assert "peak resident memory" in result.stdout
+    from beaconforage._core import PROFILE_OPTIMISED
+
+    built = "the extension optimised by profile" if PROFILE_OPTIMISED else "the extension not optimised by profile"
+    assert re.search(rf"peak resident memory \d+ MiB; {built}", result.stdout), result.stdout
     # Then a sweep's run file: an occlusion replicate's 48 measurement rows (38,400 steps,
     # one every 800), encoded and stored as a sweep does.
     files = re.search(

@@ -47,6 +47,10 @@ ACK_TIMEOUT_MS: Final[int]
 MAX_RETRANSMIT: Final[int]
 """RFC 7252's MAX_RETRANSMIT: how often a request is sent again before giving up."""
 
+PROFILE_OPTIMISED: Final[bool]
+"""Whether this build was optimised by the branch counts of `make build`'s training runs
+(profile-guided optimisation: some 8% less time a robot-step, the same results)."""
+
 PROGRAMS: Final[list[str]]
 """What a robot's body is doing, by snapshot code (`layout()["programs"]`)."""
 

@@ -208,6 +208,15 @@ def write_rust_scenarios() -> None:
         (REPO / "benches" / "scenarios" / f"{name}.json").write_text(rust_scenario(name))
 
 
+def extension_build() -> str:
+    """How the extension was built, which moves every figure: optimised by profile or not."""
+    from beaconforage._core import PROFILE_OPTIMISED
+
+    if PROFILE_OPTIMISED:
+        return "the extension optimised by profile (make build)"
+    return "the extension not optimised by profile, some 8% slower than make build's (README)"
+
+
 def peak_memory_mib() -> float:
     """Peak resident memory of this process so far, in MiB (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -699,7 +699,7 @@ def bench_command(
 ) -> None:
     """Time the simulator on the workloads of benches/RESULTS.md; print a Markdown table,
     then what a sweep spends on each run's file (written in a temporary directory here)."""
-    from beaconforage.bench import peak_memory_mib, run_benchmarks, time_run_files, to_markdown
+    from beaconforage.bench import extension_build, peak_memory_mib, run_benchmarks, time_run_files, to_markdown
 
     with _user_errors():
         rows = run_benchmarks(repeat, quick, lambda name: typer.echo(f"running {name}", err=True))
@@ -707,7 +707,7 @@ def bench_command(
         typer.echo("running a sweep's run files", err=True)
         files = time_run_files(20 if quick else 200)
     typer.echo(to_markdown(rows))
-    typer.echo(f"\npeak resident memory {peak:.0f} MiB")
+    typer.echo(f"\npeak resident memory {peak:.0f} MiB; {extension_build()}")
     typer.echo(files.summary())
 
 

@@ -358,6 +358,7 @@ fn _core(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add("MAX_RETRANSMIT", forage_mote::timing::MAX_RETRANSMIT)?;
     module.add("ALL_COAP_NODES", ALL_COAP_NODES.to_string())?;
     module.add("PROGRAMS", forage_sim::snapshot::PROGRAMS.to_vec())?;
+    module.add("PROFILE_OPTIMISED", cfg!(profile_optimised))?;
     module.add("PLACES", forage_sim::snapshot::PLACES.to_vec())?;
     Ok(())
 }
