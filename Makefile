@@ -6,8 +6,10 @@ PYTHON := $(VENV)/bin/python
 # The project's runtime and test dependencies, read from pyproject.toml (one list only);
 # `make lock` resolves them into requirements.lock, which is what .venv gets.
 DEPENDENCIES = $(shell python3 -c 'import shlex, tomllib; p = tomllib.load(open("pyproject.toml", "rb"))["project"]; print(shlex.join(p["dependencies"] + p["optional-dependencies"]["dev"]))')
-# Rust sources and manifests: the extension is rebuilt when any of them changes.
-RUST_SOURCES := Cargo.toml $(wildcard Cargo.lock) $(shell find crates -name "*.rs" -o -name Cargo.toml 2>/dev/null)
+# The extension's Rust sources and manifests: it is rebuilt when any of them changes (the
+# robot runtime, forage-robot, is not part of it).
+EXTENSION_CRATES := crates/forage-py crates/forage-sim crates/forage-core crates/forage-mote crates/forage-hil
+RUST_SOURCES := Cargo.toml $(wildcard Cargo.lock) $(shell find $(EXTENSION_CRATES) -name "*.rs" -o -name Cargo.toml 2>/dev/null)
 
 # rustup installs cargo there; a non-login shell may not have it on PATH.
 export PATH := $(HOME)/.cargo/bin:$(PATH)
@@ -71,10 +73,13 @@ build: $(VENV)/.built
 #
 # The extension is optimised by profile: built instrumented (in $(PGO)), it runs the short
 # runs of PGO_TRAINING, a few seconds of the paper's experiments, and is built again with
-# the branch and call counts they left. A robot-step then takes some 8% less time and every
-# result is the same: the counts only guide where code is laid out and inlined
-# (benches/RESULTS.md). `--cfg profile_optimised` tells `beaconforage bench` so. llvm-profdata comes with rustup's llvm-tools; where they cannot be
-# had, the extension is built once without counts, with a warning.
+# the branch and call counts they left. Every result is the same: the counts only guide
+# where code is laid out and inlined (benches/RESULTS.md has what it gains). Every crate
+# of the second build reads the counts, so after a change to the extension's Rust both
+# builds run again and the second compiles everything. `--cfg profile_optimised` tells
+# `beaconforage bench` which build it times. llvm-profdata comes with rustup's
+# llvm-tools; where they cannot be had, the extension is built once without counts, with
+# a warning.
 PGO := target/pgo
 PGO_TRAINING := "defaults --seed 3 --steps 9600" \
 	"defaults --seed 3 --steps 9600 --set p_occlude=0.7" \
@@ -84,17 +89,22 @@ PGO_TRAINING := "defaults --seed 3 --steps 9600" \
 MATURIN := VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/maturin develop --release --quiet
 $(VENV)/.built: $(VENV)/.installed $(RUST_SOURCES)
 	@profdata="$$(rustc --print sysroot)/lib/rustlib/$$(rustc -vV | sed -n 's/^host: //p')/bin/llvm-profdata"; \
-	[ -x "$$profdata" ] || rustup component add llvm-tools >/dev/null 2>&1 || true; \
+	if [ ! -x "$$profdata" ]; then \
+	  echo "rustup component add llvm-tools (llvm-profdata, for the profile-guided build)"; \
+	  rustup component add llvm-tools >/dev/null 2>&1 || true; \
+	fi; \
 	if [ -x "$$profdata" ]; then \
 	  set -e; rm -rf $(PGO)/counts; \
 	  echo "building the extension instrumented, to count its branches"; \
 	  CARGO_TARGET_DIR=$(PGO)/instrumented RUSTFLAGS="-Cprofile-generate=$(abspath $(PGO)/counts)" $(MATURIN); \
-	  for run in $(PGO_TRAINING); do $(VENV)/bin/beaconforage run $$run > /dev/null; done; \
-	  "$$profdata" merge -o $(PGO)/counts.profdata $(PGO)/counts; \
-	  echo "building the extension optimised by the counts"; \
-	  CARGO_TARGET_DIR=$(PGO)/optimised RUSTFLAGS="-Cprofile-use=$(abspath $(PGO)/counts.profdata) --cfg profile_optimised" $(MATURIN); \
+	  { (for run in $(PGO_TRAINING); do $(VENV)/bin/beaconforage run $$run > /dev/null || exit 1; done) && \
+	    "$$profdata" merge -o $(PGO)/counts.profdata $(PGO)/counts && \
+	    echo "building the extension optimised by the counts" && \
+	    CARGO_TARGET_DIR=$(PGO)/optimised \
+	      RUSTFLAGS="-Cprofile-use=$(abspath $(PGO)/counts.profdata) --cfg profile_optimised" $(MATURIN); } || \
+	  { echo "error: the profile-guided build failed; the instrumented extension is still installed: make build again" >&2; exit 1; }; \
 	else \
-	  echo "warning: no llvm-profdata (rustup component add llvm-tools): the extension is built without profile-guided optimisation, some 8% slower" >&2; \
+	  echo "warning: no llvm-profdata (rustup component add llvm-tools): the extension is built without profile-guided optimisation" >&2; \
 	  $(MATURIN); \
 	fi
 	touch $@

@@ -558,7 +558,8 @@ def test_the_memory_estimate_is_within_a_factor_of_two_of_what_a_run_takes(overr
         "simulation.advance(2)\n"
         "print(resident() - before)\n"
     )
-    done = subprocess.run([sys.executable, "-c", measure], input=json.dumps(scenario.to_core()), capture_output=True, text=True, check=True)
+    done = subprocess.run([sys.executable, "-c", measure], input=json.dumps(scenario.to_core()), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
     taken = int(done.stdout)
     estimated = sum(memory_estimate(scenario).values())
     assert taken / 2 <= estimated <= taken * 2, f"estimated {estimated / 2**20:.0f} MB, took {taken / 2**20:.0f} MB"

@@ -49,7 +49,7 @@ MAX_RETRANSMIT: Final[int]
 
 PROFILE_OPTIMISED: Final[bool]
 """Whether this build was optimised by the branch counts of `make build`'s training runs
-(profile-guided optimisation: some 8% less time a robot-step, the same results)."""
+(profile-guided optimisation: the same results, in less time; benches/RESULTS.md)."""
 
 PROGRAMS: Final[list[str]]
 """What a robot's body is doing, by snapshot code (`layout()["programs"]`)."""

@@ -214,7 +214,7 @@ def extension_build() -> str:
 
     if PROFILE_OPTIMISED:
         return "the extension optimised by profile (make build)"
-    return "the extension not optimised by profile, some 8% slower than make build's (README)"
+    return "the extension not optimised by profile, slower than make build's (benches/RESULTS.md)"
 
 
 def peak_memory_mib() -> float:

@@ -119,15 +119,9 @@ impl Board {
     }
 
     fn write(&mut self, frame: &[u8]) -> Result<(), BoardError> {
-        self.line.write_all(frame).map_err(BoardError::Line)?;
-        // A signal (the SIGTERM that stops the robot) interrupts the wait for the line to
-        // drain; `write_all` goes on after one itself, and the flush goes on here.
-        loop {
-            match self.line.flush() {
-                Err(error) if error.kind() == io::ErrorKind::Interrupted => continue,
-                flushed => return flushed.map_err(BoardError::Line),
-            }
-        }
+        // A signal during the write is no error: `write_all` goes on after it, and
+        // serialport's flush retries its drain itself.
+        self.line.write_all(frame).and_then(|()| self.line.flush()).map_err(BoardError::Line)
     }
 
     /// The reply to `sequence` within the timeout, or the board's `bad frame` answer (which
