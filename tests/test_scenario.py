@@ -161,6 +161,9 @@ BAD_FILES = [
         "events[0] = (50, 50): closer than 1.5 to field.walls[0]: no robot can reach it",
     ),
     ("a = " + "[" * 10_000 + "]" * 10_000, "invalid TOML: values nested too deeply"),
+    # Headers and dotted keys of any depth parse without recursion; copying them did not.
+    ("[" + ".".join(["k"] * 5000) + "]", "invalid TOML: values nested too deeply (more than 64 levels)"),
+    (".".join(["k"] * 900) + " = 1", "invalid TOML: values nested too deeply (more than 64 levels)"),
 ]
 
 
