@@ -9,13 +9,14 @@ import hmac
 import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
-from conftest import MOTE_COUNT, STATE_KEYS, assert_one_error_line, beaconforage, serving
+from conftest import MOTE_COUNT, REPO, STATE_KEYS, assert_one_error_line, beaconforage, command, serving
 
 pytestmark = pytest.mark.core
 
@@ -116,6 +117,25 @@ def test_a_port_in_use_is_one_error_line() -> None:
 def test_a_malformed_address_is_one_error_line(options: list[str], expected: str) -> None:
     process = beaconforage("mote", "serve", *options, "--seconds", "1")
     assert_one_error_line(process, f"error: {expected}")
+
+
+@pytest.mark.parametrize("seconds", ["1e20", "inf"])
+def test_motes_asked_to_serve_longer_than_a_clock_holds_serve_until_stopped(seconds: str) -> None:
+    serve = [*command(), "mote", "serve", "--count", "1", "--bind", "127.0.0.1:0", "--no-group", "--seconds", seconds]
+    process = subprocess.Popen(serve, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        assert process.stdout is not None
+        lines = [process.stdout.readline() for _ in range(4)]
+        assert lines[-1].startswith("serving 1 mote for "), (lines, process.poll())
+        time.sleep(0.5)
+        assert process.poll() is None, "the motes stopped at once"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=10)
+        assert (process.returncode, stderr.strip()) == (0, "motes stopped")
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate(timeout=10)
 
 
 def test_a_bare_address_serves_on_the_coap_port_and_ipv6_joins_no_group() -> None:

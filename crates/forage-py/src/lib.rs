@@ -290,7 +290,12 @@ fn serve_motes(
     let host = Host::bind(config)?;
     let addresses: Vec<String> = host.addresses()?.iter().map(ToString::to_string).collect();
     ready.call1((addresses, host.group()?.map(|group| group.to_string()), epoch))?;
-    let deadline = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
+    // A deadline past what the clock can hold is none: the motes serve until stopped.
+    let deadline = match seconds {
+        Some(s) if s.is_nan() || s < 0.0 => return Err(Error::Invalid(format!("seconds = {s}: must be a number of at least 0"))),
+        Some(s) => Duration::try_from_secs_f64(s).ok().and_then(|wait| Instant::now().checked_add(wait)),
+        None => None,
+    };
     let running = host.spawn(Arc::new(AtomicBool::new(false)), deadline)?;
     let mut signal = Ok(());
     while !running.is_finished() {
