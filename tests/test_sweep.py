@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from beaconforage.errors import ResultsError
 from beaconforage.experiment import PAPER_READINGS, load_experiment, load_reading, replicate_seed
 from beaconforage.results import load_results
 from beaconforage.scenario import ScenarioError
 from beaconforage.sweep import SweepError, run_sweep
-from conftest import SCENARIOS, beaconforage
+from conftest import SCENARIOS, assert_one_error_line, beaconforage
 
 EXPERIMENTS = SCENARIOS / "experiments"
 
@@ -216,6 +217,60 @@ def test_changed_experiment_is_refused_when_resuming(tmp_path: Path) -> None:
     process = beaconforage("sweep", path, "--out", tmp_path / "out", "--workers", "1")
     assert process.returncode == 2
     assert process.stderr.startswith("error: ") and len(process.stderr.splitlines()) == 1
+
+
+@pytest.mark.core
+@pytest.mark.parametrize(
+    ("damage", "reason"),
+    [
+        ("truncate", "unreadable run file"),
+        ("copy another", "holds treatment 0, replicate 0, not what its name says"),
+    ],
+)
+def test_a_resumed_sweep_refuses_a_damaged_run_file_rather_than_count_it(tmp_path: Path, damage: str, reason: str) -> None:
+    path = small_experiment(tmp_path, runs=2, steps=400)
+    out = tmp_path / "out"
+    run_sweep(load_experiment(path), out, workers=1)
+    runs = out / "runs"
+    victim = runs / "t001-r0001.parquet"
+    if damage == "truncate":
+        victim.write_bytes(victim.read_bytes()[:500])
+    else:
+        victim.write_bytes((runs / "t000-r0000.parquet").read_bytes())
+    with pytest.raises(ResultsError, match=re.escape(f"{victim}: {reason}")):
+        run_sweep(load_experiment(path), out, workers=1, load=False)
+    process = beaconforage("sweep", path, "--out", out, "--workers", "1")
+    assert_one_error_line(process)
+    assert process.stderr.startswith(f"error: {victim}: {reason}"), process.stderr
+
+
+@pytest.mark.parametrize("where", ["a file", "runs a file", "unwritable"])
+def test_a_sweep_into_a_place_it_cannot_use_says_so(tmp_path: Path, where: str) -> None:
+    path = small_experiment(tmp_path, runs=1)
+    out, expected = {
+        "a file": (tmp_path / "f", f"error: {tmp_path / 'f'}: is a file, not a results directory; use another --out"),
+        "runs a file": (tmp_path / "d", f"error: {tmp_path / 'd' / 'runs'}: is a file, not a results directory; use another --out"),
+        # Not even root makes files in /sys.
+        "unwritable": (Path("/sys/beaconforage-results"), "error: /sys/beaconforage-results: cannot make this directory: "),
+    }[where]
+    if where == "a file":
+        out.write_text("")
+    elif where == "runs a file":
+        out.mkdir()
+        (out / "runs").write_text("")
+    process = beaconforage("sweep", path, "--out", out, "--workers", "1")
+    assert_one_error_line(process)
+    assert process.stderr.startswith(expected), process.stderr
+
+
+@pytest.mark.core
+def test_a_sweep_with_fewer_runs_counts_only_its_own(tmp_path: Path) -> None:
+    path = small_experiment(tmp_path, runs=2, steps=400)
+    run_sweep(load_experiment(path), tmp_path / "out", workers=1)
+    fewer = beaconforage("sweep", path, "--out", tmp_path / "out", "--workers", "1", "--runs", "1")
+    assert fewer.returncode == 0, fewer.stderr
+    pattern = rf"small: 2 runs in {re.escape(str(tmp_path / 'out'))} \(2 found done, 0 run now, [\d.]+ s\)\n"
+    assert re.fullmatch(pattern, fewer.stdout), fewer.stdout
 
 
 @pytest.mark.core

@@ -586,7 +586,6 @@ def sweep_command(
     `sweep scenarios/defaults.toml --vary p_occlude=0,0.1,0.3 --runs 20` makes the experiment
     on the spot: the same store, resumption and report as an experiment file's."""
     from beaconforage.experiment import experiment_path, load_experiment, vary_experiment
-    from beaconforage.results import RUNS
     from beaconforage.sweep import dask_client, run_sweep
 
     with _user_errors():
@@ -600,20 +599,20 @@ def sweep_command(
         directory = out or _results_directory(Path("results"), loaded)
         client = dask_client(scheduler, slurm, workers) if scheduler or slurm else None
         started = time.perf_counter()
-        found: list[int] = []  # runs already done when the sweep began: its first progress
+        counts: list[int] = []  # (found done, total): the sweep's first progress
 
         with _progress(loaded.name, "runs") as show:
 
             def progress(done: int, total: int) -> None:
-                if not found:
-                    found.append(done)
+                if not counts:
+                    counts.extend((done, total))
                 show(done, total)
 
             run_sweep(loaded, directory, workers, client, progress, load=False)
         seconds = time.perf_counter() - started
-    count = len(list((directory / RUNS).glob("t*-r*.parquet")))
-    resumed = f"{found[0]} found done, {count - found[0]} run now, " if found and found[0] else ""
-    typer.echo(f"{loaded.name}: {count} runs in {directory} ({resumed}{seconds:.1f} s)")
+    found, total = counts
+    resumed = f"{found} found done, {total - found} run now, " if found else ""
+    typer.echo(f"{loaded.name}: {total} runs in {directory} ({resumed}{seconds:.1f} s)")
 
 
 @app.command("report")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -80,6 +81,34 @@ def check_run(file: Path, table: pa.Table, experiment: str, treatments: dict[int
         raise ResultsError(f"{file}: its seed is not replicate {replicate}'s of treatment {treatment}")
 
 
+def read_runs(directory: Path, manifest: dict[str, Any]) -> Iterator[pa.Table]:
+    """Every finished run file of `directory` (of the experiment `manifest`), read and
+    checked (`check_run`), in name order; temporary files (names starting with a dot) are
+    skipped.
+
+    Raises:
+        ResultsError: If a run file cannot be read or does not belong.
+    """
+    treatments = {int(t["index"]): t for t in manifest.get("treatments", [])}
+    for file in sorted(p for p in (directory / RUNS).glob("*.parquet") if not p.name.startswith(".")):
+        try:
+            table = pq.read_table(file)
+        except (OSError, pa.ArrowException) as error:
+            raise ResultsError(f"{file}: unreadable run file ({error})") from None
+        check_run(file, table, manifest.get("name", ""), treatments)
+        yield table
+
+
+def check_runs(directory: Path, manifest: dict[str, Any]) -> None:
+    """Read and check every finished run file of `directory` (`read_runs`), keeping none.
+
+    Raises:
+        ResultsError: If a run file cannot be read or does not belong.
+    """
+    for _ in read_runs(directory, manifest):
+        pass
+
+
 def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]:
     """The experiment.json and every finished run of a results directory.
 
@@ -97,20 +126,11 @@ def load_results(results_dir: str | Path) -> tuple[dict[str, Any], pd.DataFrame]
     """
     directory = Path(results_dir)
     manifest = load_manifest(directory)
-    files = sorted(p for p in (directory / RUNS).glob("*.parquet") if not p.name.startswith("."))
-    if not files:
+    tables = list(read_runs(directory, manifest))
+    if not tables:
         import pandas as pd
 
         return manifest, pd.DataFrame()
-    tables = []
-    treatments = {int(t["index"]): t for t in manifest.get("treatments", [])}
-    for file in files:
-        try:
-            table = pq.read_table(file)
-        except (OSError, pa.ArrowException) as error:
-            raise ResultsError(f"{file}: unreadable run file ({error})") from None
-        check_run(file, table, manifest.get("name", ""), treatments)
-        tables.append(table)
     frame = pa.concat_tables(tables, promote_options="default").to_pandas()
     frame = frame.sort_values(["treatment", "replicate", "step"], kind="stable").reset_index(drop=True)
     return manifest, frame

@@ -29,10 +29,10 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from beaconforage.errors import SweepError
+from beaconforage.errors import ResultsError, SweepError
 from beaconforage.experiment import Experiment, replicate_seed
 from beaconforage.files import parquet_bytes, write_atomically
-from beaconforage.results import MANIFEST, RUNS, load_results
+from beaconforage.results import MANIFEST, RUNS, check_runs, load_results
 from beaconforage.run import RunResult, run
 from beaconforage.scenario import Scenario
 
@@ -161,9 +161,24 @@ def prepare(experiment: Experiment, out: Path) -> dict[str, Any]:
             )
         # A sweep with fewer --runs runs fewer; the runs planned (and found) stay.
         manifest["runs"] = max(manifest["runs"], int(existing.get("runs", 0)))
-    (out / RUNS).mkdir(parents=True, exist_ok=True)
+    _make_directory(out / RUNS)
     write_atomically(path, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
     return manifest
+
+
+def _make_directory(directory: Path) -> None:
+    """`directory`, and its parents, made where missing.
+
+    Raises:
+        SweepError: If it is a file, or cannot be made (no permission, a read-only file
+            system).
+    """
+    if directory.exists() and not directory.is_dir():
+        raise SweepError(f"{directory}: is a file, not a results directory; use another --out")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise SweepError(f"{directory}: cannot make this directory: {error.strerror or error}") from None
 
 
 def _reading_name(manifest: dict[str, Any]) -> str:
@@ -177,8 +192,12 @@ _LOCK = ".sweep.lock"
 def _only_sweep(out: Path) -> Iterator[None]:
     """Hold `out`'s lock file for a sweep's whole life, so a second sweep into the same
     directory is refused rather than doing the same work (the lock ends with the process)."""
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / _LOCK, "a+") as lock:
+    _make_directory(out)
+    try:
+        descriptor = os.open(out / _LOCK, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+    except OSError as error:
+        raise SweepError(f"{out}: cannot write in this directory: {error.strerror or error}") from None
+    with os.fdopen(descriptor, "a+") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -337,6 +356,8 @@ def run_sweep(
     Raises:
         SweepError: If `out` holds another or a changed experiment, or another sweep is
             running into it.
+        ResultsError: If a run file in `out` cannot be read or does not belong to this
+            sweep (`results.check_run`).
     """
     out = Path(out)
     with _only_sweep(out):
@@ -355,8 +376,14 @@ def _sweep(
     pool: concurrent.futures.Executor | None,
     progress: Callable[[int, int], None] | None,
 ) -> None:
-    prepare(experiment, out)
+    manifest = prepare(experiment, out)
     _remove_leftovers(out)
+    # A run found done counts only if its file reads and belongs to this sweep: a damaged,
+    # renamed or foreign file is refused here, not taken for a run.
+    try:
+        check_runs(out, manifest)
+    except ResultsError as error:
+        raise ResultsError(f"{error}; delete the file to run that replicate again") from None
     tasks = pending_tasks(experiment, out)
     total = len(experiment.treatments()) * experiment.runs
     done = total - len(tasks)
