@@ -205,7 +205,7 @@ class RunResult:
             links = n["links"]
             line += (
                 f"; {n['motes']} motes on UDP; {links['exchanges']} exchanges, {links['no_replies']} unanswered; "
-                f"{links['datagrams']} datagrams sent, {n['radio']['lost']} lost by the radio; "
+                f"{n['radio']['sent']} datagrams on the radio (robots' and motes'), {n['radio']['lost']} lost; "
                 f"{links['leases_lost']} leases lost"
             )
         return line
