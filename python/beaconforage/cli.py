@@ -349,7 +349,7 @@ def _check_directory(path: Path) -> None:
 
 def _check_writable(option: str, path: Path) -> None:
     """A file can be made in `path`'s directory: tried with a nameless one, so that a run
-    whose output is refused (no permission, a read-only or full file system) is refused
+    whose output is refused (no permission, a read-only file system) is refused
     before it runs, and writes none of its other outputs."""
     import tempfile
 
