@@ -263,6 +263,14 @@ def test_a_sweep_into_a_place_it_cannot_use_says_so(tmp_path: Path, where: str) 
     assert process.stderr.startswith(expected), process.stderr
 
 
+@pytest.mark.parametrize("address", ["notanaddress", "tcp://localhost"])
+def test_a_malformed_scheduler_address_is_named(tmp_path: Path, address: str) -> None:
+    pytest.importorskip("distributed")
+    process = beaconforage("sweep", small_experiment(tmp_path, runs=1), "--out", tmp_path / "out", "--scheduler", address)
+    assert_one_error_line(process)
+    assert process.stderr.startswith(f"error: --scheduler {address}: not an address like tcp://host:8786 ("), process.stderr
+
+
 @pytest.mark.core
 def test_a_sweep_with_fewer_runs_counts_only_its_own(tmp_path: Path) -> None:
     path = small_experiment(tmp_path, runs=2, steps=400)

@@ -294,7 +294,8 @@ def dask_client(scheduler: str | None = None, slurm: bool = False, jobs: int | N
     `~/.config/dask/jobqueue.yaml`), with `jobs` jobs.
 
     Raises:
-        SweepError: If the scheduler cannot be reached or dask-jobqueue is missing.
+        SweepError: If the scheduler's address is malformed or cannot be reached, or
+            dask-jobqueue is missing.
     """
     from distributed import Client
 
@@ -304,6 +305,8 @@ def dask_client(scheduler: str | None = None, slurm: bool = False, jobs: int | N
         return Client(cluster)
     try:
         return Client(scheduler, timeout="10s")
+    except ValueError as error:  # distributed could not parse the address
+        raise SweepError(f"--scheduler {scheduler}: not an address like tcp://host:8786 ({error})") from None
     except (OSError, TimeoutError) as error:
         raise SweepError(f"--scheduler {scheduler}: cannot connect ({error})") from None
 
