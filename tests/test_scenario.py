@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from beaconforage import Override, Scenario, ScenarioError, load_scenario
+from beaconforage.scenario import read_toml
 from conftest import SCENARIOS
 
 DEFAULTS = SCENARIOS / "defaults.toml"
@@ -164,7 +165,23 @@ BAD_FILES = [
     # Headers and dotted keys of any depth parse without recursion; copying them did not.
     ("[" + ".".join(["k"] * 5000) + "]", "invalid TOML: values nested too deeply (more than 64 levels)"),
     (".".join(["k"] * 900) + " = 1", "invalid TOML: values nested too deeply (more than 64 levels)"),
+    # 65 levels (64 tables and an array), one past the limit; 64 are read (below).
+    (".".join(["k"] * 64) + " = [1]", "invalid TOML: values nested too deeply (more than 64 levels)"),
 ]
+
+
+def test_tables_nested_as_deep_as_the_limit_are_read(tmp_path: Path) -> None:
+    data = read_toml(write(tmp_path, ".".join(["k"] * 63) + " = [1]"))
+    for _ in range(63):
+        data = data["k"]
+    assert data == [1]
+
+
+def test_an_override_nested_too_deeply_is_text_not_a_crash() -> None:
+    deep = "{" + ".".join(["k"] * 3000) + " = 1}"
+    message = error_of(SCENARIOS / "defaults.toml", {"world": deep})
+    assert message.startswith(f"--set world={deep}: "), message[:200]
+    assert "\n" not in message
 
 
 @pytest.mark.parametrize(("text", "expected"), BAD_FILES, ids=[e for _, e in BAD_FILES])

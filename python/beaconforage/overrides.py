@@ -21,7 +21,7 @@ from pydantic import BaseModel
 from beaconforage.diagnostics import format_value, model_in
 from beaconforage.errors import ScenarioError
 
-__all__ = ["Override", "Schema", "apply_override", "parse_value", "resolve_key"]
+__all__ = ["MAX_TOML_NESTING", "Override", "Schema", "apply_override", "nesting", "parse_value", "resolve_key"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,14 +129,35 @@ def resolve_key(override: Override, schema: Schema) -> tuple[str, ...]:
     raise ScenarioError(override.source, f"unknown key '{key}'{hint}")
 
 
+MAX_TOML_NESTING = 64
+"""The deepest tables or arrays a TOML file or an override's value may hold: a scenario
+nests six levels at most (`field.walls[0].points[0][0]`)."""
+
+
+def nesting(value: Any) -> int:
+    """How deep tables and arrays nest in `value` (a scalar is 0), counted without
+    recursion, up to one level past `MAX_TOML_NESTING`."""
+    deepest, pending = 0, [(value, 0)]
+    while pending:
+        item, depth = pending.pop()
+        if isinstance(item, dict | list) and depth <= MAX_TOML_NESTING:
+            children = item.values() if isinstance(item, dict) else item
+            pending.extend((child, depth + 1) for child in children)
+            deepest = max(deepest, depth + 1)
+    return deepest
+
+
 def parse_value(text: str) -> Any:
-    """A TOML value, or the text itself when it is not one (so `name=fast` works)."""
+    """A TOML value, or the text itself when it is not one (so `name=fast` works), nor
+    one nested deeper than `MAX_TOML_NESTING`."""
     try:
         parsed = tomllib.loads(f"value = {text}")
     except (tomllib.TOMLDecodeError, RecursionError):
         return text
     # A value with a newline could smuggle in other keys; then it is just text.
-    return parsed["value"] if list(parsed) == ["value"] else text
+    if list(parsed) != ["value"]:
+        return text
+    return parsed["value"] if nesting(parsed["value"]) <= MAX_TOML_NESTING else text
 
 
 def apply_override(data: dict[str, Any], path: tuple[str, ...], value: Any, source: str, schema: Schema) -> None:

@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_serial
 
 from beaconforage.diagnostics import constraint, format_value, translate
 from beaconforage.errors import ScenarioError
-from beaconforage.overrides import Override, Schema, apply_override, parse_value, resolve_key
+from beaconforage.overrides import MAX_TOML_NESTING, Override, Schema, apply_override, nesting, parse_value, resolve_key
 
 __all__ = [
     "SCENARIO_KEYS",
@@ -747,33 +747,17 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(source, f"not UTF-8 text: {error.reason} at byte {error.start}") from None
     try:
         data = tomllib.loads(text)
+        too_deep = nesting(data) > MAX_TOML_NESTING
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(source, f"invalid TOML: {error}") from None
     except RecursionError:
-        raise ScenarioError(source, "invalid TOML: values nested too deeply") from None
-    # tomllib reads a table header of any depth without recursing; what copies or
-    # validates the tables after it does recurse.
-    if _nesting(data) > MAX_TOML_NESTING:
+        too_deep = True
+    # tomllib reads a table header or dotted key of any depth without recursing (an inline
+    # array only so deep); what copies or validates the tables after it does recurse.
+    if too_deep:
         raise ScenarioError(source, f"invalid TOML: values nested too deeply (more than {MAX_TOML_NESTING} levels)")
     return data
 
-
-MAX_TOML_NESTING = 64
-"""The deepest tables or arrays a TOML file may hold: a scenario nests six levels at most
-(`field.walls[0].points[0][0]`)."""
-
-
-def _nesting(value: Any) -> int:
-    """How deep tables and arrays nest in `value` (a scalar is 0), counted without
-    recursion, up to one level past `MAX_TOML_NESTING`."""
-    deepest, pending = 0, [(value, 0)]
-    while pending:
-        item, depth = pending.pop()
-        if isinstance(item, dict | list) and depth <= MAX_TOML_NESTING:
-            children = item.values() if isinstance(item, dict) else item
-            pending.extend((child, depth + 1) for child in children)
-            deepest = max(deepest, depth + 1)
-    return deepest
 
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
