@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import MOTE_COUNT, REPO, STATE_KEYS, assert_one_error_line, beaconforage, command, serving
+from conftest import MOTE_COUNT, REPO, STATE_KEYS, _read_lines, assert_one_error_line, beaconforage, command, serving
 
 pytestmark = pytest.mark.core
 
@@ -122,20 +122,31 @@ def test_a_malformed_address_is_one_error_line(options: list[str], expected: str
 @pytest.mark.parametrize("seconds", ["1e20", "inf"])
 def test_motes_asked_to_serve_longer_than_a_clock_holds_serve_until_stopped(seconds: str) -> None:
     serve = [*command(), "mote", "serve", "--count", "1", "--bind", "127.0.0.1:0", "--no-group", "--seconds", seconds]
-    process = subprocess.Popen(serve, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    process = subprocess.Popen(serve, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
     try:
-        assert process.stdout is not None
-        lines = [process.stdout.readline() for _ in range(4)]
-        assert lines[-1].startswith("serving 1 mote for "), (lines, process.poll())
+        lines = _read_lines(process, 4, timeout=30)
+        assert lines[-1:] == [f"serving 1 mote for {float(seconds):g} s"], (lines, process.poll())
         time.sleep(0.5)
         assert process.poll() is None, "the motes stopped at once"
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=10)
-        assert (process.returncode, stderr.strip()) == (0, "motes stopped")
+        assert (process.returncode, stderr.decode().strip()) == (0, "motes stopped")
     finally:
         if process.poll() is None:
             process.kill()
             process.communicate(timeout=10)
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("seconds", [float("nan"), -1.0])
+def test_a_wait_that_is_no_time_is_refused_before_anything_is_bound(tmp_path: Path, seconds: float) -> None:
+    from beaconforage._core import serve_motes
+
+    called = []
+    with pytest.raises(ValueError, match=r"^seconds = (NaN|-1): must be a number of at least 0$"):
+        serve_motes(1, ("127.0.0.1", 0), lambda *args: called.append(args), seconds, state=tmp_path / "state")
+    assert called == [], "ready was called"
+    assert not (tmp_path / "state").exists(), "the epoch was written"
 
 
 def test_a_bare_address_serves_on_the_coap_port_and_ipv6_joins_no_group() -> None:

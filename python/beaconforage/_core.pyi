@@ -181,7 +181,8 @@ def serve_motes(
     `epoch << 32 | counter`; without one they start at 1. `ready` is called with the
     addresses ("HOST:PORT", in beacon id order), the group's ("ADDR:PORT", or None) and
     the epoch (None without `state`) once every socket is bound. Serves until `seconds`
-    pass (None: until interrupted), without holding the GIL; a signal's exception
+    pass (None, or more than the clock can hold: until interrupted; NaN or negative
+    raises ValueError before anything is bound), without holding the GIL; a signal's exception
     (KeyboardInterrupt) stops the motes and is raised. A port in use, an address not of
     this machine, a group that cannot be joined or a state file that cannot be read or
     holds no epoch raises OSError naming it; an IPv6 `group`, ValueError.

@@ -272,6 +272,10 @@ fn serve_motes(
     group: Option<(IpAddr, u16)>,
     state: Option<PathBuf>,
 ) -> Result<(), Error> {
+    // Checked first: before the state file and the sockets are touched.
+    if let Some(s) = seconds.filter(|s| s.is_nan() || *s < 0.0) {
+        return Err(Error::Invalid(format!("seconds = {s}: must be a number of at least 0")));
+    }
     let auth = match key {
         None if !open_reads => return Err(Error::Invalid("open_reads=False needs a key: without one every request is served".into())),
         None => None,
@@ -290,9 +294,8 @@ fn serve_motes(
     let host = Host::bind(config)?;
     let addresses: Vec<String> = host.addresses()?.iter().map(ToString::to_string).collect();
     ready.call1((addresses, host.group()?.map(|group| group.to_string()), epoch))?;
-    // A deadline past what the clock can hold is none: the motes serve until stopped.
+    // A wait past what the clock can hold is none: the motes serve until stopped.
     let deadline = match seconds {
-        Some(s) if s.is_nan() || s < 0.0 => return Err(Error::Invalid(format!("seconds = {s}: must be a number of at least 0"))),
         Some(s) => Duration::try_from_secs_f64(s).ok().and_then(|wait| Instant::now().checked_add(wait)),
         None => None,
     };
