@@ -312,4 +312,4 @@ def test_resume_and_its_checkpoint_file_by_any_name(tmp_path: Path) -> None:
     assert_one_error_line(clash)
     assert f"--record {tmp_path / 'x'} and --checkpoint {tmp_path / 'x'}: two of them are the same file" in clash.stderr
     missing = beaconforage("run", "validation", "--checkpoint-every", "10", "--out", tmp_path / "nodir" / "x.csv")
-    assert_one_error_line(missing, f"error: {tmp_path / 'nodir' / 'x.csv'}: directory {tmp_path / 'nodir'} does not exist")
+    assert_one_error_line(missing, f"error: --out {tmp_path / 'nodir' / 'x.csv'}: {tmp_path / 'nodir'} does not exist")

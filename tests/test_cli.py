@@ -298,10 +298,12 @@ def test_a_panic_in_the_simulator_reaches_python_as_a_runtime_error() -> None:
 def test_an_output_that_cannot_be_written_is_named_not_its_temporary_file() -> None:
     # Not even root makes files in /sys. The command refuses it before the run...
     process = beaconforage("run", VALIDATION, "--steps", "10", "--out", "/sys/x.csv")
-    assert (process.returncode, process.stderr) == (2, "error: --out /sys/x.csv: cannot write in /sys: Permission denied\n")
+    # (Permission denied, or a read-only file system where /sys is mounted so.)
+    assert_one_error_line(process)
+    assert process.stderr.startswith("error: --out /sys/x.csv: cannot write in /sys: "), process.stderr
     # ...and a save that fails names the file, not the temporary one beside it.
     result = run(load_scenario(VALIDATION, {"steps": "10"}), seed=1)
-    with pytest.raises(OSError, match=r"^/sys/x\.csv: cannot write: Permission denied$"):
+    with pytest.raises(OSError, match=r"^/sys/x\.csv: cannot write: "):
         result.save("/sys/x.csv")
 
 
@@ -309,23 +311,21 @@ def test_an_output_that_cannot_be_written_is_named_not_its_temporary_file() -> N
 @pytest.mark.parametrize(
     ("refused", "message"),
     [
-        (["--record", "/sys/a.bfrec"], "error: --record /sys/a.bfrec: cannot write in /sys: Permission denied"),
-        (
-            ["--checkpoint-every", "50", "--checkpoint", "/sys/a.json"],
-            "error: --checkpoint /sys/a.json: cannot write in /sys: Permission denied",
-        ),
+        (["--record", "/sys/a.bfrec"], "error: --record /sys/a.bfrec: cannot write in /sys: "),
+        (["--checkpoint-every", "50", "--checkpoint", "/sys/a.json"], "error: --checkpoint /sys/a.json: cannot write in /sys: "),
     ],
 )
 def test_a_run_with_an_output_it_cannot_write_writes_none_of_them(tmp_path: Path, refused: list[str], message: str) -> None:
     process = beaconforage("run", VALIDATION, "--steps", "200", "--out", tmp_path / "a.csv", *refused)
-    assert_one_error_line(process, message)
+    assert_one_error_line(process)
+    assert process.stderr.startswith(message), process.stderr
     assert list(tmp_path.iterdir()) == [], "the refused run wrote its --out all the same"
 
 
 def test_an_output_under_a_file_is_named_as_such(tmp_path: Path) -> None:
     (tmp_path / "f").write_text("")
     process = beaconforage("run", VALIDATION, "--steps", "10", "--out", tmp_path / "f" / "a.csv")
-    assert_one_error_line(process, f"error: {tmp_path / 'f' / 'a.csv'}: {tmp_path / 'f'} is not a directory")
+    assert_one_error_line(process, f"error: --out {tmp_path / 'f' / 'a.csv'}: {tmp_path / 'f'} is not a directory")
 
 
 def test_progress_off_a_terminal_is_a_line_every_few_seconds(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:

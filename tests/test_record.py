@@ -95,7 +95,7 @@ def test_run_record_writes_identical_bytes_for_the_same_run(tmp_path: Path) -> N
 def test_run_record_into_a_missing_directory_fails_before_running(tmp_path: Path) -> None:
     process = beaconforage("run", VALIDATION, "--record", tmp_path / "no" / "run.bfrec")
     assert process.returncode == 2
-    assert process.stderr == f"error: {tmp_path / 'no' / 'run.bfrec'}: directory {tmp_path / 'no'} does not exist\n"
+    assert process.stderr == f"error: --record {tmp_path / 'no' / 'run.bfrec'}: {tmp_path / 'no'} does not exist\n"
 
 
 def _zip(path: Path, entries: dict[str, bytes]) -> Path:

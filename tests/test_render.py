@@ -160,7 +160,7 @@ MISTAKES = [
         "error: --pheromone smell: unknown pheromone (use foraging, ferrying, wandering)",
     ),
     (["render", "scenarios/none.toml", "--out", "a.png"], "error: scenarios/none.toml: cannot read: No such file or directory"),
-    (["render", VALIDATION, "--out", "no/such/dir/a.png"], "error: no/such/dir/a.png: directory no/such/dir does not exist"),
+    (["render", VALIDATION, "--out", "no/such/dir/a.png"], "error: --out no/such/dir/a.png: no/such/dir does not exist"),
     (["render", VALIDATION, "--out", "a.png", "--set", "p_follow=2"], None),
     (["view"], "error: give either a SCENARIO to run or --replay FILE, not both or neither"),
     (["view", VALIDATION, "--replay", "x.bfrec"], "error: give either a SCENARIO to run or --replay FILE, not both or neither"),

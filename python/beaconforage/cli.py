@@ -324,10 +324,9 @@ def _run_plan(
 
 def _new_output(option: str, path: Path, inputs: Sequence[Path], force: bool) -> None:
     """`path` may be written as the output of `option` (see `_check_output`), in a directory
-    that exists and takes new files."""
+    that exists and takes new files (`_check_directory`)."""
     _check_output(option, path, inputs, force)
-    _check_directory(path)
-    _check_writable(option, path)
+    _check_directory(option, path)
 
 
 def _overrides(settings: list[str] | None, robots: int | None = None, steps: int | None = None) -> list[Override]:
@@ -340,24 +339,20 @@ def _overrides(settings: list[str] | None, robots: int | None = None, steps: int
     return overrides
 
 
-def _check_directory(path: Path) -> None:
-    if path.parent.exists() and not path.parent.is_dir():
-        raise ValueError(f"{path}: {path.parent} is not a directory")
-    if not path.parent.is_dir():
-        raise ValueError(f"{path}: directory {path.parent} does not exist")
-
-
-def _check_writable(option: str, path: Path) -> None:
-    """A file can be made in `path`'s directory: tried with a nameless one, so that a run
-    whose output is refused (no permission, a read-only file system) is refused
-    before it runs, and writes none of its other outputs."""
+def _check_directory(option: str, path: Path) -> None:
+    """`path`'s directory exists and takes new files: tried with a nameless one, so that a
+    run whose output is refused (no permission, a read-only file system) is refused before
+    it runs, and writes none of its other outputs."""
     import tempfile
 
+    directory = path.parent
+    if not directory.is_dir():
+        raise ValueError(f"{option} {path}: {directory} {'is not a directory' if directory.exists() else 'does not exist'}")
     try:
-        with tempfile.TemporaryFile(dir=path.parent):
+        with tempfile.TemporaryFile(dir=directory):
             pass
     except OSError as error:
-        raise ValueError(f"{option} {path}: cannot write in {path.parent}: {error.strerror or error}") from None
+        raise ValueError(f"{option} {path}: cannot write in {directory}: {error.strerror or error}") from None
 
 
 def _check_output(option: str, path: Path, inputs: Sequence[Path], force: bool) -> None:
