@@ -30,8 +30,8 @@ def test_validation_with_its_beacons_on_the_network_is_the_in_process_run(tmp_pa
     summary, on_network = _run(tmp_path, "network", "--beacons-on-network")
     assert on_network == in_process, "the same measurements, byte for byte"
     assert "28 motes on UDP;" in summary and " 0 lost;" in summary, summary
-    # The datagrams counted are those lost are counted of: both ways, a request and its
-    # answer at least for each exchange (not the robots' sends alone).
+    # The datagrams sent are counted both ways, as the lost ones are: at least a request and
+    # its answer for each exchange, not the robots' sends alone.
     assert _figure(summary, "datagrams on the radio") >= 2 * _figure(summary, "exchanges"), summary
     assert _figure(summary, "exchanges") > 1000, summary
 

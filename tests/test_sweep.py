@@ -248,8 +248,8 @@ def test_a_resumed_sweep_refuses_a_damaged_run_file_rather_than_count_it(tmp_pat
 def test_a_sweep_into_a_place_it_cannot_use_says_so(tmp_path: Path, where: str) -> None:
     path = small_experiment(tmp_path, runs=1)
     out, expected = {
-        "a file": (tmp_path / "f", f"error: {tmp_path / 'f'}: is a file, not a results directory; use another --out"),
-        "runs a file": (tmp_path / "d", f"error: {tmp_path / 'd' / 'runs'}: is a file, not a results directory; use another --out"),
+        "a file": (tmp_path / "f", f"error: {tmp_path / 'f'}: is a file, not a directory; use another --out"),
+        "runs a file": (tmp_path / "d", f"error: {tmp_path / 'd' / 'runs'}: is a file, not a directory; use another --out"),
         # Not even root makes files in /sys.
         "unwritable": (Path("/sys/beaconforage-results"), "error: /sys/beaconforage-results: cannot make this directory: "),
     }[where]

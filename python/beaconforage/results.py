@@ -23,7 +23,7 @@ from beaconforage.experiment import replicate_seed
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["MANIFEST", "RUNS", "ResultsError", "check_run", "load_manifest", "load_results"]
+__all__ = ["MANIFEST", "RUNS", "ResultsError", "check_run", "check_runs", "load_manifest", "load_results", "read_runs"]
 
 MANIFEST = "experiment.json"
 RUNS = "runs"
@@ -47,6 +47,9 @@ def load_manifest(results_dir: str | Path) -> dict[str, Any]:
 
 _RUN_NAME = re.compile(r"t(\d{3,})-r(\d{4,})\.parquet")
 
+_CHECKED = ("treatment", "replicate", "seed", "scenario_hash")
+"""The columns `check_run` reads."""
+
 
 def check_run(file: Path, table: pa.Table, experiment: str, treatments: dict[int, dict[str, Any]]) -> None:
     """A run file belongs to its sweep: its name is its (treatment, replicate), its rows
@@ -60,10 +63,10 @@ def check_run(file: Path, table: pa.Table, experiment: str, treatments: dict[int
     named = _RUN_NAME.fullmatch(file.name)
     if named is None:
         raise ResultsError(f"{file}: not a run file's name (tTTT-rRRRR.parquet)")
-    missing = [c for c in ("treatment", "replicate", "seed", "scenario_hash") if c not in table.column_names]
+    missing = [c for c in _CHECKED if c not in table.column_names]
     if missing:
         raise ResultsError(f"{file}: not a run of a sweep (no column {missing[0]})")
-    inside = {c: table.column(c).unique().to_pylist() for c in ("treatment", "replicate", "seed", "scenario_hash")}
+    inside = {c: table.column(c).unique().to_pylist() for c in _CHECKED}
     if any(len(values) != 1 for values in inside.values()):
         raise ResultsError(f"{file}: holds more than one run")
     treatment, replicate = int(named[1]), int(named[2])
@@ -81,10 +84,10 @@ def check_run(file: Path, table: pa.Table, experiment: str, treatments: dict[int
         raise ResultsError(f"{file}: its seed is not replicate {replicate}'s of treatment {treatment}")
 
 
-def read_runs(directory: Path, manifest: dict[str, Any]) -> Iterator[pa.Table]:
+def read_runs(directory: Path, manifest: dict[str, Any], whole: bool = True) -> Iterator[pa.Table]:
     """Every finished run file of `directory` (of the experiment `manifest`), read and
     checked (`check_run`), in name order; temporary files (names starting with a dot) are
-    skipped.
+    skipped. With `whole` False, only the columns the check reads.
 
     Raises:
         ResultsError: If a run file cannot be read or does not belong.
@@ -92,7 +95,9 @@ def read_runs(directory: Path, manifest: dict[str, Any]) -> Iterator[pa.Table]:
     treatments = {int(t["index"]): t for t in manifest.get("treatments", [])}
     for file in sorted(p for p in (directory / RUNS).glob("*.parquet") if not p.name.startswith(".")):
         try:
-            table = pq.read_table(file)
+            # A column the file lacks is check_run's to name, not the reader's to refuse.
+            columns = None if whole else [c for c in pq.read_schema(file).names if c in _CHECKED]
+            table = pq.read_table(file, columns=columns)
         except (OSError, pa.ArrowException) as error:
             raise ResultsError(f"{file}: unreadable run file ({error})") from None
         check_run(file, table, manifest.get("name", ""), treatments)
@@ -100,12 +105,13 @@ def read_runs(directory: Path, manifest: dict[str, Any]) -> Iterator[pa.Table]:
 
 
 def check_runs(directory: Path, manifest: dict[str, Any]) -> None:
-    """Read and check every finished run file of `directory` (`read_runs`), keeping none.
+    """Read and check every finished run file of `directory` (`read_runs`), only the
+    columns the check needs, keeping none.
 
     Raises:
         ResultsError: If a run file cannot be read or does not belong.
     """
-    for _ in read_runs(directory, manifest):
+    for _ in read_runs(directory, manifest, whole=False):
         pass
 
 

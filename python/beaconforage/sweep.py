@@ -174,7 +174,7 @@ def _make_directory(directory: Path) -> None:
             system).
     """
     if directory.exists() and not directory.is_dir():
-        raise SweepError(f"{directory}: is a file, not a results directory; use another --out")
+        raise SweepError(f"{directory}: is a file, not a directory; use another --out")
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -194,7 +194,7 @@ def _only_sweep(out: Path) -> Iterator[None]:
     directory is refused rather than doing the same work (the lock ends with the process)."""
     _make_directory(out)
     try:
-        descriptor = os.open(out / _LOCK, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        descriptor = os.open(out / _LOCK, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)  # as open() makes it
     except OSError as error:
         raise SweepError(f"{out}: cannot write in this directory: {error.strerror or error}") from None
     with os.fdopen(descriptor, "a+") as lock:
@@ -386,7 +386,7 @@ def _sweep(
     try:
         check_runs(out, manifest)
     except ResultsError as error:
-        raise ResultsError(f"{error}; delete the file to run that replicate again") from None
+        raise ResultsError(f"{error}; move it out of runs/ (or delete it) and sweep again") from None
     tasks = pending_tasks(experiment, out)
     total = len(experiment.treatments()) * experiment.runs
     done = total - len(tasks)
