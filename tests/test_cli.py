@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -320,6 +322,18 @@ def test_a_run_with_an_output_it_cannot_write_writes_none_of_them(tmp_path: Path
     assert_one_error_line(process)
     assert process.stderr.startswith(message), process.stderr
     assert list(tmp_path.iterdir()) == [], "the refused run wrote its --out all the same"
+
+
+def test_an_output_that_is_no_plain_file_is_never_replaced(tmp_path: Path) -> None:
+    # A pipe here stands for /dev/null, which an output renamed into place would replace.
+    pipe = tmp_path / "pipe.csv"
+    os.mkfifo(pipe)
+    process = beaconforage("run", VALIDATION, "--steps", "10", "--out", pipe, "--force")
+    assert_one_error_line(process, f"error: --out {pipe}: not a plain file (a device, a pipe or a socket); outputs replace only files")
+    assert stat.S_ISFIFO(pipe.stat().st_mode), "the pipe was replaced"
+    with pytest.raises(OSError, match="not a plain file"):
+        run(load_scenario(VALIDATION, {"steps": "10"}), seed=1).save(pipe)
+    assert stat.S_ISFIFO(pipe.stat().st_mode), "the pipe was replaced"
 
 
 def test_an_output_under_a_file_is_named_as_such(tmp_path: Path) -> None:

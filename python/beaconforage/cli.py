@@ -356,7 +356,8 @@ def _check_directory(option: str, path: Path) -> None:
 
 
 def _check_output(option: str, path: Path, inputs: Sequence[Path], force: bool) -> None:
-    """An output may replace an existing file only with --force, and never an input."""
+    """An output may replace an existing file only with --force, and never an input or
+    anything but a plain file."""
     if not path.exists():
         return
     for given in inputs:
@@ -364,6 +365,9 @@ def _check_output(option: str, path: Path, inputs: Sequence[Path], force: bool) 
             raise ValueError(f"{option} {path}: that is {given}, an input of this command; it is never overwritten")
     if path.is_dir():
         raise ValueError(f"{option} {path}: is a directory")
+    # Outputs are renamed into place: with --force, root would replace /dev/null itself.
+    if not path.is_file():
+        raise ValueError(f"{option} {path}: not a plain file (a device, a pipe or a socket); outputs replace only files")
     if not force:
         raise ValueError(f"{option} {path}: the file exists (--force overwrites it)")
 

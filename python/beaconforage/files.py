@@ -108,6 +108,8 @@ def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
         OSError: As for `write_atomically`.
     """
     path = Path(path)
+    if path.exists() and not path.is_file():  # a rename into place would replace /dev/null itself
+        raise OSError(f"{path}: cannot write: not a plain file")
     # Not tempfile.NamedTemporaryFile: it would give only the unique name. The two syncs
     # (the file's, and the directory's after the rename) are what makes this durable, and
     # tempfile does neither.
