@@ -759,7 +759,6 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 """The scenarios that ship with the package (the repository's `scenarios/` links here)."""
 
