@@ -190,9 +190,11 @@ def group_port(base: int, count: int = MOTE_COUNT) -> int:
 
 @contextmanager
 def serving(
-    count: int, *options: str | Path, tokens: str = TOKENS_WITHOUT_STATE, guard: str = "", seconds: int = 20
+    count: int, *options: str | Path, tokens: str = TOKENS_WITHOUT_STATE, guard: str = "", seconds: int = 600
 ) -> Iterator[int]:
-    """`beaconforage mote serve` with `options`: `count` motes on a free port range for `seconds`,
+    """`beaconforage mote serve` with `options`: `count` motes on a free port range for `seconds`
+    (a bound only: the module fixture's motes serve a whole test module, which took more
+    than 20 s on a slow host),
     their multicast group on loopback at `group_port`; yields mote 0's port. It must say
     `tokens` of the fencing tokens, and its "serving" line end in `guard`. Stopping the motes with SIGINT (Ctrl-C) must end the
     command cleanly."""
